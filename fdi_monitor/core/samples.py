@@ -1,0 +1,53 @@
+"""Typed inputs of the pipeline: timestamped sensor samples and actuator commands.
+
+Offline simulation, the live service and tlog replay all turn their data into these two types; the
+numerical core sees nothing else. Construction validates (finite values, known length) so bad data is
+rejected at the boundary with :class:`~fdi_monitor.core.errors.InputError` and never enters a filter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fdi_monitor.core.errors import InputError
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One reading of one sensor: all its channels, taken at vehicle time ``t_s``."""
+
+    t_s: float
+    sensor: str
+    z: FloatArray
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.t_s):
+            raise InputError(f"sample of {self.sensor!r}: time {self.t_s!r} is not finite")
+        z = np.asarray(self.z, dtype=np.float64)
+        if z.ndim != 1:
+            raise InputError(f"sample of {self.sensor!r} at t={self.t_s}: expected a 1-D vector, got shape {z.shape}")
+        if not np.all(np.isfinite(z)):
+            raise InputError(f"sample of {self.sensor!r} at t={self.t_s}: non-finite value in {z.tolist()}")
+        object.__setattr__(self, "z", z)
+
+
+@dataclass(frozen=True)
+class ActuatorCommand:
+    """Commanded actuator perturbations from trim (rad), applied from vehicle time ``t_s`` on."""
+
+    t_s: float
+    delta_rad: FloatArray
+
+    def __post_init__(self) -> None:
+        if not math.isfinite(self.t_s):
+            raise InputError(f"actuator command: time {self.t_s!r} is not finite")
+        d = np.asarray(self.delta_rad, dtype=np.float64)
+        if d.ndim != 1 or not np.all(np.isfinite(d)):
+            raise InputError(f"actuator command at t={self.t_s}: expected a finite 1-D vector, got {d.tolist()}")
+        object.__setattr__(self, "delta_rad", d)

@@ -1,0 +1,642 @@
+"""The vehicle model: named derivatives in, state-space matrices out.
+
+``config/eagle_eye.toml`` holds the model as data (stability and control derivatives, trims, sensor
+definitions, noise); :func:`parse_vehicle` validates that mapping into a :class:`VehicleSpec` and
+:func:`assemble` turns a spec into a :class:`VehicleModel`: the continuous ``A, B``, their zero-order-hold
+discretisation at the base rate, the discrete process noise (Van Loan), and for every sensor the affine
+measurement model ``z = c0 + C x + D u + v``.
+
+The state is fixed by the physics the code adds (kinematics and gravity of a hover trim with zero
+attitude): ``u v w p q r phi theta psi h``. Everything the aircraft contributes comes from the file.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Final
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from fdi_monitor.core.errors import ConfigError
+
+FloatArray = NDArray[np.float64]
+
+STATES: Final = ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h")
+ACTUATORS: Final = ("coll_L", "coll_R", "lon_L", "lon_R", "flap_L", "flap_R", "elev")
+SENSOR_NAMES: Final = ("gyro", "accel", "ahrs", "gps", "air_data")
+_IX: Final = {s: i for i, s in enumerate(STATES)}
+# Derivative prefix -> the state whose derivative it is (X, Y, Z forces; L, M, N moments).
+_ROW_OF_PREFIX: Final = {"X": "u", "Y": "v", "Z": "w", "L": "p", "M": "q", "N": "r"}
+_DYNAMIC_COLUMNS: Final = ("u", "v", "w", "p", "q", "r")
+QUANTITIES: Final = (
+    *STATES,
+    "specific_force_y",
+    "specific_force_z",
+    "velocity_north",
+    "velocity_east",
+    "climb_rate",
+    "airspeed",
+)
+
+
+# --------------------------------------------------------------------------------------------------
+# Validated file contents
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """One sensor as the file defines it."""
+
+    name: str
+    rate_hz: float
+    channels: tuple[str, ...]
+    quantities: tuple[str, ...]
+    sigma: tuple[float, ...]
+
+
+@dataclass(frozen=True)
+class ControllerSpec:
+    """Weights of the built-in LQR (Bryson's rule), with integral action on climb-rate error."""
+
+    states: tuple[str, ...]
+    state_weights: tuple[float, ...]
+    integral_weight: float
+    actuator_weights: tuple[float, ...]
+    climb_ramp_s: float
+
+
+@dataclass(frozen=True)
+class VehicleSpec:
+    """The validated content of a vehicle file; :func:`assemble` makes the matrices."""
+
+    source: str
+    g_mps2: float
+    base_rate_hz: float
+    trim_altitude_m: float
+    trim_heading_rad: float
+    trim_airspeed_mps: float
+    derivatives: Mapping[str, float]
+    control_derivatives: Mapping[str, float]
+    actuator_trim_rad: tuple[float, ...]
+    actuator_min_rad: tuple[float, ...]
+    actuator_max_rad: tuple[float, ...]
+    primary: tuple[str, ...]
+    mixing: tuple[tuple[float, ...], ...]
+    velocity_psd: tuple[float, float, float]
+    rate_psd: tuple[float, float, float]
+    sensors: tuple[SensorSpec, ...]
+    controller: ControllerSpec
+
+    def scattered(self, rng: np.random.Generator, relative_sigma: float) -> VehicleSpec:
+        """A copy whose stability and control derivatives are each multiplied by ``1 + s N(0, 1)``.
+
+        Used to make the simulated plant differ from the model the monitor runs (scenario
+        ``plant.derivative_scatter``). Kinematics and gravity are physics and are not scattered.
+        """
+        if relative_sigma == 0.0:
+            return self
+
+        def scatter(values: Mapping[str, float]) -> dict[str, float]:
+            return {k: v * (1.0 + relative_sigma * float(rng.standard_normal())) for k, v in values.items()}
+
+        return replace(
+            self,
+            derivatives=scatter(self.derivatives),
+            control_derivatives=scatter(self.control_derivatives),
+        )
+
+
+# --------------------------------------------------------------------------------------------------
+# Assembled model
+
+
+@dataclass(frozen=True)
+class SensorModel:
+    """Affine measurement model of one sensor: ``z = c0 + C x + D u + v``, ``v ~ N(0, diag(sigma^2))``."""
+
+    name: str
+    index: int
+    rate_hz: float
+    channels: tuple[str, ...]
+    c0: FloatArray
+    C: FloatArray
+    D: FloatArray
+    sigma: FloatArray
+
+    @property
+    def period_s(self) -> float:
+        return 1.0 / self.rate_hz
+
+    @property
+    def R(self) -> FloatArray:
+        return np.diag(self.sigma**2)
+
+    @property
+    def size(self) -> int:
+        return len(self.channels)
+
+    def predict(self, x: FloatArray, u: FloatArray) -> FloatArray:
+        """Noise-free reading for state perturbation ``x`` and actuator perturbation ``u``."""
+        out: FloatArray = self.c0 + self.C @ x + self.D @ u
+        return out
+
+
+@dataclass(frozen=True)
+class ActuatorRanges:
+    """Actuator trims and travel limits (absolute, rad) and the [-1, 1] normalisation over them."""
+
+    names: tuple[str, ...]
+    trim_rad: FloatArray
+    min_rad: FloatArray
+    max_rad: FloatArray
+
+    @property
+    def low(self) -> FloatArray:
+        """Lowest perturbation from trim each actuator can reach."""
+        out: FloatArray = self.min_rad - self.trim_rad
+        return out
+
+    @property
+    def high(self) -> FloatArray:
+        out: FloatArray = self.max_rad - self.trim_rad
+        return out
+
+    def clip(self, delta_rad: FloatArray) -> FloatArray:
+        """Saturate a perturbation command at the travel limits."""
+        out: FloatArray = np.clip(delta_rad, self.low, self.high)
+        return out
+
+    def normalise(self, delta_rad: FloatArray) -> FloatArray:
+        """Perturbation from trim (rad) -> normalised command in [-1, 1] over [min, max]."""
+        absolute = self.trim_rad + delta_rad
+        out: FloatArray = 2.0 * (absolute - self.min_rad) / (self.max_rad - self.min_rad) - 1.0
+        return out
+
+    def denormalise(self, command: FloatArray) -> FloatArray:
+        """Normalised command in [-1, 1] -> perturbation from trim (rad)."""
+        absolute = self.min_rad + (np.asarray(command, dtype=float) + 1.0) * 0.5 * (self.max_rad - self.min_rad)
+        out: FloatArray = absolute - self.trim_rad
+        return out
+
+
+@dataclass(frozen=True)
+class VehicleModel:
+    """The assembled linear hover model (continuous and discrete) with its sensors."""
+
+    spec: VehicleSpec
+    states: tuple[str, ...]
+    actuators: ActuatorRanges
+    A: FloatArray
+    B: FloatArray
+    dt_s: float
+    Ad: FloatArray
+    Bd: FloatArray
+    Qc: FloatArray
+    Qd: FloatArray
+    sensors: tuple[SensorModel, ...]
+    mixing: FloatArray
+    _by_name: Mapping[str, SensorModel] = field(repr=False)
+
+    @property
+    def n_states(self) -> int:
+        return len(self.states)
+
+    @property
+    def n_actuators(self) -> int:
+        return len(self.actuators.names)
+
+    @property
+    def source(self) -> str:
+        return self.spec.source
+
+    def sensor(self, name: str) -> SensorModel:
+        try:
+            return self._by_name[name]
+        except KeyError:
+            raise ConfigError(
+                f"{self.source}: unknown sensor {name!r}; the model has {', '.join(self._by_name)}"
+            ) from None
+
+    def state_index(self, name: str) -> int:
+        return self.states.index(name)
+
+    def sensor_channels(self) -> dict[str, tuple[str, ...]]:
+        """Sensor name -> its channel names (what the scenario loader validates against)."""
+        return {s.name: s.channels for s in self.sensors}
+
+    def hover_eigenvalues(self) -> NDArray[np.complex128]:
+        """Open-loop eigenvalues of the continuous hover model, sorted by real part."""
+        ev = np.linalg.eigvals(self.A)
+        return np.asarray(ev[np.argsort(ev.real)], dtype=np.complex128)
+
+
+# --------------------------------------------------------------------------------------------------
+# Parsing
+
+
+class _Problems:
+    """Collects every problem of a file so one error reports them all and nothing is half-loaded."""
+
+    def __init__(self, source: str) -> None:
+        self.source = source
+        self.items: list[str] = []
+
+    def add(self, key: str, message: str) -> None:
+        self.items.append(f"{self.source}: {key}: {message}")
+
+    def raise_if_any(self) -> None:
+        if self.items:
+            raise ConfigError("\n".join(self.items))
+
+
+def _is_number(value: object) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _table(data: Mapping[str, object], key: str, problems: _Problems) -> Mapping[str, object]:
+    value = data.get(key)
+    if value is None:
+        problems.add(key, "expected a table, it is missing")
+        return {}
+    if not isinstance(value, Mapping):
+        problems.add(key, f"expected a table, got {type(value).__name__}")
+        return {}
+    return value
+
+
+def _number(
+    table: Mapping[str, object],
+    prefix: str,
+    key: str,
+    problems: _Problems,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+) -> float:
+    path = f"{prefix}.{key}"
+    if key not in table:
+        problems.add(path, "expected a number, it is missing")
+        return math.nan
+    value = table[key]
+    if not _is_number(value):
+        problems.add(path, f"expected a finite number, got {value!r}")
+        return math.nan
+    number = float(value)  # type: ignore[arg-type]
+    if positive and number <= 0.0:
+        problems.add(path, f"expected a number > 0, got {number}")
+    if nonnegative and number < 0.0:
+        problems.add(path, f"expected a number >= 0, got {number}")
+    return number
+
+
+def _vector(
+    table: Mapping[str, object],
+    prefix: str,
+    key: str,
+    length: int,
+    what: str,
+    problems: _Problems,
+    *,
+    positive: bool = False,
+    nonnegative: bool = False,
+) -> tuple[float, ...]:
+    path = f"{prefix}.{key}"
+    expected = f"expected a list of {length} numbers ({what})"
+    value = table.get(key)
+    if value is None:
+        problems.add(path, f"{expected}, it is missing")
+        return (math.nan,) * length
+    if not isinstance(value, list):
+        problems.add(path, f"{expected}, got {type(value).__name__}")
+        return (math.nan,) * length
+    if len(value) != length:
+        problems.add(path, f"{expected}, got {len(value)}")
+        return (math.nan,) * length
+    if not all(_is_number(v) for v in value):
+        problems.add(path, f"{expected}, got non-numeric or non-finite entries {value!r}")
+        return (math.nan,) * length
+    numbers = tuple(float(v) for v in value)
+    if positive and min(numbers) <= 0.0:
+        problems.add(path, f"expected every entry > 0, got {list(numbers)}")
+    if nonnegative and min(numbers) < 0.0:
+        problems.add(path, f"expected every entry >= 0, got {list(numbers)}")
+    return numbers
+
+
+def _names(
+    table: Mapping[str, object], prefix: str, key: str, problems: _Problems, *, expected: Sequence[str] | None = None
+) -> tuple[str, ...]:
+    path = f"{prefix}.{key}"
+    value = table.get(key)
+    if not isinstance(value, list) or not all(isinstance(v, str) and v for v in value):
+        problems.add(path, f"expected a list of names, got {value!r}")
+        return ()
+    names = tuple(str(v) for v in value)
+    if len(set(names)) != len(names):
+        problems.add(path, f"expected distinct names, got {list(names)}")
+    if expected is not None and names != tuple(expected):
+        problems.add(path, f"expected exactly {list(expected)} in this order, got {list(names)}")
+    return names
+
+
+def _unknown_keys(table: Mapping[str, object], prefix: str, allowed: Sequence[str], problems: _Problems) -> None:
+    for key in table:
+        if key not in allowed:
+            where = f"{prefix}.{key}" if prefix else key
+            problems.add(where, f"unknown key; expected one of {', '.join(allowed)}")
+
+
+def _derivatives(
+    table: Mapping[str, object], prefix: str, columns: Sequence[str], problems: _Problems
+) -> dict[str, float]:
+    out: dict[str, float] = {}
+    for key, value in table.items():
+        path = f"{prefix}.{key}"
+        head, _, column = key.partition("_")
+        if head not in _ROW_OF_PREFIX or column not in columns:
+            problems.add(
+                path,
+                f"expected a name <X|Y|Z|L|M|N>_<{'|'.join(columns)}>, got {key!r}",
+            )
+            continue
+        if not _is_number(value):
+            problems.add(path, f"expected a finite number, got {value!r}")
+            continue
+        out[key] = float(value)  # type: ignore[arg-type]
+    return out
+
+
+_TOP_KEYS: Final = (
+    "airframe",
+    "constants",
+    "timing",
+    "trim",
+    "derivatives",
+    "control_derivatives",
+    "actuators",
+    "mixing",
+    "process_noise",
+    "sensors",
+    "controller",
+)
+
+
+def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
+    """Validate a vehicle mapping (the parsed TOML) into a :class:`VehicleSpec`.
+
+    Raises :class:`ConfigError` listing every problem, each naming ``source``, the key and what was
+    expected (shape, sign, name).
+    """
+    p = _Problems(source)
+    _unknown_keys(data, "", _TOP_KEYS, p)
+    n_act = len(ACTUATORS)
+
+    constants = _table(data, "constants", p)
+    g = _number(constants, "constants", "g_mps2", p, positive=True)
+    timing = _table(data, "timing", p)
+    base_rate = _number(timing, "timing", "base_rate_hz", p, positive=True)
+    trim = _table(data, "trim", p)
+    _unknown_keys(trim, "trim", ("altitude_m", "heading_rad", "airspeed_mps"), p)
+    alt = _number(trim, "trim", "altitude_m", p)
+    heading = _number(trim, "trim", "heading_rad", p)
+    airspeed = _number(trim, "trim", "airspeed_mps", p, nonnegative=True)
+
+    derivatives = _derivatives(_table(data, "derivatives", p), "derivatives", _DYNAMIC_COLUMNS, p)
+    control = _derivatives(_table(data, "control_derivatives", p), "control_derivatives", ACTUATORS, p)
+
+    act = _table(data, "actuators", p)
+    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad"), p)
+    _names(act, "actuators", "names", p, expected=ACTUATORS)
+    trim_rad = _vector(act, "actuators", "trim_rad", n_act, "one per actuator", p)
+    min_rad = _vector(act, "actuators", "min_rad", n_act, "one per actuator", p)
+    max_rad = _vector(act, "actuators", "max_rad", n_act, "one per actuator", p)
+    for i, name in enumerate(ACTUATORS):
+        lo, mid, hi = min_rad[i], trim_rad[i], max_rad[i]
+        if all(math.isfinite(v) for v in (lo, mid, hi)) and not lo < mid < hi:
+            p.add(f"actuators.{name}", f"expected min_rad < trim_rad < max_rad, got {lo} / {mid} / {hi}")
+
+    mix = _table(data, "mixing", p)
+    _unknown_keys(mix, "mixing", ("primary", "matrix"), p)
+    primary = _names(mix, "mixing", "primary", p)
+    rows = mix.get("matrix")
+    mixing: tuple[tuple[float, ...], ...] = ()
+    if (
+        isinstance(rows, list)
+        and len(rows) == n_act
+        and all(isinstance(r, list) and len(r) == len(primary) and all(_is_number(v) for v in r) for r in rows)
+    ):
+        mixing = tuple(tuple(float(v) for v in r) for r in rows)
+        for j, name in enumerate(primary):
+            if all(r[j] == 0.0 for r in mixing):
+                p.add(f"mixing.matrix[*][{j}]", f"primary control {name!r} reaches no actuator")
+    else:
+        p.add("mixing.matrix", f"expected {n_act} rows (one per actuator) of {len(primary)} numbers (one per primary)")
+
+    noise = _table(data, "process_noise", p)
+    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd"), p)
+    vel = _vector(noise, "process_noise", "velocity_psd", 3, "u', v', w'", p, nonnegative=True)
+    rate = _vector(noise, "process_noise", "rate_psd", 3, "p', q', r'", p, nonnegative=True)
+
+    sensors = _parse_sensors(_table(data, "sensors", p), base_rate, p)
+    controller = _parse_controller(_table(data, "controller", p), p)
+    p.raise_if_any()
+    return VehicleSpec(
+        source=source,
+        g_mps2=g,
+        base_rate_hz=base_rate,
+        trim_altitude_m=alt,
+        trim_heading_rad=heading,
+        trim_airspeed_mps=airspeed,
+        derivatives=derivatives,
+        control_derivatives=control,
+        actuator_trim_rad=trim_rad,
+        actuator_min_rad=min_rad,
+        actuator_max_rad=max_rad,
+        primary=primary,
+        mixing=mixing,
+        velocity_psd=(vel[0], vel[1], vel[2]),
+        rate_psd=(rate[0], rate[1], rate[2]),
+        sensors=sensors,
+        controller=controller,
+    )
+
+
+def _parse_sensors(table: Mapping[str, object], base_rate_hz: float, p: _Problems) -> tuple[SensorSpec, ...]:
+    _unknown_keys(table, "sensors", SENSOR_NAMES, p)
+    out: list[SensorSpec] = []
+    for name in SENSOR_NAMES:
+        prefix = f"sensors.{name}"
+        entry = table.get(name)
+        if not isinstance(entry, Mapping):
+            p.add(prefix, "expected a table for this sensor, it is missing")
+            continue
+        _unknown_keys(entry, prefix, ("rate_hz", "channels", "quantities", "sigma"), p)
+        rate = _number(entry, prefix, "rate_hz", p, positive=True)
+        if math.isfinite(rate) and math.isfinite(base_rate_hz) and rate > base_rate_hz:
+            p.add(f"{prefix}.rate_hz", f"expected a rate <= the base rate {base_rate_hz} Hz, got {rate}")
+        channels = _names(entry, prefix, "channels", p)
+        quantities = _names(entry, prefix, "quantities", p)
+        if len(quantities) != len(channels):
+            p.add(f"{prefix}.quantities", f"expected {len(channels)} entries (one per channel), got {len(quantities)}")
+        for q in quantities:
+            if q not in QUANTITIES:
+                p.add(f"{prefix}.quantities", f"unknown quantity {q!r}; expected one of {', '.join(QUANTITIES)}")
+        sigma = _vector(entry, prefix, "sigma", len(channels), "noise sigma per channel", p, positive=True)
+        out.append(SensorSpec(name, rate, channels, quantities, sigma))
+    return tuple(out)
+
+
+def _parse_controller(table: Mapping[str, object], p: _Problems) -> ControllerSpec:
+    prefix = "controller"
+    _unknown_keys(
+        table, prefix, ("states", "state_weights", "integral_weight", "actuator_weights", "climb_ramp_s"), p
+    )
+    states = _names(table, prefix, "states", p)
+    for s in states:
+        if s not in STATES:
+            p.add(f"{prefix}.states", f"unknown state {s!r}; expected names from {', '.join(STATES)}")
+    if "h" in states:
+        p.add(f"{prefix}.states", "h must not be a controller state: the climb-rate integrator stands in for it")
+    q = _vector(table, prefix, "state_weights", len(states), "one per controller state", p, positive=True)
+    qi = _number(table, prefix, "integral_weight", p, positive=True)
+    r = _vector(table, prefix, "actuator_weights", len(ACTUATORS), "one per actuator", p, positive=True)
+    ramp = _number(table, prefix, "climb_ramp_s", p, nonnegative=True)
+    return ControllerSpec(states, q, qi, r, ramp)
+
+
+# --------------------------------------------------------------------------------------------------
+# Assembly
+
+
+def continuous_matrices(spec: VehicleSpec) -> tuple[FloatArray, FloatArray]:
+    """Continuous hover ``A`` (10 x 10) and ``B`` (10 x 7).
+
+    Kinematics linearised about zero attitude: ``phi' = p``, ``theta' = q``, ``psi' = r``,
+    ``h' = -w``; gravity: ``u' = ... - g theta``, ``v' = ... + g phi``. The aircraft's derivatives add
+    the rest.
+    """
+    n = len(STATES)
+    A = np.zeros((n, n))
+    A[_IX["phi"], _IX["p"]] = 1.0
+    A[_IX["theta"], _IX["q"]] = 1.0
+    A[_IX["psi"], _IX["r"]] = 1.0
+    A[_IX["h"], _IX["w"]] = -1.0
+    A[_IX["u"], _IX["theta"]] = -spec.g_mps2
+    A[_IX["v"], _IX["phi"]] = spec.g_mps2
+    for key, value in spec.derivatives.items():
+        head, _, column = key.partition("_")
+        A[_IX[_ROW_OF_PREFIX[head]], _IX[column]] += value
+    B = np.zeros((n, len(ACTUATORS)))
+    for key, value in spec.control_derivatives.items():
+        head, _, column = key.partition("_")
+        B[_IX[_ROW_OF_PREFIX[head]], ACTUATORS.index(column)] += value
+    return A, B
+
+
+def _quantity_rows(
+    quantity: str, spec: VehicleSpec, A: FloatArray, B: FloatArray
+) -> tuple[float, FloatArray, FloatArray]:
+    """Trim value, C row and D row of one measured quantity."""
+    n, m = B.shape
+    c = np.zeros(n)
+    d = np.zeros(m)
+    c0 = 0.0
+    if quantity in _IX:
+        c[_IX[quantity]] = 1.0
+        c0 = {"psi": spec.trim_heading_rad, "h": spec.trim_altitude_m}.get(quantity, 0.0)
+    elif quantity in ("specific_force_y", "specific_force_z"):
+        # Specific force = body acceleration - gravity. Linearised at hover: the v', w' rows of the
+        # dynamics without their gravity terms; the trim value of the z axis is -g (1 g "up").
+        row = _IX["v"] if quantity.endswith("y") else _IX["w"]
+        c = A[row].copy()
+        if row == _IX["v"]:
+            c[_IX["phi"]] -= spec.g_mps2
+        d = B[row].copy()
+        c0 = -spec.g_mps2 if row == _IX["w"] else 0.0
+    elif quantity in ("velocity_north", "velocity_east"):
+        cos_h, sin_h = math.cos(spec.trim_heading_rad), math.sin(spec.trim_heading_rad)
+        if quantity == "velocity_north":
+            c[_IX["u"]], c[_IX["v"]] = cos_h, -sin_h
+        else:
+            c[_IX["u"]], c[_IX["v"]] = sin_h, cos_h
+    elif quantity == "climb_rate":
+        c[_IX["w"]] = -1.0
+    elif quantity == "airspeed":
+        c[_IX["u"]] = 1.0
+        c0 = spec.trim_airspeed_mps
+    return c0, c, d
+
+
+def discretise(A: FloatArray, B: FloatArray, Qc: FloatArray, dt_s: float) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """Exact zero-order-hold discretisation of ``(A, B)`` and Van Loan's discrete process noise.
+
+    ``Ad = e^{A dt}``, ``Bd = int_0^dt e^{A s} ds B``; ``Qd = int_0^dt e^{A s} Qc e^{A' s} ds`` from the
+    block exponential of ``[[-A, Qc], [0, A']] dt`` (Van Loan 1978).
+    """
+    n, m = B.shape
+    block = np.zeros((n + m, n + m))
+    block[:n, :n] = A
+    block[:n, n:] = B
+    e = scipy.linalg.expm(block * dt_s)
+    Ad, Bd = e[:n, :n], e[:n, n:]
+    van_loan = np.zeros((2 * n, 2 * n))
+    van_loan[:n, :n] = -A
+    van_loan[:n, n:] = Qc
+    van_loan[n:, n:] = A.T
+    f = scipy.linalg.expm(van_loan * dt_s)
+    Qd = Ad @ f[:n, n:]
+    Qd = 0.5 * (Qd + Qd.T)
+    return Ad, Bd, Qd
+
+
+def assemble(spec: VehicleSpec) -> VehicleModel:
+    """Build the :class:`VehicleModel` (matrices, discretisation, sensors) from a validated spec."""
+    A, B = continuous_matrices(spec)
+    n = len(STATES)
+    dt_s = 1.0 / spec.base_rate_hz
+    Qc = np.zeros((n, n))
+    for i, s in enumerate(("u", "v", "w")):
+        Qc[_IX[s], _IX[s]] = spec.velocity_psd[i]
+    for i, s in enumerate(("p", "q", "r")):
+        Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
+    Ad, Bd, Qd = discretise(A, B, Qc, dt_s)
+    sensors = []
+    for index, s in enumerate(spec.sensors):
+        rows = [_quantity_rows(q, spec, A, B) for q in s.quantities]
+        sensors.append(
+            SensorModel(
+                name=s.name,
+                index=index,
+                rate_hz=s.rate_hz,
+                channels=s.channels,
+                c0=np.array([r[0] for r in rows]),
+                C=np.array([r[1] for r in rows]),
+                D=np.array([r[2] for r in rows]),
+                sigma=np.array(s.sigma),
+            )
+        )
+    actuators = ActuatorRanges(
+        names=ACTUATORS,
+        trim_rad=np.array(spec.actuator_trim_rad),
+        min_rad=np.array(spec.actuator_min_rad),
+        max_rad=np.array(spec.actuator_max_rad),
+    )
+    return VehicleModel(
+        spec=spec,
+        states=STATES,
+        actuators=actuators,
+        A=A,
+        B=B,
+        dt_s=dt_s,
+        Ad=Ad,
+        Bd=Bd,
+        Qc=Qc,
+        Qd=Qd,
+        sensors=tuple(sensors),
+        mixing=np.array(spec.mixing),
+        _by_name={s.name: s for s in sensors},
+    )
