@@ -33,7 +33,7 @@ class RunRecord:
 
 def fly(sim: Simulation) -> RunRecord:
     """Run the simulation to the end of its scenario with the built-in FCS."""
-    n_ticks = int(round(sim.scenario.duration_s * sim.model.spec.base_rate_hz)) + 1
+    n_ticks = round(sim.scenario.duration_s * sim.model.spec.base_rate_hz) + 1
     n, m = sim.model.n_states, sim.model.n_actuators
     t = np.empty(n_ticks)
     x = np.empty((n_ticks, n))

@@ -177,7 +177,7 @@ def test_scatter_changes_derivatives_but_not_physics(model: VehicleModel) -> Non
     assert plant.A[ix("u"), ix("theta")] == model.A[ix("u"), ix("theta")]
     assert plant.A[ix("h"), ix("w")] == -1.0
     ratios = [spec.derivatives[k] / v for k, v in model.spec.derivatives.items()]
-    assert 0.8 < min(ratios) and max(ratios) < 1.2
+    assert min(ratios) > 0.8 and max(ratios) < 1.2
     assert model.spec.scattered(np.random.default_rng(3), 0.0) is model.spec
 
 
@@ -202,7 +202,11 @@ _DELETE = object()
 @pytest.mark.parametrize(
     ("path", "value", "expected"),
     [
-        (["actuators", "min_rad"], [0.0] * 6, "actuators.min_rad: expected a list of 7 numbers (one per actuator), got 6"),
+        (
+            ["actuators", "min_rad"],
+            [0.0] * 6,
+            "actuators.min_rad: expected a list of 7 numbers (one per actuator), got 6",
+        ),
         (["actuators", "names"], ["coll_L", "coll_R"], "actuators.names: expected exactly"),
         (["sensors", "gyro", "sigma"], [0.1, 0.1], "sensors.gyro.sigma: expected a list of 3 numbers"),
         (["sensors", "gyro", "sigma"], [0.1, -0.1, 0.1], "sensors.gyro.sigma: expected every entry > 0"),

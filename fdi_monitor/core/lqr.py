@@ -54,7 +54,9 @@ def augmented_system(model: VehicleModel, spec: ControllerSpec, Bd: FloatArray) 
     return phi, gamma
 
 
-def design_lqr(model: VehicleModel, spec: ControllerSpec, *, Bd: FloatArray | None = None, label: str = "nominal") -> LqrGain:
+def design_lqr(
+    model: VehicleModel, spec: ControllerSpec, *, Bd: FloatArray | None = None, label: str = "nominal"
+) -> LqrGain:
     """Design the LQR for the model's discrete ``(Ad, Bd)``, or for a hypothesis's ``Bd``.
 
     Raises :class:`ConfigError` naming ``label`` when no stabilising gain exists (for example when a
@@ -69,7 +71,9 @@ def design_lqr(model: VehicleModel, spec: ControllerSpec, *, Bd: FloatArray | No
     try:
         K, _, _ = control.dlqr(phi, gamma, Q, R)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:
-        raise ConfigError(f"{model.source}: controller for hypothesis {label!r}: no stabilising LQR gain ({exc})") from exc
+        raise ConfigError(
+            f"{model.source}: controller for hypothesis {label!r}: no stabilising LQR gain ({exc})"
+        ) from exc
     K = np.asarray(K, dtype=float)
     eig = np.linalg.eigvals(phi - gamma @ K).astype(np.complex128)
     if not np.all(np.abs(eig) < 1.0):

@@ -605,18 +605,18 @@ def assemble(spec: VehicleSpec) -> VehicleModel:
         Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
     Ad, Bd, Qd = discretise(A, B, Qc, dt_s)
     sensors = []
-    for index, s in enumerate(spec.sensors):
-        rows = [_quantity_rows(q, spec, A, B) for q in s.quantities]
+    for index, sensor in enumerate(spec.sensors):
+        rows = [_quantity_rows(q, spec, A, B) for q in sensor.quantities]
         sensors.append(
             SensorModel(
-                name=s.name,
+                name=sensor.name,
                 index=index,
-                rate_hz=s.rate_hz,
-                channels=s.channels,
+                rate_hz=sensor.rate_hz,
+                channels=sensor.channels,
                 c0=np.array([r[0] for r in rows]),
                 C=np.array([r[1] for r in rows]),
                 D=np.array([r[2] for r in rows]),
-                sigma=np.array(s.sigma),
+                sigma=np.array(sensor.sigma),
             )
         )
     actuators = ActuatorRanges(

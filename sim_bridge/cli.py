@@ -1,0 +1,87 @@
+"""``eagle-eye-sitl``: the bundled Eagle-Eye simulator, live on MAVLink or offline."""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import logging
+import sys
+from pathlib import Path
+
+from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_vehicle
+from fdi_monitor.core.errors import FdiError
+
+DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="eagle-eye-sitl",
+        description="Eagle-Eye tiltrotor SITL: a linear hover model with multirate sensors and fault injection, "
+        "speaking MAVLink 2 (sysid 1, compid 1).",
+    )
+    p.add_argument("--scenario", type=Path, help="scenario file; the SITL exits after its duration_s. "
+                   "Without one it flies the manoeuvre of config/scenarios/nominal.toml until stopped")
+    p.add_argument("--out", action="append", metavar="URL",
+                   help="MAVLink link (repeatable): udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcp:HOST:PORT "
+                   "(default udpout:127.0.0.1:14550)")
+    p.add_argument("--speedup", type=float, default=1.0, help="run K times faster than real time (default 1)")
+    p.add_argument("--tlog", type=Path, help="record everything sent and received to this tlog")
+    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle model file")
+    p.add_argument("--external-timeout-s", type=float, default=0.25,
+                   help="vehicle time without SET_ACTUATOR_CONTROL_TARGET before the built-in FCS takes back "
+                   "control (default 0.25 s)")
+    p.add_argument("--offline", action="store_true",
+                   help="no link: fly the scenario as fast as possible, print a summary and save a plot")
+    p.add_argument("--plot", type=Path, default=Path("sitl-report/sitl.png"),
+                   help="with --offline: where to save the plot (default sitl-report/sitl.png)")
+    p.add_argument("-v", "--verbose", action="store_true")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        return _run(args)
+    except FdiError as exc:
+        print(f"eagle-eye-sitl: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+def _run(args: argparse.Namespace) -> int:
+    from sim_bridge.endpoint import SitlOptions, SitlServer
+    from sim_bridge.sim import Simulation
+
+    model = load_vehicle(args.vehicle)
+    scenario_path = args.scenario or DEFAULT_SCENARIO
+    scenario = load_scenario(scenario_path, model.sensor_channels(), model.actuators.names)
+    sim = Simulation(model, scenario, seed=args.seed)
+    if args.offline:
+        from sim_bridge.offline import fly, plot, summary
+
+        record = fly(sim)
+        print(summary(sim, record))
+        print(f"plot: {plot(sim, record, args.plot)}")
+        return 0
+    options = SitlOptions(
+        speedup=args.speedup,
+        run_to_end=args.scenario is not None,
+        external_timeout_s=args.external_timeout_s,
+        tlog=args.tlog,
+    )
+    server = SitlServer(sim, options)
+    urls = args.out or ["udpout:127.0.0.1:14550"]
+    print(f"eagle-eye-sitl: scenario {scenario.name!r}, seed {sim.seed}, speedup {args.speedup:g}, "
+          f"links {', '.join(urls)}", flush=True)
+    asyncio.run(server.serve(urls))
+    print(f"eagle-eye-sitl: stopped at t={sim.t_s:.2f} s; counters {server.counters}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

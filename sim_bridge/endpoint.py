@@ -1,0 +1,288 @@
+"""The SITL as a MAVLink 2 vehicle: paced stepping, streams out, commands and fault injection in.
+
+Out (sysid 1, compid 1, MAV_TYPE_VTOL_TILTROTOR), in vehicle time:
+HIGHRES_IMU 100 Hz, ATTITUDE 25 Hz, GLOBAL_POSITION_INT 12.5 Hz, VFR_HUD 3 Hz (see
+:mod:`sim_bridge.messages`), ACTUATOR_OUTPUT_STATUS 100 Hz (commanded actuators, normalised), HEARTBEAT
+1 Hz, STATUSTEXT for injected faults and refused commands, COMMAND_ACK for every COMMAND_LONG to us.
+
+In:
+* COMMAND_LONG MAV_CMD_INJECT_FAILURE (420): param1 unit, param2 type, param3 instance (DESIGN §4).
+  Answered ACCEPTED, or DENIED (bad parameters, no such instance) / UNSUPPORTED (unit or type the
+  SITL does not simulate) with a STATUSTEXT saying why. Other commands: UNSUPPORTED.
+* SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..6] normalised: an external controller flies the
+  vehicle while its commands keep arriving; after ``external_timeout_s`` of vehicle time without one,
+  the built-in FCS takes over again.
+
+Nothing a peer sends can stop the loop: every handler failure is caught and counted in ``counters``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import signal
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.core.scenario import FaultSpec
+from fdi_monitor.mavlink.statustext import StatusTextEncoder
+from fdi_monitor.mavlink.tlog import TlogWriter
+from fdi_monitor.mavlink.transport import MavLink, Peer
+from sim_bridge.messages import MessageEncoder
+from sim_bridge.sim import Simulation
+
+logger = logging.getLogger(__name__)
+
+SITL_SYSID = 1
+SITL_COMPID = 1
+
+# MAV_CMD_INJECT_FAILURE mapping (DESIGN §4)
+_SENSOR_UNITS = {
+    mavlink2.FAILURE_UNIT_SENSOR_GYRO: "gyro",
+    mavlink2.FAILURE_UNIT_SENSOR_ACCEL: "accel",
+    mavlink2.FAILURE_UNIT_SENSOR_MAG: "ahrs",
+    mavlink2.FAILURE_UNIT_SENSOR_GPS: "gps",
+    mavlink2.FAILURE_UNIT_SENSOR_BARO: "air_data",
+    mavlink2.FAILURE_UNIT_SENSOR_AIRSPEED: "air_data",
+}
+_SENSOR_TYPES = {
+    mavlink2.FAILURE_TYPE_OFF: "no_signal",
+    mavlink2.FAILURE_TYPE_STUCK: "stuck",
+    mavlink2.FAILURE_TYPE_GARBAGE: "noisy",
+    mavlink2.FAILURE_TYPE_WRONG: "bias",
+}
+_ACTUATOR_TYPES = {mavlink2.FAILURE_TYPE_OFF: "floating", mavlink2.FAILURE_TYPE_STUCK: "stuck"}
+#: Offset of an injected WRONG (bias) failure, per sensor, in each channel's unit: about 10-20 sigma.
+INJECTED_BIAS = {"gyro": 0.05, "accel": 0.5, "ahrs": 0.1, "gps": 1.0, "air_data": 3.0}
+
+
+class CommandRefused(Exception):
+    """A command we answer with a non-ACCEPTED result; ``result`` is the MAV_RESULT."""
+
+    def __init__(self, result: int, why: str) -> None:
+        super().__init__(why)
+        self.result = result
+
+
+def fault_from_inject(sim: Simulation, unit: float, ftype: float, instance: float) -> tuple[FaultSpec | None, str]:
+    """Translate MAV_CMD_INJECT_FAILURE params into a fault (None = recover) and its target.
+
+    Raises :class:`CommandRefused` with DENIED or UNSUPPORTED for anything the SITL cannot honour.
+    """
+    values = (unit, ftype, instance)
+    if not all(math.isfinite(v) and float(v).is_integer() for v in values):
+        raise CommandRefused(mavlink2.MAV_RESULT_DENIED, f"params must be whole numbers, got {values}")
+    u, t, i = (int(v) for v in values)
+    if u in _SENSOR_UNITS:
+        if i not in (0, 1):
+            raise CommandRefused(mavlink2.MAV_RESULT_DENIED, f"unit {u} has one instance (0 or 1), got {i}")
+        target = f"sensor:{_SENSOR_UNITS[u]}"
+        modes = _SENSOR_TYPES
+    elif u == mavlink2.FAILURE_UNIT_SYSTEM_SERVO:
+        names = sim.model.actuators.names
+        if not 1 <= i <= len(names):
+            raise CommandRefused(mavlink2.MAV_RESULT_DENIED, f"servo instance must be 1..{len(names)}, got {i}")
+        target = f"actuator:{names[i - 1]}"
+        modes = _ACTUATOR_TYPES
+    else:
+        raise CommandRefused(mavlink2.MAV_RESULT_UNSUPPORTED, f"failure unit {u} is not simulated")
+    if t == mavlink2.FAILURE_TYPE_OK:
+        return None, target
+    if t not in modes:
+        raise CommandRefused(mavlink2.MAV_RESULT_UNSUPPORTED, f"failure type {t} is not simulated for {target}")
+    mode = modes[t]
+    value = INJECTED_BIAS[target.partition(":")[2]] if mode == "bias" else None
+    return FaultSpec(target=target, mode=mode, start_s=sim.t_s, value=value), target
+
+
+@dataclass
+class SitlOptions:
+    speedup: float = 1.0
+    run_to_end: bool = True                 # exit after the scenario's duration_s
+    external_timeout_s: float = 0.25        # vehicle time without SET_ACTUATOR_CONTROL_TARGET
+    tlog: Path | None = None
+    allowed_systems: frozenset[int] | None = None   # None = any system may command
+
+
+@dataclass
+class _External:
+    command_rad: np.ndarray
+    t_s: float
+
+
+@dataclass
+class SitlServer:
+    """Runs a :class:`Simulation` on real links, paced to real time (or ``speedup`` times faster)."""
+
+    sim: Simulation
+    options: SitlOptions = field(default_factory=SitlOptions)
+    counters: dict[str, int] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if not self.options.speedup > 0:
+            raise ConfigError(f"--speedup: expected a number > 0, got {self.options.speedup}")
+        self._codec = mavlink2.MAVLink(None, SITL_SYSID, SITL_COMPID)
+        self._encoder = MessageEncoder(self.sim.model, self._codec)
+        self._texts = StatusTextEncoder(self._codec)
+        self._links: list[MavLink] = []
+        self._tlog: TlogWriter | None = None
+        self._external: _External | None = None
+        self._pending: list[mavlink2.MAVLink_message] = []
+        self._stop = asyncio.Event()
+        for key in ("commands", "injections", "refused", "external_commands", "bad_external", "handler_errors",
+                    "ignored_foreign"):
+            self.counters.setdefault(key, 0)
+
+    # ------------------------------------------------------------------ lifecycle
+    def stop(self) -> None:
+        self._stop.set()
+
+    async def serve(self, urls: Sequence[str]) -> None:
+        """Open the links, run until the scenario ends or :meth:`stop` / SIGINT / SIGTERM, close."""
+        loop = asyncio.get_running_loop()
+        installed = []
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                loop.add_signal_handler(sig, self.stop)
+                installed.append(sig)
+        try:
+            if self.options.tlog is not None:
+                self._tlog = TlogWriter(self.options.tlog)
+            for url in urls:
+                self._links.append(
+                    await MavLink.open(
+                        url, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message
+                    )
+                )
+            await self._run()
+        finally:
+            for sig in installed:
+                loop.remove_signal_handler(sig)
+            for link in self._links:
+                await link.close()
+            if self._tlog is not None:
+                self._tlog.close()
+
+    async def _run(self) -> None:
+        loop = asyncio.get_running_loop()
+        dt_wall = self.sim.model.dt_s / self.options.speedup
+        start = loop.time()
+        rate = self.sim.model.spec.base_rate_hz
+        while not self._stop.is_set():
+            if self.options.run_to_end and self.sim.finished:
+                break
+            delay = start + self.sim.k * dt_wall - loop.time()
+            if delay > 0:
+                with contextlib.suppress(TimeoutError):
+                    await asyncio.wait_for(self._stop.wait(), delay)
+                if self._stop.is_set():
+                    break
+            elif self.sim.k % 10 == 0:
+                await asyncio.sleep(0)  # behind schedule: still let the links breathe
+            self._tick(rate)
+
+    # ------------------------------------------------------------------ one tick
+    def _tick(self, rate_hz: float) -> None:
+        sim = self.sim
+        ext = self._external
+        command = None
+        if ext is not None and sim.t_s - ext.t_s <= self.options.external_timeout_s:
+            command = ext.command_rad
+        elif ext is not None:
+            self._external = None
+            self._status(mavlink2.MAV_SEVERITY_WARNING, "SITL: external control timed out, FCS flies")
+        out = sim.tick(command)
+        self._encoder.advance_position(out.x_true, sim.model.dt_s)
+        messages = self._encoder.sensor_messages(out.samples, out.x_true)
+        messages.append(self._encoder.actuator_status(out.t_s, out.command_rad))
+        if out.k % round(rate_hz) == 0:
+            messages.append(self._encoder.heartbeat())
+        messages.extend(self._pending)
+        self._pending.clear()
+        for msg in messages:
+            self._send(msg)
+
+    def _send(self, msg: mavlink2.MAVLink_message) -> None:
+        packet = b""
+        for link in self._links:
+            packet = link.send(msg)
+        if not self._links:
+            packet = msg.pack(self._codec)
+        if self._tlog is not None and packet:
+            self._tlog.write(packet)
+
+    def _status(self, severity: int, text: str) -> None:
+        self._pending.extend(self._texts.encode(severity, text))
+
+    # ------------------------------------------------------------------ input
+    def _on_message(self, msg: mavlink2.MAVLink_message, peer: Peer) -> None:
+        try:
+            if self._tlog is not None:
+                self._tlog.write(bytes(msg.get_msgbuf()))
+            msg_id = msg.get_msgId()
+            if msg_id == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
+                self._on_command(msg)
+            elif msg_id == mavlink2.MAVLINK_MSG_ID_SET_ACTUATOR_CONTROL_TARGET:
+                self._on_actuator_target(msg)
+        except Exception:  # a packet must never stop the vehicle; count and carry on
+            self.counters["handler_errors"] += 1
+            logger.exception("SITL: handler failed on %s from %s", msg.get_type(), peer)
+
+    def _for_us(self, msg: mavlink2.MAVLink_message, target_system: int) -> bool:
+        if target_system not in (0, SITL_SYSID):
+            return False
+        allowed = self.options.allowed_systems
+        if allowed is not None and msg.get_srcSystem() not in allowed:
+            self.counters["ignored_foreign"] += 1
+            return False
+        return True
+
+    def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
+        if not self._for_us(msg, msg.target_system):
+            return
+        self.counters["commands"] += 1
+        result = mavlink2.MAV_RESULT_ACCEPTED
+        if msg.command != mavlink2.MAV_CMD_INJECT_FAILURE:
+            result = mavlink2.MAV_RESULT_UNSUPPORTED
+            self._status(mavlink2.MAV_SEVERITY_INFO, f"SITL: command {msg.command} unsupported")
+        else:
+            try:
+                fault, target = fault_from_inject(self.sim, msg.param1, msg.param2, msg.param3)
+            except CommandRefused as refused:
+                result = refused.result
+                self.counters["refused"] += 1
+                self._status(mavlink2.MAV_SEVERITY_WARNING, f"SITL: inject refused: {refused}")
+            else:
+                self.counters["injections"] += 1
+                if fault is None:
+                    self.sim.recover(target)
+                    self._status(mavlink2.MAV_SEVERITY_NOTICE, f"SITL: {target} recovered")
+                else:
+                    self.sim.inject(fault)
+                    self._status(mavlink2.MAV_SEVERITY_WARNING, f"SITL: injected {target} {fault.label}")
+        self._pending.append(
+            self._codec.command_ack_encode(
+                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
+            )
+        )
+
+    def _on_actuator_target(self, msg: mavlink2.MAVLink_message) -> None:
+        if not self._for_us(msg, msg.target_system) or msg.group_mlx != 0:
+            return
+        n = self.sim.model.n_actuators
+        controls = np.asarray(msg.controls[:n], dtype=float)
+        if not np.all(np.isfinite(controls)):
+            self.counters["bad_external"] += 1
+            return
+        self.counters["external_commands"] += 1
+        if self._external is None:
+            self._status(mavlink2.MAV_SEVERITY_NOTICE, "SITL: external controller flies")
+        delta = self.sim.model.actuators.denormalise(np.clip(controls, -1.0, 1.0))
+        self._external = _External(delta, self.sim.t_s)
