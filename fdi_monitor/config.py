@@ -14,10 +14,11 @@ from pathlib import Path
 from typing import Any
 
 from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.core.monitor_config import MonitorConfig, parse_monitor_config
 from fdi_monitor.core.scenario import Scenario, parse_scenario
 from fdi_monitor.core.vehicle import VehicleModel, assemble, parse_vehicle
 
-__all__ = ["DEFAULT_VEHICLE", "load_scenario", "load_toml", "load_vehicle"]
+__all__ = ["DEFAULT_MONITOR", "DEFAULT_VEHICLE", "load_monitor_config", "load_scenario", "load_toml", "load_vehicle"]
 
 #: The bundled Eagle-Eye model (in the source tree next to the packages).
 DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "config" / "eagle_eye.toml"
@@ -111,3 +112,18 @@ def load_vehicle(path: str | os.PathLike[str] = DEFAULT_VEHICLE) -> VehicleModel
         the message lists every problem, each starting with the path and naming the key.
     """
     return assemble(parse_vehicle(load_toml(path), source=str(path)))
+
+
+#: The bundled monitor configuration.
+DEFAULT_MONITOR = DEFAULT_VEHICLE.parent / "monitor.toml"
+
+
+def load_monitor_config(path: str | os.PathLike[str] = DEFAULT_MONITOR, *, n_states: int = 10) -> MonitorConfig:
+    """Read ``config/monitor.toml`` (FDI tuning, decisions, staleness).
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read or any key is unknown, of the wrong type or out of range.
+    """
+    return parse_monitor_config(load_toml(path), source=str(path), n_states=n_states)

@@ -1,0 +1,148 @@
+"""Failure hypotheses generated from the vehicle model, and their Markov transition models.
+
+Every hypothesis is a health pattern applied to the nominal model (Rago et al. 1998, section 2):
+
+* a sensor bank (one per sensor) holds ``nominal``, ``no_signal`` (every channel outputs noise about
+  zero: ``c0, C, D`` rows zeroed), ``channel:<name>`` for each channel of a multi-channel sensor (that
+  row zeroed) and ``noisy`` (same ``C``, ``R`` scaled up);
+* the actuator bank holds ``nominal`` and ``floating`` for each actuator (its column of ``B`` and ``D``
+  zeroed: the surface produces no moment).
+
+So a sensor hypothesis is a per-channel *health* ``h`` (1 healthy, 0 dead) and *variance factor* ``f``
+(``R = f sigma^2``), and an actuator hypothesis a per-actuator health ``a``. Posterior-expected models
+are then the posterior-weighted health vectors, which is how the banks pass their belief to each other
+(DESIGN §1 "coupled").
+
+Transitions: nominal -> each failure mode at ``failure_rate / (number of failure modes)``, each failure
+mode -> nominal at ``recovery_rate``; the transition matrix for an interval ``dt`` is ``expm(G dt)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+from numpy.typing import NDArray
+
+from fdi_monitor.core.monitor_config import FdiConfig
+from fdi_monitor.core.vehicle import VehicleModel
+
+FloatArray = NDArray[np.float64]
+
+NOMINAL = "nominal"
+ACTUATOR_BANK = "actuator"
+
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One model of one bank."""
+
+    bank: str       # "sensor:ahrs" or "actuator"
+    target: str     # what fails: "sensor:ahrs", "actuator:lon_L"; the bank's target for nominal
+    label: str      # "nominal", "no_signal", "channel:theta", "noisy", "floating"
+
+    @property
+    def column(self) -> str:
+        """The indicators.csv column: ``sensor:ahrs:no_signal``, ``actuator:lon_L:floating``,
+        ``sensor:ahrs:nominal``, ``actuator:nominal``."""
+        return f"{self.target}:{self.label}"
+
+    @property
+    def is_nominal(self) -> bool:
+        return self.label == NOMINAL
+
+
+@dataclass(frozen=True)
+class Bank:
+    """One IMM bank: its hypotheses, their health patterns and the transition generator.
+
+    ``first`` is the index of the bank's first model in the stacked model arrays.
+    """
+
+    name: str
+    first: int
+    hypotheses: tuple[Hypothesis, ...]
+    generator: FloatArray                       # (n, n), rows sum to zero, per second
+    sensor_index: int | None = None             # sensor banks: which sensor
+    channel_health: FloatArray | None = None    # sensor banks: (n, channels) h
+    channel_variance: FloatArray | None = None  # sensor banks: (n, channels) f
+    actuator_health: FloatArray | None = None   # actuator bank: (n, actuators) a
+
+    @property
+    def size(self) -> int:
+        return len(self.hypotheses)
+
+    @property
+    def stop(self) -> int:
+        return self.first + self.size
+
+    def transition(self, dt_s: float) -> FloatArray:
+        """Markov transition matrix ``Pi[i, j] = P(mode j at t + dt | mode i at t)``."""
+        out: FloatArray = scipy.linalg.expm(self.generator * dt_s)
+        return out
+
+
+def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: float) -> FloatArray:
+    n = n_failures + 1
+    G = np.zeros((n, n))
+    G[0, 1:] = failure_rate_per_h / 3600.0 / n_failures
+    G[1:, 0] = recovery_rate_per_h / 3600.0
+    G[np.diag_indices(n)] = -G.sum(axis=1)
+    return G
+
+
+def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
+    """The five sensor banks (in the model's sensor order) and the actuator bank, last."""
+    banks: list[Bank] = []
+    first = 0
+    for sensor in model.sensors:
+        target = f"sensor:{sensor.name}"
+        m = sensor.size
+        labels = [NOMINAL, "no_signal"]
+        health = [np.ones(m), np.zeros(m)]
+        variance = [np.ones(m), np.full(m, config.failed_variance_factor)]
+        if m > 1:
+            for i, channel in enumerate(sensor.channels):
+                labels.append(f"channel:{channel}")
+                h = np.ones(m)
+                h[i] = 0.0
+                f = np.ones(m)
+                f[i] = config.failed_variance_factor
+                health.append(h)
+                variance.append(f)
+        labels.append("noisy")
+        health.append(np.ones(m))
+        variance.append(np.full(m, config.noisy_variance_factor))
+        banks.append(
+            Bank(
+                name=target,
+                first=first,
+                hypotheses=tuple(Hypothesis(target, target, label) for label in labels),
+                generator=_generator(
+                    len(labels) - 1, config.sensor_failure_rate_per_h, config.sensor_recovery_rate_per_h
+                ),
+                sensor_index=sensor.index,
+                channel_health=np.array(health),
+                channel_variance=np.array(variance),
+            )
+        )
+        first += len(labels)
+    names = model.actuators.names
+    hyps = [Hypothesis(ACTUATOR_BANK, ACTUATOR_BANK, NOMINAL)]
+    health = [np.ones(len(names))]
+    for j, name in enumerate(names):
+        hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", "floating"))
+        a = np.ones(len(names))
+        a[j] = 0.0
+        health.append(a)
+    banks.append(
+        Bank(
+            name=ACTUATOR_BANK,
+            first=first,
+            hypotheses=tuple(hyps),
+            generator=_generator(len(names), config.actuator_failure_rate_per_h, config.actuator_recovery_rate_per_h),
+            actuator_health=np.array(health),
+        )
+    )
+    return tuple(banks)

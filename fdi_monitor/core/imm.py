@@ -1,0 +1,181 @@
+"""The coupled, batched, multirate IMM of the FDI (Rago et al. 1998, sections 2-3).
+
+All models of all banks (five sensor banks, one actuator bank: 36 models for the Eagle-Eye) live in
+stacked arrays ``x (N, n)`` and ``P (N, n, n)`` and advance together; there is no Python loop over
+models on the hot path.
+
+Cycle, on vehicle time:
+
+* :meth:`CoupledImm.predict` (every base tick, command ``u`` held over the tick): the actuator bank
+  mixes (IMM interaction, Bar-Shalom, Li and Kirubarajan 2001, section 11.6.6); every sensor-bank
+  model takes the actuator bank's posterior-expected ``B`` (per-actuator health ``a_bar``) while each
+  actuator model keeps its own; then ``x <- Ad x + Bd diag(a) u`` and ``P <- Ad P Ad' + Q``.
+* :meth:`CoupledImm.update` (one sensor sample): the bank that hypothesises about that sensor mixes
+  (with the transition matrix of the time since its own last sample: a sensor without a sample gives
+  no likelihood and moves no probability), updates each of its models with that model's measurement
+  model and updates its mode probabilities; then every other model is updated with the bank's
+  *posterior*-expected measurement model (DESIGN §5: the ordering rule), and the actuator bank's mode
+  probabilities take the likelihoods of their models.
+
+Measurement noise is diagonal, so a vector measurement is processed channel by channel as scalar
+updates: each is an exact Kalman update, the product of the scalar likelihoods is the exact joint
+likelihood, and the scalar innovation variance is the 1 x 1 Cholesky factor, so no matrix is ever
+inverted. Covariance updates use the symmetric form ``P - (P c)(P c)' / s`` (computed as an outer
+product, exactly symmetric); predicted covariances are symmetrised. Mode probabilities are kept as
+logarithms (log-sum-exp normalisation) with a floor so no hypothesis dies forever.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fdi_monitor.core import kernels
+from fdi_monitor.core.hypotheses import Bank, build_banks
+from fdi_monitor.core.monitor_config import FdiConfig
+from fdi_monitor.core.vehicle import VehicleModel
+
+FloatArray = NDArray[np.float64]
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+@dataclass(frozen=True)
+class ExpectedSensor:
+    """A sensor bank's posterior-expected measurement model: per-channel health and variance factor."""
+
+    health: FloatArray
+    variance: FloatArray
+
+
+class CoupledImm:
+    """Stacked IMM banks with the paper's coupling. Mutates its arrays in place (the hot path)."""
+
+    def __init__(self, model: VehicleModel, config: FdiConfig) -> None:
+        self.model = model
+        self.config = config
+        self.banks: tuple[Bank, ...] = build_banks(model, config)
+        self.sensor_banks = self.banks[:-1]
+        self.actuator_bank = self.banks[-1]
+        n = model.n_states
+        self.n_models = self.banks[-1].stop
+        self._Ad = np.ascontiguousarray(model.Ad)
+        self._Bd = np.ascontiguousarray(model.Bd)
+        self._Q = config.process_noise_scale * model.Qd
+        self._log_floor = math.log(config.probability_floor)
+        self.x = np.zeros((self.n_models, n))
+        self.P = np.tile(np.diag(np.square(config.initial_sigma)), (self.n_models, 1, 1))
+        self.log_mu: list[FloatArray] = []
+        for bank in self.banks:
+            mu = np.full(bank.size, 1e-6)
+            mu[0] = 1.0 - 1e-6 * (bank.size - 1)
+            self.log_mu.append(np.log(mu))
+        # per-model actuator health: actuator models fixed, sensor-bank models follow a_bar
+        ab = self.actuator_bank
+        own_health = ab.actuator_health
+        if own_health is None:  # built by build_banks; a Bank without it is a programming error
+            raise RuntimeError("actuator bank without actuator health")
+        self._act_health_own = own_health
+        self.actuator_health = np.ones((self.n_models, model.n_actuators))
+        self.actuator_health[ab.first : ab.stop] = own_health
+        # measurement rows per sensor: c0, C, and D taken from the *continuous* B rows (accelerometer)
+        self._c0 = [s.c0 for s in model.sensors]
+        self._C = [s.C for s in model.sensors]
+        self._D = [s.D for s in model.sensors]
+        self._r = [np.square(s.sigma) for s in model.sensors]
+        self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
+        self._transition_cache: dict[tuple[int, int], FloatArray] = {}
+        self.expected = [
+            ExpectedSensor(np.ones(s.size), np.ones(s.size)) for s in model.sensors
+        ]
+
+    # ------------------------------------------------------------------ probabilities
+    def probabilities(self, bank_index: int) -> FloatArray:
+        out: FloatArray = np.exp(self.log_mu[bank_index])
+        return out
+
+    def all_probabilities(self) -> FloatArray:
+        """Every hypothesis's posterior, in bank order (the indicators.csv columns)."""
+        return np.concatenate([np.exp(lm) for lm in self.log_mu])
+
+    def expected_actuator_health(self) -> FloatArray:
+        """``a_bar``: the actuator bank's posterior-weighted actuator health (1 = working)."""
+        out: FloatArray = self.probabilities(len(self.banks) - 1) @ self._act_health_own
+        return out
+
+    def estimate(self) -> tuple[FloatArray, FloatArray]:
+        """The combined estimate and covariance: the actuator bank's posterior mixture (it sees every
+        sensor through the sensor banks' expected models and every actuator hypothesis)."""
+        n = self.model.n_states
+        xm, Pm = np.empty(n), np.empty((n, n))
+        kernels.mixture(self.x, self.P, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
+        return xm, Pm
+
+    def forget_sample_time(self, sensor: int) -> None:
+        """After a silence (stale sensor) the next sample mixes over one base period, not the gap."""
+        self._last_sample_t[sensor] = None
+
+    # ------------------------------------------------------------------ mixing
+    def _transition(self, bank_index: int, dt_s: float) -> FloatArray:
+        key = (bank_index, round(dt_s * 1e6))
+        pi = self._transition_cache.get(key)
+        if pi is None:
+            pi = self.banks[bank_index].transition(dt_s)
+            if len(self._transition_cache) > 256:
+                self._transition_cache.clear()
+            self._transition_cache[key] = pi
+        return pi
+
+    def _mix(self, bank_index: int, dt_s: float) -> None:
+        bank = self.banks[bank_index]
+        kernels.mix_bank(
+            self.x, self.P, bank.first, self.log_mu[bank_index], self._transition(bank_index, dt_s), self._log_floor
+        )
+
+    # ------------------------------------------------------------------ predict
+    def predict(self, u: FloatArray) -> None:
+        """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
+        self._mix(len(self.banks) - 1, self.model.dt_s)
+        self.actuator_health[: self.actuator_bank.first] = self.expected_actuator_health()
+        kernels.predict(self.x, self.P, self._Ad, self._Bd, self._Q, self.actuator_health, np.asarray(u, float))
+
+    # ------------------------------------------------------------------ update
+    def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
+        """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
+        command applied when it was taken."""
+        bank = self.sensor_banks[sensor]
+        if bank.channel_health is None or bank.channel_variance is None:
+            raise RuntimeError(f"sensor bank {bank.name} without channel health")
+        last = self._last_sample_t[sensor]
+        dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
+        self._last_sample_t[sensor] = t_s
+        if dt > 0.0:
+            self._mix(sensor, dt)
+        rows = (self._C[sensor], self._c0[sensor], self._D[sensor], self._r[sensor])
+        z = np.asarray(z, dtype=float)
+        u = np.asarray(u, dtype=float)
+        loglik = np.zeros(self.n_models)
+        # 1. the bank about this sensor, each model with its own measurement model
+        kernels.scalar_updates(
+            self.x, self.P, bank.first, bank.stop, *rows, z, u, self.actuator_health,
+            bank.channel_health, bank.channel_variance, False, loglik,
+        )
+        lm = self.log_mu[sensor]
+        lm += loglik[bank.first : bank.stop]
+        kernels.log_normalise(lm, self._log_floor)
+        # 2. its posterior-expected model for everybody else (the ordering rule of DESIGN §5)
+        mu = np.exp(self.log_mu[sensor])
+        expected = ExpectedSensor(mu @ bank.channel_health, mu @ bank.channel_variance)
+        self.expected[sensor] = expected
+        h, f = expected.health[None, :], expected.variance[None, :]
+        for lo, hi in ((0, bank.first), (bank.stop, self.n_models)):
+            if hi > lo:
+                kernels.scalar_updates(self.x, self.P, lo, hi, *rows, z, u, self.actuator_health, h, f, True, loglik)
+        # 3. the actuator bank's likelihoods
+        ab = self.actuator_bank
+        ai = len(self.banks) - 1
+        lm = self.log_mu[ai]
+        lm += loglik[ab.first : ab.stop]
+        kernels.log_normalise(lm, self._log_floor)

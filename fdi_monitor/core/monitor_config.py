@@ -1,0 +1,133 @@
+"""The monitor's tuning (``config/monitor.toml``): IMM hypotheses, decision logic, staleness."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+from fdi_monitor.core.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class FdiConfig:
+    sensor_failure_rate_per_h: float = 36.0
+    sensor_recovery_rate_per_h: float = 360.0
+    actuator_failure_rate_per_h: float = 36.0
+    actuator_recovery_rate_per_h: float = 360.0
+    noisy_variance_factor: float = 100.0
+    failed_variance_factor: float = 1.0
+    process_noise_scale: float = 2.0
+    probability_floor: float = 1e-9
+    initial_sigma: tuple[float, ...] = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0)
+
+
+@dataclass(frozen=True)
+class DecisionConfig:
+    declare_probability: float = 0.9
+    declare_confirm_s: float = 0.04
+    clear_probability: float = 0.5
+    clear_confirm_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class StaleConfig:
+    periods: float = 5.0
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    fdi: FdiConfig = FdiConfig()
+    decision: DecisionConfig = DecisionConfig()
+    stale: StaleConfig = StaleConfig()
+    source: str = "<defaults>"
+
+
+# key -> (lower bound, upper bound, bounds inclusive?) for every number
+_FDI_RULES: dict[str, tuple[float, float, bool]] = {
+    "sensor_failure_rate_per_h": (0.0, math.inf, False),
+    "sensor_recovery_rate_per_h": (0.0, math.inf, False),
+    "actuator_failure_rate_per_h": (0.0, math.inf, False),
+    "actuator_recovery_rate_per_h": (0.0, math.inf, False),
+    "noisy_variance_factor": (1.0, math.inf, False),
+    "failed_variance_factor": (0.0, math.inf, False),
+    "process_noise_scale": (0.0, math.inf, False),
+    "probability_floor": (0.0, 0.01, False),
+}
+_DECISION_RULES: dict[str, tuple[float, float, bool]] = {
+    "declare_probability": (0.0, 1.0, True),
+    "declare_confirm_s": (0.0, math.inf, True),
+    "clear_probability": (0.0, 1.0, True),
+    "clear_confirm_s": (0.0, math.inf, True),
+}
+_STALE_RULES: dict[str, tuple[float, float, bool]] = {"periods": (1.0, math.inf, True)}
+
+
+def _numbers(
+    table: object, section: str, rules: Mapping[str, tuple[float, float, bool]], source: str, problems: list[str]
+) -> dict[str, float]:
+    out: dict[str, float] = {}
+    if table is None:
+        return out
+    if not isinstance(table, Mapping):
+        problems.append(f"{source}: {section}: expected a table, got {type(table).__name__}")
+        return out
+    for key, value in table.items():
+        path = f"{source}: {section}.{key}"
+        if key == "initial_sigma" and section == "fdi":
+            continue
+        if key not in rules:
+            problems.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            problems.append(f"{path}: expected a finite number, got {value!r}")
+            continue
+        lo, hi, inclusive = rules[key]
+        ok = lo <= value <= hi if inclusive else lo < value < hi
+        if not ok:
+            bounds = f"[{lo:g}, {hi:g}]" if inclusive else f"({lo:g}, {hi:g})"
+            problems.append(f"{path}: expected a number in {bounds}, got {value!r}")
+            continue
+        out[key] = float(value)
+    return out
+
+
+def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: int = 10) -> MonitorConfig:
+    """Validate a ``monitor.toml`` mapping; unknown keys, wrong types and out-of-range values are
+    reported together, each naming the file and key. Missing keys keep their defaults."""
+    problems: list[str] = []
+    for key in data:
+        if key not in ("fdi", "decision", "stale", "service", "mqtt", "sensor_map"):
+            problems.append(f"{source}: {key}: unknown section; expected fdi, decision, stale, service, mqtt")
+    fdi = _numbers(data.get("fdi"), "fdi", _FDI_RULES, source, problems)
+    sigma: tuple[float, ...] = FdiConfig.initial_sigma
+    raw_fdi = data.get("fdi")
+    if isinstance(raw_fdi, Mapping) and "initial_sigma" in raw_fdi:
+        raw = raw_fdi["initial_sigma"]
+        if (
+            isinstance(raw, list)
+            and len(raw) == n_states
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in raw)
+        ):
+            sigma = tuple(float(v) for v in raw)
+        else:
+            problems.append(
+                f"{source}: fdi.initial_sigma: expected a list of {n_states} positive numbers "
+                f"(one per state), got {raw!r}"
+            )
+    decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
+    stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
+    merged = {**DecisionConfig().__dict__, **decision}
+    if merged["clear_probability"] > merged["declare_probability"]:
+        problems.append(
+            f"{source}: decision.clear_probability: expected a value <= declare_probability "
+            f"({merged['declare_probability']:g}) for hysteresis, got {merged['clear_probability']:g}"
+        )
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return MonitorConfig(
+        fdi=FdiConfig(**fdi, initial_sigma=sigma),
+        decision=DecisionConfig(**decision),
+        stale=StaleConfig(**stale),
+        source=source,
+    )

@@ -1,0 +1,178 @@
+"""The FDI pipeline: timestamped samples and commands in, events out. One pipeline, three drivers.
+
+Offline simulation, the live service and tlog replay all call :meth:`FdiPipeline.on_command` and
+:meth:`FdiPipeline.on_sample` in vehicle-time order; only where the data comes from differs.
+
+Time: the IMM predicts on the base-rate grid ``t_k = t0 + k dt``. A sample taken at ``t`` is applied
+at the first grid time ``>= t`` (the 3 Hz air data falls between ticks: at most one base period late),
+after predicting to that tick with the command held over the preceding period. A command stamped
+``t`` applies from ``t`` on. Samples are validated at the boundary (:class:`InputError`): unknown
+sensor, wrong length, non-finite values, or time before the current tick.
+
+Silence is not failure: a sensor without a sample for ``stale.periods`` of its own periods is
+reported with mode ``stale`` and its bank is frozen (no sample, no likelihood, no mixing); it is
+cleared when samples return.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fdi_monitor.core.decision import BankDecision, Event
+from fdi_monitor.core.errors import InputError
+from fdi_monitor.core.imm import CoupledImm
+from fdi_monitor.core.monitor_config import MonitorConfig
+from fdi_monitor.core.samples import ActuatorCommand, Sample
+from fdi_monitor.core.vehicle import VehicleModel
+
+FloatArray = NDArray[np.float64]
+_TICK_EPS = 1e-6
+
+
+@dataclass
+class _SensorTrack:
+    index: int
+    name: str
+    size: int
+    period_s: float
+    last_t: float | None = None
+    stale: bool = False
+
+
+class FdiPipeline:
+    """Coupled IMM + decisions + staleness on vehicle time."""
+
+    def __init__(self, model: VehicleModel, config: MonitorConfig) -> None:
+        self.model = model
+        self.config = config
+        self.imm = CoupledImm(model, config.fdi)
+        self.decisions = [BankDecision(b, config.decision) for b in self.imm.banks]
+        self.columns = tuple(h.column for b in self.imm.banks for h in b.hypotheses)
+        self._tracks = {s.name: _SensorTrack(s.index, s.name, s.size, s.period_s) for s in model.sensors}
+        self._dt = model.dt_s
+        self._t0: float | None = None
+        self.k = 0
+        self._u = np.zeros(model.n_actuators)       # applied over the current period
+        self._u_next = np.zeros(model.n_actuators)  # latest command, for the next period
+        self.events: list[Event] = []
+
+    # ------------------------------------------------------------------ time
+    @property
+    def t_s(self) -> float:
+        """Vehicle time of the current tick (the filter's state time)."""
+        return (self._t0 or 0.0) + self.k * self._dt
+
+    def _start(self, t_s: float) -> None:
+        if self._t0 is None:
+            self._t0 = t_s
+            for track in self._tracks.values():
+                track.last_t = None
+
+    def advance_to(self, t_s: float) -> list[Event]:
+        """Predict tick by tick up to the first grid time >= ``t_s``; report sensors gone stale."""
+        self._start(t_s)
+        t0 = self._t0 if self._t0 is not None else t_s
+        target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
+        out: list[Event] = []
+        while self.k < target_k:
+            self._u = self._u_next
+            self.imm.predict(self._u)
+            self.k += 1
+            out.extend(self._check_stale())
+            out.extend(self._evaluate(len(self.imm.banks) - 1))
+        return out
+
+    def _check_stale(self) -> list[Event]:
+        t = self.t_s
+        out = []
+        limit = self.config.stale.periods
+        for track in self._tracks.values():
+            since = self._t0 if track.last_t is None else track.last_t
+            if since is None or track.stale:
+                continue
+            if t - since > limit * track.period_s + _TICK_EPS:
+                track.stale = True
+                out.append(Event(t, "declared", f"sensor:{track.name}", "stale", 1.0))
+        self.events.extend(out)
+        return out
+
+    def _evaluate(self, bank_index: int) -> list[Event]:
+        events = self.decisions[bank_index].evaluate(self.t_s, self.imm.probabilities(bank_index))
+        self.events.extend(events)
+        return events
+
+    # ------------------------------------------------------------------ input
+    def on_command(self, command: ActuatorCommand) -> None:
+        """A commanded actuator vector (perturbation from trim, rad), applying from ``command.t_s``."""
+        if command.delta_rad.shape != (self.model.n_actuators,):
+            raise InputError(
+                f"actuator command at t={command.t_s}: expected {self.model.n_actuators} values, "
+                f"got {command.delta_rad.shape[0]}"
+            )
+        self._start(command.t_s)
+        if command.t_s < self.t_s - self._dt - _TICK_EPS:
+            raise InputError(f"actuator command at t={command.t_s}: time goes backwards (filter at {self.t_s})")
+        self._u_next = command.delta_rad
+
+    def validate(self, sample: Sample) -> _SensorTrack:
+        track = self._tracks.get(sample.sensor)
+        if track is None:
+            raise InputError(
+                f"sample at t={sample.t_s}: unknown sensor {sample.sensor!r}; expected one of {', '.join(self._tracks)}"
+            )
+        if sample.z.shape != (track.size,):
+            raise InputError(
+                f"sample of {sample.sensor!r} at t={sample.t_s}: expected {track.size} values, got {sample.z.shape[0]}"
+            )
+        if self._t0 is not None and sample.t_s < self.t_s - self._dt - _TICK_EPS:
+            raise InputError(
+                f"sample of {sample.sensor!r} at t={sample.t_s}: time goes backwards (filter at {self.t_s:.3f} s)"
+            )
+        if track.last_t is not None and sample.t_s <= track.last_t:
+            raise InputError(
+                f"sample of {sample.sensor!r} at t={sample.t_s}: not after its previous sample at {track.last_t}"
+            )
+        return track
+
+    def on_sample(self, sample: Sample) -> list[Event]:
+        """Validate and apply one sample; returns the events it caused (stale, declared, cleared)."""
+        track = self.validate(sample)
+        events = self.advance_to(sample.t_s)
+        if track.stale:
+            track.stale = False
+            ev = Event(self.t_s, "cleared", f"sensor:{track.name}", "stale", 0.0)
+            self.events.append(ev)
+            events.append(ev)
+            self.imm.forget_sample_time(track.index)
+        track.last_t = sample.t_s
+        self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
+        events.extend(self._evaluate(track.index))
+        return events
+
+    def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
+        out: list[Event] = []
+        for s in samples:
+            out.extend(self.on_sample(s))
+        return out
+
+    # ------------------------------------------------------------------ outputs
+    def probabilities(self) -> FloatArray:
+        return self.imm.all_probabilities()
+
+    def estimate(self) -> FloatArray:
+        return self.imm.estimate()[0]
+
+    def active_failures(self) -> list[tuple[str, str]]:
+        """``(target, mode)`` of every currently declared failure and stale sensor."""
+        out = []
+        for d in self.decisions:
+            if d.declared is not None:
+                h = d.bank.hypotheses[d.declared]
+                out.append((h.target, h.label))
+        out.extend((f"sensor:{t.name}", "stale") for t in self._tracks.values() if t.stale)
+        return out
