@@ -84,7 +84,8 @@ class CoupledImm:
         self._c0 = [s.c0 for s in model.sensors]
         self._C = [s.C for s in model.sensors]
         self._D = [s.D for s in model.sensors]
-        self._r = [np.square(s.sigma) for s in model.sensors]
+        self._r = [np.square(s.sigma) * config.variance_scale(s.name) for s in model.sensors]
+        self.learning = True  # False: mode probabilities frozen (warm-up), states still filtered
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
         self.expected = [
@@ -163,8 +164,9 @@ class CoupledImm:
             bank.channel_health, bank.channel_variance, False, loglik,
         )
         lm = self.log_mu[sensor]
-        lm += loglik[bank.first : bank.stop]
-        kernels.log_normalise(lm, self._log_floor)
+        if self.learning:
+            lm += loglik[bank.first : bank.stop]
+            kernels.log_normalise(lm, self._log_floor)
         # 2. its posterior-expected model for everybody else (the ordering rule of DESIGN §5)
         mu = np.exp(self.log_mu[sensor])
         expected = ExpectedSensor(mu @ bank.channel_health, mu @ bank.channel_variance)
@@ -177,5 +179,6 @@ class CoupledImm:
         ab = self.actuator_bank
         ai = len(self.banks) - 1
         lm = self.log_mu[ai]
-        lm += loglik[ab.first : ab.stop]
-        kernels.log_normalise(lm, self._log_floor)
+        if self.learning:
+            lm += loglik[ab.first : ab.stop]
+            kernels.log_normalise(lm, self._log_floor)

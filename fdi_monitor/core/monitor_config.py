@@ -20,6 +20,15 @@ class FdiConfig:
     process_noise_scale: float = 2.0
     probability_floor: float = 1e-9
     initial_sigma: tuple[float, ...] = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0)
+    #: sensor name -> factor on its R in the filter (model-error allowance; the SITL's noise is unchanged)
+    measurement_variance_scale: tuple[tuple[str, float], ...] = ()
+    #: seconds after the first sample during which mode probabilities are not updated and nothing is
+    #: declared: the state estimates converge first (a wide initial covariance favours "dead sensor"
+    #: hypotheses while the prediction is still vague)
+    warmup_s: float = 2.0
+
+    def variance_scale(self, sensor: str) -> float:
+        return dict(self.measurement_variance_scale).get(sensor, 1.0)
 
 
 @dataclass(frozen=True)
@@ -53,6 +62,7 @@ _FDI_RULES: dict[str, tuple[float, float, bool]] = {
     "failed_variance_factor": (0.0, math.inf, False),
     "process_noise_scale": (0.0, math.inf, False),
     "probability_floor": (0.0, 0.01, False),
+    "warmup_s": (0.0, 600.0, True),
 }
 _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "declare_probability": (0.0, 1.0, True),
@@ -74,7 +84,7 @@ def _numbers(
         return out
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
-        if key == "initial_sigma" and section == "fdi":
+        if key in ("initial_sigma", "measurement_variance_scale") and section == "fdi":
             continue
         if key not in rules:
             problems.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -115,6 +125,18 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
                 f"{source}: fdi.initial_sigma: expected a list of {n_states} positive numbers "
                 f"(one per state), got {raw!r}"
             )
+    scales: tuple[tuple[str, float], ...] = ()
+    if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
+        raw = raw_fdi["measurement_variance_scale"]
+        if isinstance(raw, Mapping) and all(
+            isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+            for k, v in raw.items()
+        ):
+            scales = tuple((str(k), float(v)) for k, v in raw.items())
+        else:
+            problems.append(
+                f"{source}: fdi.measurement_variance_scale: expected a table of sensor = positive number, got {raw!r}"
+            )
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     merged = {**DecisionConfig().__dict__, **decision}
@@ -126,7 +148,7 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
     if problems:
         raise ConfigError("\n".join(problems))
     return MonitorConfig(
-        fdi=FdiConfig(**fdi, initial_sigma=sigma),
+        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales),  # type: ignore[arg-type]
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         source=source,

@@ -51,6 +51,7 @@ class FdiPipeline:
         self.model = model
         self.config = config
         self.imm = CoupledImm(model, config.fdi)
+        self.imm.learning = config.fdi.warmup_s <= 0.0
         self.decisions = [BankDecision(b, config.decision) for b in self.imm.banks]
         self.columns = tuple(h.column for b in self.imm.banks for h in b.hypotheses)
         self._tracks = {s.name: _SensorTrack(s.index, s.name, s.size, s.period_s) for s in model.sensors}
@@ -102,6 +103,10 @@ class FdiPipeline:
         return out
 
     def _evaluate(self, bank_index: int) -> list[Event]:
+        if not self.imm.learning:
+            if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
+                return []
+            self.imm.learning = True
         events = self.decisions[bank_index].evaluate(self.t_s, self.imm.probabilities(bank_index))
         self.events.extend(events)
         return events
