@@ -1,0 +1,303 @@
+"""Peer baseline of the FDI benchmark: one nominal Kalman filter with chi-square innovation gating.
+
+This is the fault-handling approach of the open autopilots' estimators (PX4 EKF2, ArduPilot EKF3):
+a *single* filter on the no-failure model, and before each measurement is fused a consistency check
+of its innovation against the filter's own prediction. The check is the normalised innovation squared
+(NIS, the "test ratio" of EKF2/EKF3 up to the gate scaling)
+
+.. math::  \\epsilon = \\nu^\\top S^{-1} \\nu, \\qquad \\nu = z - (c_0 + C \\hat x + D u), \\qquad
+           S = C P C^\\top + R,
+
+compared with the chi-square quantile :math:`\\chi^2_{m}(p)` for the sensor's dimension ``m``
+(Bar-Shalom, Li and Kirubarajan 2001, section 5.4.2: a consistent filter's NIS is
+:math:`\\chi^2_m`-distributed). A sample whose NIS exceeds the gate is **rejected**: it is not fused.
+
+Declaration. A sensor is *declared failed* once at least ``ceil(declare_fraction * W)`` of its last
+``W`` samples were rejected, with ``W = max(min_window_samples, ceil(window_s * rate))`` (a sliding
+window counted in the sensor's own samples, so it spans about ``window_s`` of vehicle time at every
+rate but never fewer than ``min_window_samples`` samples: 3 for the 3 Hz air data). It is *cleared*
+once the window is full and at most ``floor(clear_fraction * W)`` of its samples were rejected. The
+defaults (99.9 % gate, 0.3 s window, 60 % to declare, 20 % to clear) keep a healthy, consistent filter's
+false declarations negligible (per-sample rejection probability 1e-3) and confirm a gross failure in
+about 0.2 s at 25-100 Hz, 0.7 s at 3 Hz. Everything is in :class:`GateConfig`.
+
+What it cannot do, by construction: it only knows "this sensor's samples disagree with the filter". It
+does not identify *how* a sensor failed (no signal, one channel, noisy: its events carry the mode
+:data:`BASELINE_MODE`), and an actuator failure can only show up as model mismatch, i.e. as declared
+sensor failures. It does not reset its state to a sensor after long rejection (EKF2/EKF3 do, after
+several seconds); in the benchmark's windows that would only matter after a false declaration.
+
+The filter runs on the same model as the IMM (``Ad``, ``Bd``, ``Q = process_noise_scale * Qd``, the
+affine sensor models ``c0, C, D, R``, the same initial covariance) and follows the same time and
+command convention as :class:`fdi_monitor.core.pipeline.FdiPipeline`: it predicts on the base-rate
+grid ``t_k = t0 + k dt`` with the command held over each period and applies a sample taken at ``t`` at
+the first grid time ``>= t``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Final
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.stats import chi2
+
+from fdi_monitor.core.decision import Event
+from fdi_monitor.core.errors import InputError
+from fdi_monitor.core.monitor_config import FdiConfig
+from fdi_monitor.core.samples import ActuatorCommand, Sample
+from fdi_monitor.core.vehicle import VehicleModel
+
+FloatArray = NDArray[np.float64]
+
+#: The mode label of the baseline's events: it detects, it does not identify.
+BASELINE_MODE: Final = "innovation_gate"
+_TICK_EPS: Final = 1e-6
+
+
+@dataclass(frozen=True)
+class GateConfig:
+    """Innovation gate and declaration logic of :class:`ChiSquareGatedKf`.
+
+    Parameters
+    ----------
+    gate_probability
+        Chi-square quantile of the gate, in (0, 1): a sample is rejected when its NIS exceeds
+        ``chi2.ppf(gate_probability, m)``, ``m`` the sensor's number of channels.
+    window_s
+        Length of the sliding declaration window, in seconds of the sensor's own samples.
+    min_window_samples
+        Fewest samples in a window (slow sensors).
+    declare_fraction
+        Declare failed when at least this fraction of the window's samples was rejected, in (0, 1].
+    clear_fraction
+        Clear a declared failure when the window is full and at most this fraction was rejected; must
+        be below ``declare_fraction`` (hysteresis).
+    """
+
+    gate_probability: float = 0.999
+    window_s: float = 0.3
+    min_window_samples: int = 3
+    declare_fraction: float = 0.6
+    clear_fraction: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.gate_probability < 1.0:
+            raise ValueError(f"GateConfig.gate_probability: expected a number in (0, 1), got {self.gate_probability!r}")
+        if not (math.isfinite(self.window_s) and self.window_s > 0.0):
+            raise ValueError(f"GateConfig.window_s: expected a number > 0, got {self.window_s!r}")
+        if self.min_window_samples < 1:
+            raise ValueError(f"GateConfig.min_window_samples: expected an integer >= 1, got {self.min_window_samples!r}")
+        if not 0.0 < self.declare_fraction <= 1.0:
+            raise ValueError(f"GateConfig.declare_fraction: expected a number in (0, 1], got {self.declare_fraction!r}")
+        if not 0.0 <= self.clear_fraction < self.declare_fraction:
+            raise ValueError(
+                f"GateConfig.clear_fraction: expected a number in [0, declare_fraction ({self.declare_fraction})), "
+                f"got {self.clear_fraction!r}"
+            )
+
+
+@dataclass(frozen=True)
+class GateVerdict:
+    """The gate's verdict on one sample: NIS, its threshold, and whether the sample was fused."""
+
+    t_s: float
+    nis: float
+    threshold: float
+
+    @property
+    def test_ratio(self) -> float:
+        """NIS over the gate (EKF2's test ratio): > 1 means rejected."""
+        return self.nis / self.threshold
+
+    @property
+    def accepted(self) -> bool:
+        return self.nis <= self.threshold
+
+
+class _SensorGate:
+    """Rows, gate threshold and declaration window of one sensor."""
+
+    def __init__(self, model: VehicleModel, index: int, gate: GateConfig) -> None:
+        s = model.sensors[index]
+        self.name = s.name
+        self.target = f"sensor:{s.name}"
+        self.size = s.size
+        self.c0 = np.ascontiguousarray(s.c0, dtype=float)
+        self.C = np.ascontiguousarray(s.C, dtype=float)
+        self.D = np.ascontiguousarray(s.D, dtype=float)
+        self.r = np.square(np.asarray(s.sigma, dtype=float))
+        self.threshold = float(chi2.ppf(gate.gate_probability, s.size))
+        self.window = max(gate.min_window_samples, math.ceil(gate.window_s * s.rate_hz - 1e-9))
+        self.declare_count = max(1, math.ceil(gate.declare_fraction * self.window - 1e-9))
+        self.clear_count = math.floor(gate.clear_fraction * self.window + 1e-9)
+        self._ring = [False] * self.window
+        self._pos = 0
+        self._seen = 0
+        self.rejected_in_window = 0
+        self.declared = False
+        self.last_t: float | None = None
+
+    def record(self, rejected: bool) -> bool | None:
+        """Push one verdict; returns True when the sensor becomes declared, False when cleared."""
+        old = self._ring[self._pos]
+        self._ring[self._pos] = rejected
+        self._pos = (self._pos + 1) % self.window
+        self._seen += 1
+        self.rejected_in_window += int(rejected) - int(old)
+        if not self.declared and self.rejected_in_window >= self.declare_count:
+            self.declared = True
+            return True
+        if self.declared and self._seen >= self.window and self.rejected_in_window <= self.clear_count:
+            self.declared = False
+            return False
+        return None
+
+
+class ChiSquareGatedKf:
+    """One nominal Kalman filter with per-sensor chi-square gating and declaration (module docstring).
+
+    The interface mirrors :class:`~fdi_monitor.core.pipeline.FdiPipeline` so one loop can drive both:
+    :meth:`on_command`, :meth:`on_sample` / :meth:`on_samples` (returning the events they caused),
+    :attr:`events`, :meth:`estimate`.
+
+    Parameters
+    ----------
+    model
+        The vehicle model (the monitor's, not the scattered plant).
+    fdi
+        The monitor's FDI configuration: ``process_noise_scale`` and ``initial_sigma`` are used so the
+        baseline filter is tuned exactly like the IMM's no-failure models.
+    gate
+        Gate and declaration settings.
+    """
+
+    def __init__(self, model: VehicleModel, fdi: FdiConfig, gate: GateConfig | None = None) -> None:
+        self.model = model
+        self.gate = GateConfig() if gate is None else gate
+        n = model.n_states
+        self._Ad = np.ascontiguousarray(model.Ad, dtype=float)
+        self._AdT = np.ascontiguousarray(self._Ad.T)
+        self._Bd = np.ascontiguousarray(model.Bd, dtype=float)
+        self._Q = fdi.process_noise_scale * np.asarray(model.Qd, dtype=float)
+        self.x = np.zeros(n)
+        self.P = np.diag(np.square(np.asarray(fdi.initial_sigma, dtype=float)))
+        if self.P.shape != (n, n):
+            raise ValueError(f"FdiConfig.initial_sigma: expected {n} values, got {len(fdi.initial_sigma)}")
+        self._gates = {s.name: _SensorGate(model, s.index, self.gate) for s in model.sensors}
+        self._dt = model.dt_s
+        self._t0: float | None = None
+        self.k = 0
+        self._u = np.zeros(model.n_actuators)
+        self._u_next = np.zeros(model.n_actuators)
+        self.events: list[Event] = []
+        self.verdicts: dict[str, GateVerdict] = {}
+        self.rejected_samples: dict[str, int] = dict.fromkeys(self._gates, 0)
+        self.fused_samples: dict[str, int] = dict.fromkeys(self._gates, 0)
+
+    # ------------------------------------------------------------------ time
+    @property
+    def t_s(self) -> float:
+        """Vehicle time of the filter's state."""
+        return (self._t0 or 0.0) + self.k * self._dt
+
+    def _start(self, t_s: float) -> None:
+        if self._t0 is None:
+            self._t0 = t_s
+
+    def advance_to(self, t_s: float) -> None:
+        """Predict tick by tick up to the first grid time ``>= t_s``: ``x <- Ad x + Bd u``,
+        ``P <- Ad P Ad' + Q`` (symmetrised)."""
+        self._start(t_s)
+        t0 = self._t0 if self._t0 is not None else t_s
+        target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
+        while self.k < target_k:
+            self._u = self._u_next
+            self.x = self._Ad @ self.x + self._Bd @ self._u
+            P = self._Ad @ self.P @ self._AdT + self._Q
+            self.P = 0.5 * (P + P.T)
+            self.k += 1
+
+    # ------------------------------------------------------------------ input
+    def on_command(self, command: ActuatorCommand) -> None:
+        """A commanded actuator perturbation (rad), applying from ``command.t_s`` on."""
+        if command.delta_rad.shape != (self.model.n_actuators,):
+            raise InputError(
+                f"actuator command at t={command.t_s}: expected {self.model.n_actuators} values, "
+                f"got {command.delta_rad.shape[0]}"
+            )
+        self._start(command.t_s)
+        self._u_next = command.delta_rad
+
+    def on_sample(self, sample: Sample) -> list[Event]:
+        """Gate one sample; fuse it when it passes; returns the declare/clear event it caused, if any."""
+        g = self._gates.get(sample.sensor)
+        if g is None:
+            raise InputError(f"sample at t={sample.t_s}: unknown sensor {sample.sensor!r}")
+        if sample.z.shape != (g.size,):
+            raise InputError(f"sample of {sample.sensor!r} at t={sample.t_s}: expected {g.size} values")
+        if g.last_t is not None and sample.t_s <= g.last_t:
+            raise InputError(f"sample of {sample.sensor!r} at t={sample.t_s}: not after its previous sample")
+        g.last_t = sample.t_s
+        self.advance_to(sample.t_s)
+        x_new, P_new, nis = self._sequential_update(g, sample.z)
+        verdict = GateVerdict(self.t_s, nis, g.threshold)
+        self.verdicts[g.name] = verdict
+        rejected = not verdict.accepted
+        if rejected:
+            self.rejected_samples[g.name] += 1
+        else:
+            self.x, self.P = x_new, P_new
+            self.fused_samples[g.name] += 1
+        change = g.record(rejected)
+        if change is None:
+            return []
+        event = Event(self.t_s, "declared" if change else "cleared", g.target, BASELINE_MODE, verdict.test_ratio)
+        self.events.append(event)
+        return [event]
+
+    def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
+        out: list[Event] = []
+        for s in samples:
+            out.extend(self.on_sample(s))
+        return out
+
+    def _sequential_update(self, g: _SensorGate, z: FloatArray) -> tuple[FloatArray, FloatArray, float]:
+        """Channel-by-channel Kalman update of a copy of the state, and the sample's NIS.
+
+        With diagonal ``R`` the sequential scalar innovations ``e_i`` (each against the state updated
+        with the channels before it) and their variances ``s_i`` whiten the vector innovation (they are
+        its Cholesky factorisation), so ``sum e_i^2 / s_i = nu' S^-1 nu`` exactly: the gate is decided
+        without forming or inverting ``S``. The covariance update ``P - (P c)(P c)' / s`` is exactly
+        symmetric.
+        """
+        x = self.x.copy()
+        P = self.P.copy()
+        offset = g.c0 + g.D @ self._u
+        nis = 0.0
+        for i in range(g.size):
+            c = g.C[i]
+            pc = P @ c
+            s = float(c @ pc) + g.r[i]
+            e = float(z[i] - offset[i] - c @ x)
+            nis += e * e / s
+            x += pc * (e / s)
+            P -= np.outer(pc, pc) / s
+        return x, P, nis
+
+    # ------------------------------------------------------------------ outputs
+    def estimate(self) -> FloatArray:
+        """The filter's state estimate (perturbation from trim) at :attr:`t_s`."""
+        out: FloatArray = self.x.copy()
+        return out
+
+    def declared(self) -> tuple[str, ...]:
+        """Targets (``sensor:<name>``) currently declared failed."""
+        return tuple(g.target for g in self._gates.values() if g.declared)
+
+    def window_sizes(self) -> dict[str, tuple[int, int, int]]:
+        """Per sensor: window length, rejections to declare, most rejections to clear (in samples)."""
+        return {name: (g.window, g.declare_count, g.clear_count) for name, g in self._gates.items()}

@@ -1,0 +1,126 @@
+"""``fdi-monitor simulate``: plant + FDI in-process, deterministic, faster than real time.
+
+The SITL's plant (:mod:`sim_bridge.sim`) produces exactly the samples and commands the live link would
+carry; they go through the same :class:`~fdi_monitor.core.pipeline.FdiPipeline` as live and replay.
+Until the fault tolerant controller exists the SITL's built-in FCS flies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fdi_monitor.core.decision import Event
+from fdi_monitor.core.monitor_config import MonitorConfig
+from fdi_monitor.core.pipeline import FdiPipeline
+from fdi_monitor.core.samples import ActuatorCommand, Sample
+from fdi_monitor.core.scenario import FaultSpec, Scenario
+from fdi_monitor.core.vehicle import VehicleModel
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class RunTrace:
+    """Per-tick record of a run (true state absent for replays)."""
+
+    t_s: FloatArray
+    x_est: FloatArray
+    probabilities: FloatArray
+    columns: tuple[str, ...]
+    events: list[Event]
+    faults: tuple[FaultSpec, ...]
+    samples: list[Sample] = field(default_factory=list)
+    x_true: FloatArray | None = None
+    climb_rate_cmd_mps: FloatArray | None = None
+
+    def samples_of(self, sensor: str) -> tuple[FloatArray, FloatArray]:
+        chosen = [s for s in self.samples if s.sensor == sensor]
+        if not chosen:
+            return np.empty(0), np.empty((0, 0))
+        return np.array([s.t_s for s in chosen]), np.array([s.z for s in chosen])
+
+
+def run_simulation(model: VehicleModel, config: MonitorConfig, scenario: Scenario, *, seed: int | None = None) -> RunTrace:
+    """Fly ``scenario`` with the SITL plant and run the FDI pipeline on its samples."""
+    from sim_bridge.sim import Simulation
+
+    sim = Simulation(model, scenario, seed=seed)
+    pipe = FdiPipeline(model, config)
+    n_ticks = round(scenario.duration_s * model.spec.base_rate_hz) + 1
+    n = model.n_states
+    t = np.empty(n_ticks)
+    x_true = np.empty((n_ticks, n))
+    x_est = np.empty((n_ticks, n))
+    cmd = np.empty(n_ticks)
+    probs = np.empty((n_ticks, len(pipe.columns)))
+    samples: list[Sample] = []
+    for i in range(n_ticks):
+        out = sim.tick()
+        pipe.on_samples(out.samples)
+        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
+        t[i] = out.t_s
+        x_true[i] = out.x_true
+        x_est[i] = pipe.estimate()
+        probs[i] = pipe.probabilities()
+        cmd[i] = out.climb_rate_cmd_mps
+        samples.extend(out.samples)
+    return RunTrace(t, x_est, probs, pipe.columns, list(pipe.events), sim.faults(), samples, x_true, cmd)
+
+
+def _rms(values: FloatArray) -> float | None:
+    return float(np.sqrt(np.mean(np.square(values)))) if values.size else None
+
+
+def metrics(model: VehicleModel, trace: RunTrace, *, clear_within_s: float = 1.5) -> dict[str, object]:
+    """Estimation errors inside and outside failure windows, and per-fault detection results."""
+    out: dict[str, object] = {}
+    if trace.x_true is not None:
+        err = trace.x_est - trace.x_true
+        inside = np.zeros(len(trace.t_s), dtype=bool)
+        for f in trace.faults:
+            end = np.inf if f.end_s is None else f.end_s
+            inside |= (trace.t_s >= f.start_s) & (trace.t_s < end)
+        ix = model.state_index
+        for where, mask in (("in_failure", inside), ("outside_failure", ~inside)):
+            block: dict[str, float | None] = {"h_m": _rms(err[mask, ix("h")])}
+            for s in ("phi", "theta", "psi"):
+                rms = _rms(err[mask, ix(s)])
+                block[f"{s}_deg"] = None if rms is None else float(np.degrees(rms))
+            out[f"rms_error_{where}"] = block
+        out["max_abs_altitude_error_m"] = float(np.max(np.abs(err[:, ix("h")])))
+    detections = []
+    explained: set[int] = set()
+    for f in trace.faults:
+        declared = next(
+            (i for i, e in enumerate(trace.events)
+             if e.action == "declared" and e.target == f.target and e.mode == f.label and e.t_s >= f.start_s
+             and (f.end_s is None or e.t_s < f.end_s + 1e-9)),
+            None,
+        )
+        row: dict[str, object] = {"target": f.target, "mode": f.label, "start_s": f.start_s, "end_s": f.end_s}
+        if declared is None:
+            row.update(detected=False)
+        else:
+            explained.add(declared)
+            d = trace.events[declared]
+            row.update(detected=True, declared_s=d.t_s, delay_s=round(d.t_s - f.start_s, 6))
+            cleared = next(
+                (i for i, e in enumerate(trace.events)
+                 if i > declared and e.action == "cleared" and e.target == f.target and e.mode == f.label),
+                None,
+            )
+            if cleared is not None:
+                explained.add(cleared)
+                row["cleared_s"] = trace.events[cleared].t_s
+                if f.end_s is not None:
+                    row["clear_delay_s"] = round(trace.events[cleared].t_s - f.end_s, 6)
+        detections.append(row)
+    out["faults"] = detections
+    false = [e.as_dict() for i, e in enumerate(trace.events) if e.action == "declared" and i not in explained]
+    out["false_declarations"] = false
+    out["all_faults_identified"] = all(bool(d["detected"]) for d in detections)
+    out["clear_within_s"] = clear_within_s
+    return out

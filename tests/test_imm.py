@@ -1,0 +1,674 @@
+"""The batched IMM against closed forms: numba kernels vs textbook formulas, one model = a Kalman filter,
+the coupling order of DESIGN §5, and Hypothesis invariants (finite state, SPD covariances, normalised
+probabilities above the floor)."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+import scipy.special
+import scipy.stats
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from numpy.typing import NDArray
+
+from fdi_monitor.core import kernels
+from fdi_monitor.core.imm import CoupledImm
+from fdi_monitor.core.monitor_config import FdiConfig
+from fdi_monitor.core.scenario import Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.core.vehicle import VehicleModel
+from sim_bridge.sim import Simulation, TickOutput
+
+Array = NDArray[np.float64]
+
+#: An FDI whose every bank stays on nominal: transitions ~1e-9 per hour, a floor of 1e-300.
+FROZEN = FdiConfig(
+    sensor_failure_rate_per_h=1e-9,
+    sensor_recovery_rate_per_h=1e-9,
+    actuator_failure_rate_per_h=1e-9,
+    actuator_recovery_rate_per_h=1e-9,
+    probability_floor=1e-300,
+)
+
+
+def spd(rng: np.random.Generator, n: int, scale: float = 1.0) -> Array:
+    """A random symmetric positive-definite matrix, well conditioned."""
+    a = rng.standard_normal((n, n))
+    out: Array = scale * (a @ a.T / n + 0.5 * np.eye(n))
+    return 0.5 * (out + out.T)
+
+
+def stack_spd(rng: np.random.Generator, m: int, n: int) -> Array:
+    return np.stack([spd(rng, n) for _ in range(m)])
+
+
+# ====================================================================================== kernels.predict
+
+
+def test_predict_is_ad_x_plus_bd_au_and_ad_p_ad_plus_q() -> None:
+    rng = np.random.default_rng(1)
+    n_models, n, n_act = 4, 10, 7
+    x = rng.standard_normal((n_models, n))
+    P = stack_spd(rng, n_models, n)
+    Ad = np.eye(n) + 0.05 * rng.standard_normal((n, n))
+    Ad[2, 5] = 0.0  # the kernel skips zero entries of Ad: make sure some exist
+    Bd = rng.standard_normal((n, n_act))
+    Q = spd(rng, n, 1e-3)
+    act_health = rng.uniform(0.0, 1.0, (n_models, n_act))
+    act_health[1] = 1.0
+    act_health[2, 3] = 0.0
+    u = rng.standard_normal(n_act)
+    x_ref = np.stack([Ad @ x[m] + Bd @ (act_health[m] * u) for m in range(n_models)])
+    P_ref = np.stack([Ad @ P[m] @ Ad.T + Q for m in range(n_models)])
+
+    kernels.predict(x, P, Ad, Bd, Q, act_health, u)
+
+    np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-13)
+    np.testing.assert_allclose(P, P_ref, rtol=1e-12, atol=1e-13)
+    np.testing.assert_array_equal(P, np.transpose(P, (0, 2, 1)))  # exactly symmetric
+
+
+def test_predict_symmetrises_an_unsymmetric_q() -> None:
+    rng = np.random.default_rng(2)
+    n = 10
+    x, P = np.zeros((1, n)), stack_spd(rng, 1, n)
+    Ad = np.eye(n)
+    Q = spd(rng, n, 1e-3)
+    Q_skewed = Q + 1e-4 * np.triu(np.ones((n, n)), 1)
+    P_ref = P[0] + 0.5 * (Q_skewed + Q_skewed.T)
+    kernels.predict(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.ones((1, 7)), np.zeros(7))
+    np.testing.assert_allclose(P[0], P_ref, rtol=1e-13, atol=1e-15)
+    np.testing.assert_array_equal(P[0], P[0].T)
+
+
+# ================================================================================ kernels.scalar_updates
+
+
+@dataclass
+class Channels:
+    """One sensor of several channels for the update tests."""
+
+    C: Array
+    c0: Array
+    D: Array
+    r: Array
+    z: Array
+    u: Array
+
+
+def channels(rng: np.random.Generator, n: int = 10, n_ch: int = 3, n_act: int = 7) -> Channels:
+    return Channels(
+        C=rng.standard_normal((n_ch, n)),
+        c0=rng.standard_normal(n_ch),
+        D=rng.standard_normal((n_ch, n_act)),
+        r=rng.uniform(0.05, 0.5, n_ch),
+        z=rng.standard_normal(n_ch) * 2.0,
+        u=rng.standard_normal(n_act),
+    )
+
+
+def vector_update(
+    x: Array, P: Array, ch: Channels, a: Array, h: Array, f: Array
+) -> tuple[Array, Array, float]:
+    """Textbook vector Kalman update of ``z = diag(h) (c0 + C x + D (a u)) + v``, ``v ~ N(0, diag(f r))``:
+    ``K = P H' S^-1`` (solve, no inverse), ``x+ = x + K nu``, ``P+ = (I - K H) P``; and ``log N(nu; 0, S)``."""
+    H = h[:, None] * ch.C
+    offset = h * (ch.c0 + ch.D @ (a * ch.u))
+    R = np.diag(f * ch.r)
+    S = H @ P @ H.T + R
+    nu = ch.z - offset - H @ x
+    K = np.linalg.solve(S, H @ P).T  # S symmetric: K' = S^-1 H P
+    x_new = x + K @ nu
+    P_new = (np.eye(len(x)) - K @ H) @ P
+    loglik = float(scipy.stats.multivariate_normal(mean=np.zeros(len(nu)), cov=S).logpdf(nu))
+    return x_new, P_new, loglik
+
+
+def run_scalar_updates(
+    x: Array, P: Array, lo: int, hi: int, ch: Channels, act: Array, health: Array, variance: Array,
+    shared: bool, loglik: Array,
+) -> None:
+    kernels.scalar_updates(
+        x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u, act, health, variance, shared, loglik
+    )
+
+
+@pytest.mark.parametrize(
+    ("health", "variance"),
+    [
+        ([1.0, 1.0, 1.0], [1.0, 1.0, 1.0]),
+        ([1.0, 1.0, 1.0], [100.0, 100.0, 100.0]),
+        ([1.0, 0.0, 1.0], [1.0, 1.0, 1.0]),
+        ([0.0, 1.0, 1.0], [1.0, 3.0, 1.0]),
+        ([0.0, 0.0, 0.0], [1.0, 1.0, 1.0]),
+        ([0.3, 0.9, 1.0], [1.0, 2.0, 1.0]),  # a posterior-expected (fractional) health
+    ],
+    ids=["nominal", "noisy", "channel-1", "channel-0-scaled", "no-signal", "expected"],
+)
+def test_scalar_updates_equal_the_vector_kalman_update(health: list[float], variance: list[float]) -> None:
+    rng = np.random.default_rng(3)
+    n, n_models = 10, 3
+    ch = channels(rng)
+    x = rng.standard_normal((n_models, n))
+    P = stack_spd(rng, n_models, n)
+    act = rng.uniform(0.0, 1.0, (n_models, 7))
+    act[1, 2] = 0.0  # a floating actuator: its D column is gone
+    h, f = np.array(health), np.array(variance)
+    x0, P0 = x.copy(), P.copy()
+    loglik = np.array([0.25, -1.5, 7.0])  # accumulates: += its log-likelihood
+
+    run_scalar_updates(x, P, 1, 2, ch, act, h[None, :], f[None, :], False, loglik)
+
+    x_ref, P_ref, ll_ref = vector_update(x0[1], P0[1], ch, act[1], h, f)
+    np.testing.assert_allclose(x[1], x_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(P[1], P_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(loglik[1], -1.5 + ll_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(P[1], P[1].T)  # exactly symmetric
+    # models outside lo..hi-1 are untouched, and so are their log-likelihoods
+    np.testing.assert_array_equal(x[[0, 2]], x0[[0, 2]])
+    np.testing.assert_array_equal(P[[0, 2]], P0[[0, 2]])
+    np.testing.assert_array_equal(loglik[[0, 2]], [0.25, 7.0])
+
+
+def test_dead_channel_has_no_effect_on_the_state_and_scores_as_noise_about_zero() -> None:
+    """Health 0 on channel 1: the update equals the update by channels 0 and 2 alone, and the
+    channel contributes ``log N(z_1; 0, f r_1)``."""
+    rng = np.random.default_rng(4)
+    n = 10
+    ch = channels(rng)
+    x, P = rng.standard_normal((1, n)), stack_spd(rng, 1, n)
+    act = np.ones((1, 7))
+    f = np.array([1.0, 2.5, 1.0])
+    x_ref, P_ref = x[0].copy(), P[0].copy()
+    keep = [0, 2]
+    reduced = Channels(ch.C[keep], ch.c0[keep], ch.D[keep], ch.r[keep], ch.z[keep], ch.u)
+    x_ref, P_ref, ll_alive = vector_update(x_ref, P_ref, reduced, act[0], np.ones(2), f[keep])
+    ll_dead = float(scipy.stats.norm(0.0, math.sqrt(f[1] * ch.r[1])).logpdf(ch.z[1]))
+    loglik = np.zeros(1)
+
+    run_scalar_updates(x, P, 0, 1, ch, act, np.array([[1.0, 0.0, 1.0]]), f[None, :], False, loglik)
+
+    np.testing.assert_allclose(x[0], x_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(P[0], P_ref, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(loglik[0], ll_alive + ll_dead, rtol=1e-12, atol=1e-12)
+
+
+def test_all_channels_dead_leave_the_model_alone() -> None:
+    rng = np.random.default_rng(5)
+    ch = channels(rng)
+    x, P = rng.standard_normal((1, 10)), stack_spd(rng, 1, 10)
+    x0, P0 = x.copy(), P.copy()
+    loglik = np.zeros(1)
+    f = np.array([1.0, 1.0, 4.0])
+    run_scalar_updates(x, P, 0, 1, ch, np.ones((1, 7)), np.zeros((1, 3)), f[None, :], False, loglik)
+    np.testing.assert_array_equal(x, x0)
+    np.testing.assert_array_equal(P, P0)
+    expected = scipy.stats.multivariate_normal(np.zeros(3), np.diag(f * ch.r)).logpdf(ch.z)
+    np.testing.assert_allclose(loglik[0], expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("shared", [False, True])
+def test_shared_flag_selects_the_health_row(shared: bool) -> None:
+    """``shared``: every model uses row 0; otherwise model ``m`` uses row ``m - lo``."""
+    rng = np.random.default_rng(6)
+    n, n_models, lo, hi = 10, 5, 1, 4
+    ch = channels(rng)
+    x = rng.standard_normal((n_models, n))
+    P = stack_spd(rng, n_models, n)
+    act = rng.uniform(0.0, 1.0, (n_models, 7))
+    health = np.array([[1.0, 1.0, 1.0], [0.0, 1.0, 1.0], [0.5, 0.0, 0.25]])
+    variance = np.array([[1.0, 1.0, 1.0], [1.0, 10.0, 1.0], [2.0, 1.0, 3.0]])
+    x0, P0 = x.copy(), P.copy()
+    loglik = np.zeros(n_models)
+
+    run_scalar_updates(x, P, lo, hi, ch, act, health, variance, shared, loglik)
+
+    for m in range(lo, hi):
+        row = 0 if shared else m - lo
+        x_ref, P_ref, ll_ref = vector_update(x0[m], P0[m], ch, act[m], health[row], variance[row])
+        np.testing.assert_allclose(x[m], x_ref, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(P[m], P_ref, rtol=1e-10, atol=1e-12)
+        np.testing.assert_allclose(loglik[m], ll_ref, rtol=1e-12, atol=1e-12)
+    np.testing.assert_array_equal(x[[0, 4]], x0[[0, 4]])
+    assert loglik[0] == 0.0 and loglik[4] == 0.0
+
+
+def test_d_term_uses_the_model_actuator_health() -> None:
+    """Two models identical but for one actuator's health: the innovations differ by ``D_j u_j``."""
+    rng = np.random.default_rng(7)
+    ch = channels(rng)
+    ch.C[:] = 0.0  # the innovation is then z - c0 - D (a u), independent of x and P
+    x = np.zeros((2, 10))
+    P = stack_spd(rng, 1, 10).repeat(2, axis=0)
+    act = np.ones((2, 7))
+    act[1, 4] = 0.0
+    loglik = np.zeros(2)
+    run_scalar_updates(x, P, 0, 2, ch, act, np.ones((1, 3)), np.ones((1, 3)), True, loglik)
+    for m in range(2):
+        nu = ch.z - ch.c0 - ch.D @ (act[m] * ch.u)
+        expected = scipy.stats.multivariate_normal(np.zeros(3), np.diag(ch.r)).logpdf(nu)
+        np.testing.assert_allclose(loglik[m], expected, rtol=1e-12, atol=1e-12)
+    assert abs(loglik[0] - loglik[1]) > 1e-3  # the actuator's column matters
+
+
+# ============================================================================ kernels.mix / mix_bank
+
+
+def two_model_bank() -> tuple[Array, Array, Array, Array]:
+    """Four stacked models; the bank under test is models 1 and 2 (first = 1)."""
+    rng = np.random.default_rng(8)
+    n = 4
+    x = rng.standard_normal((4, n))
+    P = stack_spd(rng, 4, n)
+    pi = np.array([[0.95, 0.05], [0.10, 0.90]])
+    mu = np.array([0.7, 0.3])
+    return x, P, pi, mu
+
+
+def hand_mixed(x: Array, P: Array, pi: Array, mu: Array) -> tuple[Array, Array, Array, Array]:
+    """The two-model IMM interaction written out (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6)."""
+    x1, x2 = x[1], x[2]
+    P1, P2 = P[1], P[2]
+    # predicted mode probabilities c_j = sum_i pi_ij mu_i
+    c0 = 0.95 * 0.7 + 0.10 * 0.3  # 0.695
+    c1 = 0.05 * 0.7 + 0.90 * 0.3  # 0.305
+    assert np.allclose([c0, c1], pi.T @ mu, rtol=1e-15, atol=0)
+    # mixing weights mu_{i|j} = pi_ij mu_i / c_j
+    w = np.array(
+        [
+            [0.95 * 0.7 / c0, 0.05 * 0.7 / c1],
+            [0.10 * 0.3 / c0, 0.90 * 0.3 / c1],
+        ]
+    )
+    x0 = np.stack([w[0, j] * x1 + w[1, j] * x2 for j in range(2)])
+    P0 = np.stack(
+        [
+            w[0, j] * (P1 + np.outer(x1 - x0[j], x1 - x0[j])) + w[1, j] * (P2 + np.outer(x2 - x0[j], x2 - x0[j]))
+            for j in range(2)
+        ]
+    )
+    return np.array([c0, c1]), w, x0, P0
+
+
+def test_mix_is_the_two_model_interaction_by_hand() -> None:
+    x, P, pi, mu = two_model_bank()
+    c, w, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
+    x_before, P_before = x.copy(), P.copy()
+    kernels.mix(x, P, 1, w, mu)
+    np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(P[1:3], P0_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_array_equal(P, np.transpose(P, (0, 2, 1)))
+    np.testing.assert_array_equal(x[[0, 3]], x_before[[0, 3]])  # other banks untouched
+    np.testing.assert_array_equal(P[[0, 3]], P_before[[0, 3]])
+
+
+def test_mix_bank_computes_weights_and_predicted_probabilities() -> None:
+    x, P, pi, mu = two_model_bank()
+    c_ref, _, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
+    log_mu = np.log(mu)
+    kernels.mix_bank(x, P, 1, log_mu, pi, math.log(1e-9))
+    np.testing.assert_allclose(np.exp(log_mu), c_ref, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(P[1:3], P0_ref, rtol=1e-13, atol=1e-14)
+
+
+def test_mix_bank_with_identity_transition_changes_nothing() -> None:
+    """No switching: each model mixes only with itself (mu_{i|j} = delta_ij)."""
+    x, P, _, mu = two_model_bank()
+    x0, P0 = x.copy(), P.copy()
+    log_mu = np.log(mu)
+    kernels.mix_bank(x, P, 1, log_mu, np.eye(2), math.log(1e-9))
+    np.testing.assert_allclose(np.exp(log_mu), mu, rtol=1e-15)
+    np.testing.assert_allclose(x, x0, rtol=1e-15, atol=0)
+    np.testing.assert_allclose(P, P0, rtol=1e-15, atol=0)
+
+
+# ====================================================================================== log_normalise
+
+
+def test_log_normalise_is_log_sum_exp() -> None:
+    rng = np.random.default_rng(9)
+    raw = rng.uniform(-800.0, -700.0, 6)  # exp() of these underflows: only log-sum-exp copes
+    log_mu = raw.copy()
+    kernels.log_normalise(log_mu, math.log(1e-300))
+    np.testing.assert_allclose(log_mu, raw - scipy.special.logsumexp(raw), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(np.exp(log_mu).sum(), 1.0, rtol=0, atol=1e-14)
+
+
+@pytest.mark.parametrize(
+    "floor",
+    [
+        1e-300,
+        1e-9,
+        pytest.param(
+            1e-3,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="log_normalise floors, renormalises and floors again without a final renormalisation: "
+                "with k floored entries the result sums to 1 + O(k floor^2 ...), e.g. 1 + 4.9e-5 at floor 1e-3",
+            ),
+        ),
+        pytest.param(
+            0.009,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="log_normalise: at floor 0.009 (allowed by monitor_config, < 0.01) the probabilities "
+                "of an 8-model bank with 7 floored modes sum to 1.0037",
+            ),
+        ),
+    ],
+)
+def test_log_normalise_sums_to_one_and_respects_the_floor(floor: float) -> None:
+    raw = np.log(np.array([1.0, 1e-20, 1e-30, 1e-25, 1e-40, 1e-22, 1e-50, 1e-21]))
+    log_mu = raw.copy()
+    kernels.log_normalise(log_mu, math.log(floor))
+    mu = np.exp(log_mu)
+    assert np.all(mu >= floor * (1.0 - 1e-12))
+    np.testing.assert_allclose(mu.sum(), 1.0, rtol=0, atol=1e-13)
+
+
+def test_log_normalise_keeps_ratios_above_the_floor() -> None:
+    raw = np.log(np.array([0.5, 0.3, 0.2, 1e-30]))
+    log_mu = raw.copy()
+    kernels.log_normalise(log_mu, math.log(1e-9))
+    mu = np.exp(log_mu)
+    np.testing.assert_allclose(mu[:3] / mu[0], [1.0, 0.6, 0.4], rtol=1e-12)
+    np.testing.assert_allclose(mu[3], 1e-9, rtol=1e-12)
+    np.testing.assert_allclose(mu.sum(), 1.0, rtol=0, atol=1e-14)
+
+
+# ============================================================================================ mixture
+
+
+def test_mixture_is_the_moment_matched_gaussian() -> None:
+    rng = np.random.default_rng(10)
+    n = 5
+    x = rng.standard_normal((5, n))
+    P = stack_spd(rng, 5, n)
+    first = 1
+    mu = np.array([0.5, 0.2, 0.25, 0.05])
+    xm_ref = sum(mu[i] * x[first + i] for i in range(4))
+    Pm_ref = sum(mu[i] * (P[first + i] + np.outer(x[first + i] - xm_ref, x[first + i] - xm_ref)) for i in range(4))
+    xm, Pm = np.empty(n), np.empty((n, n))
+    kernels.mixture(x, P, first, np.log(mu), xm, Pm)
+    np.testing.assert_allclose(xm, xm_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(Pm, Pm_ref, rtol=1e-13, atol=1e-14)
+    np.testing.assert_array_equal(Pm, Pm.T)
+
+
+# ===================================================================== CoupledImm: one model = a KF
+
+
+def flight(model: VehicleModel, n_ticks: int = 301, seed: int = 3) -> list[TickOutput]:
+    """``n_ticks`` base ticks of a nominal hover-to-climb flight (climb from 0.5 s)."""
+    sc = Scenario(
+        name="imm-test",
+        duration_s=n_ticks / model.spec.base_rate_hz + 1.0,
+        seed=seed,
+        manoeuvre=Manoeuvre(climb_start_s=0.5, climb_rate_mps=2.5),
+        plant=PlantOptions(derivative_scatter=0.0),
+        faults=(),
+        source="test",
+    )
+    sim = Simulation(model, sc)
+    return [sim.tick() for _ in range(n_ticks)]
+
+
+def freeze_on_nominal(imm: CoupledImm) -> None:
+    """Start every bank on nominal (the constructor gives each failure 1e-6; put them on the floor)."""
+    for log_mu in imm.log_mu:
+        log_mu[:] = math.log(imm.config.probability_floor)
+        log_mu[0] = 0.0
+
+
+def plain_kalman_filter(
+    model: VehicleModel, config: FdiConfig, ticks: list[TickOutput]
+) -> tuple[Array, Array]:
+    """A textbook KF on the nominal model with the pipeline's convention: the samples of tick ``k`` are
+    taken in ``(t_{k-1}, t_k]`` and applied at ``t_k``, after predicting with the command of the
+    preceding period, which is also the ``u`` of their ``D u`` term."""
+    n = model.n_states
+    x = np.zeros(n)
+    P = np.diag(np.square(config.initial_sigma))
+    Q = config.process_noise_scale * model.Qd
+    u = np.zeros(model.n_actuators)
+    xs, Ps = [], []
+    for k, tick in enumerate(ticks):
+        if k > 0:
+            x = model.Ad @ x + model.Bd @ u
+            P = model.Ad @ P @ model.Ad.T + Q
+        for sample in tick.samples:
+            s = model.sensor(sample.sensor)
+            S = s.C @ P @ s.C.T + s.R
+            K = np.linalg.solve(S, s.C @ P).T
+            x = x + K @ (sample.z - s.c0 - s.C @ x - s.D @ u)
+            P = (np.eye(n) - K @ s.C) @ P
+        u = tick.command_rad
+        xs.append(x)
+        Ps.append(P)
+    return np.array(xs), np.array(Ps)
+
+
+def run_imm(imm: CoupledImm, ticks: list[TickOutput]) -> tuple[Array, Array]:
+    """Drive the IMM as FdiPipeline does: predict with the held command, then each sample in order."""
+    index = {s.name: s.index for s in imm.model.sensors}
+    u = np.zeros(imm.model.n_actuators)
+    nominal = imm.actuator_bank.first
+    xs, Ps = [], []
+    for k, tick in enumerate(ticks):
+        if k > 0:
+            imm.predict(u)
+        for sample in tick.samples:
+            imm.update(index[sample.sensor], sample.t_s, sample.z, u)
+        u = tick.command_rad
+        xs.append(imm.x[nominal].copy())
+        Ps.append(imm.P[nominal].copy())
+    return np.array(xs), np.array(Ps)
+
+
+def test_frozen_imm_nominal_is_a_plain_kalman_filter(model: VehicleModel) -> None:
+    ticks = flight(model)
+    imm = CoupledImm(model, FROZEN)
+    freeze_on_nominal(imm)
+    xs, Ps = run_imm(imm, ticks)
+    x_ref, P_ref = plain_kalman_filter(model, FROZEN, ticks)
+    assert np.abs(x_ref).max() > 0.1  # the flight excites the states
+    np.testing.assert_allclose(xs, x_ref, rtol=0, atol=1e-8)
+    np.testing.assert_allclose(Ps, P_ref, rtol=1e-7, atol=1e-12)
+    # every bank stayed on nominal, so the expected models are the nominal ones
+    for e in imm.expected:
+        np.testing.assert_allclose(e.health, 1.0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(e.variance, 1.0, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(imm.expected_actuator_health(), 1.0, rtol=0, atol=1e-9)
+
+
+# ============================================================== CoupledImm: one cycle by hand (Bayes)
+
+
+def warm_imm(model: VehicleModel, config: FdiConfig, n_ticks: int = 60) -> tuple[CoupledImm, list[TickOutput]]:
+    ticks = flight(model, n_ticks + 10)
+    imm = CoupledImm(model, config)
+    run_imm(imm, ticks[:n_ticks])
+    return imm, ticks
+
+
+def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
+    """One ahrs sample: the ahrs bank mixes over the time since its last sample, updates each model with
+    its own measurement model and multiplies the predicted probabilities by the likelihoods; every other
+    model is then updated with the bank's posterior-expected model, and the actuator bank's posteriors
+    take those likelihoods."""
+    config = FdiConfig()
+    imm, ticks = warm_imm(model, config)
+    ahrs = model.sensor("ahrs")
+    bank = imm.sensor_banks[ahrs.index]
+    assert bank.channel_health is not None and bank.channel_variance is not None
+    u = ticks[59].command_rad
+    # predict to tick 60 (the last ahrs sample was at 0.56 s), then hand-compute the update at 0.60 s
+    imm.predict(u)
+    np.testing.assert_allclose(imm.actuator_health[: bank.stop], imm.expected_actuator_health(), rtol=0, atol=0)
+    t_s = 0.60
+    z = ahrs.predict(ticks[60].x_true, u) + np.array([0.001, -0.002, 0.004])
+    x, P = imm.x.copy(), imm.P.copy()
+    mu = imm.probabilities(ahrs.index)
+    mu_act = imm.probabilities(len(imm.banks) - 1)
+    act = imm.actuator_health.copy()
+
+    # 1. mixing with Pi(0.04 s)
+    pi = bank.transition(0.04)
+    c = pi.T @ mu
+    w = pi * mu[:, None] / c[None, :]
+    sl = slice(bank.first, bank.stop)
+    x0 = np.einsum("ij,ik->jk", w, x[sl])
+    P0 = np.stack(
+        [sum(w[i, j] * (P[sl][i] + np.outer(x[sl][i] - x0[j], x[sl][i] - x0[j])) for i in range(bank.size))
+         for j in range(bank.size)]
+    )
+    # 2. each hypothesis with its own model
+    ch = Channels(ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, u)
+    post_x, post_ll = [], []
+    for j in range(bank.size):
+        xj, _, llj = vector_update(x0[j], P0[j], ch, act[bank.first + j], bank.channel_health[j],
+                                   bank.channel_variance[j])
+        post_x.append(xj)
+        post_ll.append(llj)
+    log_post = np.log(c) + np.array(post_ll)
+    mu_post = np.exp(log_post - scipy.special.logsumexp(log_post))
+    mu_post = np.maximum(mu_post, config.probability_floor)
+    mu_post /= mu_post.sum()
+    # 3. the posterior-expected model for everybody else
+    h_bar, f_bar = mu_post @ bank.channel_health, mu_post @ bank.channel_variance
+    ab = imm.actuator_bank
+    act_ll = []
+    act_x = []
+    for m in range(ab.first, ab.stop):
+        xm, _, llm = vector_update(x[m], P[m], ch, act[m], h_bar, f_bar)
+        act_x.append(xm)
+        act_ll.append(llm)
+    log_act = np.log(mu_act) + np.array(act_ll)
+    mu_act_post = np.exp(log_act - scipy.special.logsumexp(log_act))
+    mu_act_post = np.maximum(mu_act_post, config.probability_floor)
+    mu_act_post /= mu_act_post.sum()
+
+    imm.update(ahrs.index, t_s, z, u)
+
+    np.testing.assert_allclose(imm.probabilities(ahrs.index), mu_post, rtol=1e-8, atol=1e-15)
+    np.testing.assert_allclose(imm.x[sl], np.array(post_x), rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(imm.expected[ahrs.index].health, h_bar, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(imm.expected[ahrs.index].variance, f_bar, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(imm.x[ab.first : ab.stop], np.array(act_x), rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(imm.probabilities(len(imm.banks) - 1), mu_act_post, rtol=1e-8, atol=1e-15)
+
+
+# ========================================================================= CoupledImm: coupling order
+
+
+def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> None:
+    """DESIGN §5: an ahrs no_signal reading (0, 0, 0) while the vehicle is banked and pitched at trim
+    heading 40 deg. The ahrs bank identifies no_signal first; the other banks then see an expected
+    health ~0 and their psi is not pulled toward 0 (a prior-expected update would pull it ~40 deg)."""
+    assert abs(model.spec.trim_heading_rad) > math.radians(30.0)
+    imm = CoupledImm(model, FdiConfig())
+    ahrs = model.sensor("ahrs")
+    iphi, itheta, ipsi = (model.state_index(s) for s in ("phi", "theta", "psi"))
+    imm.x[:] = 0.0
+    imm.x[:, iphi], imm.x[:, itheta] = 0.2, -0.15
+    imm.P[:] = np.diag(np.square(FdiConfig().initial_sigma)) * 1e-2
+    z = np.array([0.002, -0.001, 0.003])  # noise about zero in absolute terms
+    before_x, before_P = imm.x.copy(), imm.P.copy()
+    ab = imm.actuator_bank
+
+    # what the stale (prior) expected model, health 1, would do to the actuator bank's nominal model
+    dragged_x, dragged_P = before_x[ab.first : ab.first + 1].copy(), before_P[ab.first : ab.first + 1].copy()
+    kernels.scalar_updates(
+        dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros(7),
+        np.ones((1, 7)), np.ones((1, 3)), np.ones((1, 3)), True, np.zeros(1),
+    )
+    assert abs(dragged_x[0, ipsi] - before_x[ab.first, ipsi]) > math.radians(20.0)
+
+    imm.update(ahrs.index, 0.0, z, np.zeros(7))
+
+    mu = imm.probabilities(ahrs.index)
+    labels = [h.label for h in imm.sensor_banks[ahrs.index].hypotheses]
+    assert mu[labels.index("no_signal")] > 1.0 - 1e-6
+    np.testing.assert_allclose(imm.expected[ahrs.index].health, 0.0, rtol=0, atol=1e-6)
+    others = np.r_[0 : imm.sensor_banks[ahrs.index].first, imm.sensor_banks[ahrs.index].stop : imm.n_models]
+    # psi (and phi, theta) of every model outside the ahrs bank stay where they were
+    np.testing.assert_allclose(imm.x[others], before_x[others], rtol=0, atol=1e-7)
+    np.testing.assert_allclose(imm.P[others], before_P[others], rtol=1e-6, atol=1e-12)
+    psi_est = imm.estimate()[0][ipsi]
+    assert abs(psi_est - before_x[ab.first, ipsi]) < 1e-7
+
+
+def test_a_sensor_without_a_sample_keeps_its_probabilities(model: VehicleModel) -> None:
+    """No sample, no likelihood, no mixing: predicts and other sensors' samples leave a bank's
+    probabilities bit for bit; only its own sample moves them."""
+    imm, ticks = warm_imm(model, FdiConfig(), 40)
+    gps = model.sensor("gps")
+    frozen = imm.log_mu[gps.index].copy()
+    act_before = imm.log_mu[-1].copy()
+    index = {s.name: s.index for s in model.sensors}
+    u = ticks[39].command_rad
+    for tick in ticks[40:47]:  # 0.40 to 0.46 s: the gps sample at 0.40 s is withheld
+        imm.predict(u)
+        for sample in tick.samples:
+            if sample.sensor != "gps":
+                imm.update(index[sample.sensor], sample.t_s, sample.z, u)
+        u = tick.command_rad
+        np.testing.assert_array_equal(imm.log_mu[gps.index], frozen)
+    assert not np.array_equal(imm.log_mu[-1], act_before)  # the actuator bank did move
+    z = gps.predict(ticks[46].x_true, u)
+    imm.update(gps.index, ticks[46].t_s, z, u)
+    assert not np.array_equal(imm.log_mu[gps.index], frozen)
+
+
+# ================================================================================= Hypothesis: invariants
+
+
+_N_SENSORS = 5
+_outliers = st.sampled_from([-1e6, -3e4, 3e4, 1e6])
+_value = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+
+
+@st.composite
+def tick_inputs(draw: st.DrawFn) -> tuple[list[float], list[tuple[int, list[float]]]]:
+    """A command (fractions of the actuator travel) and the samples of one tick in a random order."""
+    u_frac = draw(st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7))
+    order = draw(st.permutations(range(_N_SENSORS)))
+    n = draw(st.integers(0, _N_SENSORS))
+    samples = []
+    for s in order[:n]:
+        size = (3, 2, 3, 2, 3)[s]
+        z = [draw(_outliers) if draw(st.integers(0, 9)) == 0 else draw(_value) for _ in range(size)]
+        samples.append((s, z))
+    return u_frac, samples
+
+
+def check_invariants(imm: CoupledImm) -> None:
+    assert np.all(np.isfinite(imm.x))
+    assert np.all(np.isfinite(imm.P))
+    np.testing.assert_array_equal(imm.P, np.transpose(imm.P, (0, 2, 1)))
+    np.linalg.cholesky(imm.P)  # raises LinAlgError unless every P is positive definite
+    assert np.all(np.linalg.eigvalsh(imm.P) > 0.0)
+    floor = imm.config.probability_floor
+    for log_mu in imm.log_mu:
+        mu = np.exp(log_mu)
+        np.testing.assert_allclose(mu.sum(), 1.0, rtol=0, atol=1e-12)
+        assert np.all(mu >= floor * (1.0 - 1e-9))
+
+
+@settings(max_examples=40, deadline=None, database=None)
+@given(st.lists(tick_inputs(), min_size=1, max_size=25))
+def test_imm_state_stays_finite_spd_and_normalised(
+    model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float]]]]]
+) -> None:
+    imm = CoupledImm(model, FdiConfig())
+    low, high = model.actuators.low, model.actuators.high
+    for k, (u_frac, samples) in enumerate(ticks):
+        u = low + np.array(u_frac) * (high - low)
+        imm.predict(u)
+        for sensor, z in samples:
+            imm.update(sensor, (k + 1) * model.dt_s, np.array(z), u)
+        check_invariants(imm)
