@@ -41,10 +41,12 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Final
 
+import numba
 import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
+from fdi_monitor.core import kernels
 from fdi_monitor.core.decision import Event
 from fdi_monitor.core.errors import InputError
 from fdi_monitor.core.monitor_config import FdiConfig
@@ -56,6 +58,56 @@ FloatArray = NDArray[np.float64]
 #: The mode label of the baseline's events: it detects, it does not identify.
 BASELINE_MODE: Final = "innovation_gate"
 _TICK_EPS: Final = 1e-6
+
+
+@numba.njit(cache=True, nogil=True)
+def _gate_update(
+    x: FloatArray, P: FloatArray, c0: FloatArray, C: FloatArray, D: FloatArray, r: FloatArray,
+    z: FloatArray, u: FloatArray, threshold: float, xt: FloatArray, Pt: FloatArray,
+) -> float:  # pragma: no cover - compiled
+    """Gate one sample and fuse it when it passes; returns its NIS.
+
+    Channel-by-channel Kalman update of a copy (``xt``, ``Pt``) of the state. With diagonal ``R`` the
+    sequential scalar innovations ``e_i`` (each against the state updated with the channels before it)
+    and their variances ``s_i`` whiten the vector innovation (they are its Cholesky factorisation), so
+    ``sum e_i^2 / s_i = nu' S^-1 nu`` exactly: the gate is decided without forming or inverting ``S``.
+    The covariance update ``P - (P c)(P c)' / s`` is written to both triangles, so exactly symmetric.
+    The copy is written back to ``x``, ``P`` only when the NIS is within ``threshold``.
+    """
+    n = x.shape[0]
+    xt[:] = x
+    Pt[:, :] = P
+    pc = np.empty(n)
+    nis = 0.0
+    for ch in range(C.shape[0]):
+        pred = c0[ch]
+        for k in range(n):
+            pred += C[ch, k] * xt[k]
+        for j in range(u.shape[0]):
+            pred += D[ch, j] * u[j]
+        e = z[ch] - pred
+        for i in range(n):
+            acc = 0.0
+            for k in range(n):
+                acc += Pt[i, k] * C[ch, k]
+            pc[i] = acc
+        s = r[ch]
+        for i in range(n):
+            s += C[ch, i] * pc[i]
+        nis += e * e / s
+        g = e / s
+        for i in range(n):
+            xt[i] += pc[i] * g
+        for i in range(n):
+            pi_s = pc[i] / s
+            for j in range(i, n):
+                v = Pt[i, j] - pi_s * pc[j]
+                Pt[i, j] = v
+                Pt[j, i] = v
+    if nis <= threshold:
+        x[:] = xt
+        P[:, :] = Pt
+    return nis
 
 
 @dataclass(frozen=True)
@@ -180,13 +232,17 @@ class ChiSquareGatedKf:
         self.gate = GateConfig() if gate is None else gate
         n = model.n_states
         self._Ad = np.ascontiguousarray(model.Ad, dtype=float)
-        self._AdT = np.ascontiguousarray(self._Ad.T)
         self._Bd = np.ascontiguousarray(model.Bd, dtype=float)
         self._Q = fdi.process_noise_scale * np.asarray(model.Qd, dtype=float)
-        self.x = np.zeros(n)
-        self.P = np.diag(np.square(np.asarray(fdi.initial_sigma, dtype=float)))
-        if self.P.shape != (n, n):
-            raise ValueError(f"FdiConfig.initial_sigma: expected {n} values, got {len(fdi.initial_sigma)}")
+        sigma0 = np.asarray(fdi.initial_sigma, dtype=float)
+        if sigma0.shape != (n,):
+            raise ValueError(f"FdiConfig.initial_sigma: expected {n} values, got {sigma0.size}")
+        # stacked as one "model" so the IMM's compiled predict kernel serves the baseline too
+        self._x = np.zeros((1, n))
+        self._P = np.diag(np.square(sigma0))[None, :, :].copy()
+        self._health = np.ones((1, model.n_actuators))
+        self._xt = np.empty(n)
+        self._Pt = np.empty((n, n))
         self._gates = {s.name: _SensorGate(model, s.index, self.gate) for s in model.sensors}
         self._dt = model.dt_s
         self._t0: float | None = None
@@ -216,9 +272,7 @@ class ChiSquareGatedKf:
         target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
         while self.k < target_k:
             self._u = self._u_next
-            self.x = self._Ad @ self.x + self._Bd @ self._u
-            P = self._Ad @ self.P @ self._AdT + self._Q
-            self.P = 0.5 * (P + P.T)
+            kernels.predict(self._x, self._P, self._Ad, self._Bd, self._Q, self._health, self._u)
             self.k += 1
 
     # ------------------------------------------------------------------ input
@@ -243,14 +297,15 @@ class ChiSquareGatedKf:
             raise InputError(f"sample of {sample.sensor!r} at t={sample.t_s}: not after its previous sample")
         g.last_t = sample.t_s
         self.advance_to(sample.t_s)
-        x_new, P_new, nis = self._sequential_update(g, sample.z)
-        verdict = GateVerdict(self.t_s, nis, g.threshold)
+        nis = _gate_update(
+            self._x[0], self._P[0], g.c0, g.C, g.D, g.r, sample.z, self._u, g.threshold, self._xt, self._Pt
+        )
+        verdict = GateVerdict(self.t_s, float(nis), g.threshold)
         self.verdicts[g.name] = verdict
         rejected = not verdict.accepted
         if rejected:
             self.rejected_samples[g.name] += 1
         else:
-            self.x, self.P = x_new, P_new
             self.fused_samples[g.name] += 1
         change = g.record(rejected)
         if change is None:
@@ -265,33 +320,15 @@ class ChiSquareGatedKf:
             out.extend(self.on_sample(s))
         return out
 
-    def _sequential_update(self, g: _SensorGate, z: FloatArray) -> tuple[FloatArray, FloatArray, float]:
-        """Channel-by-channel Kalman update of a copy of the state, and the sample's NIS.
-
-        With diagonal ``R`` the sequential scalar innovations ``e_i`` (each against the state updated
-        with the channels before it) and their variances ``s_i`` whiten the vector innovation (they are
-        its Cholesky factorisation), so ``sum e_i^2 / s_i = nu' S^-1 nu`` exactly: the gate is decided
-        without forming or inverting ``S``. The covariance update ``P - (P c)(P c)' / s`` is exactly
-        symmetric.
-        """
-        x = self.x.copy()
-        P = self.P.copy()
-        offset = g.c0 + g.D @ self._u
-        nis = 0.0
-        for i in range(g.size):
-            c = g.C[i]
-            pc = P @ c
-            s = float(c @ pc) + g.r[i]
-            e = float(z[i] - offset[i] - c @ x)
-            nis += e * e / s
-            x += pc * (e / s)
-            P -= np.outer(pc, pc) / s
-        return x, P, nis
-
     # ------------------------------------------------------------------ outputs
     def estimate(self) -> FloatArray:
         """The filter's state estimate (perturbation from trim) at :attr:`t_s`."""
-        out: FloatArray = self.x.copy()
+        out: FloatArray = self._x[0].copy()
+        return out
+
+    def covariance(self) -> FloatArray:
+        """The filter's state covariance at :attr:`t_s`."""
+        out: FloatArray = self._P[0].copy()
         return out
 
     def declared(self) -> tuple[str, ...]:

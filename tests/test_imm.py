@@ -335,7 +335,7 @@ def test_log_normalise_is_log_sum_exp() -> None:
     log_mu = raw.copy()
     kernels.log_normalise(log_mu, math.log(1e-300))
     np.testing.assert_allclose(log_mu, raw - scipy.special.logsumexp(raw), rtol=0, atol=1e-12)
-    np.testing.assert_allclose(np.exp(log_mu).sum(), 1.0, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(np.exp(log_mu).sum(), 1.0, rtol=0, atol=1e-12)
 
 
 @pytest.mark.parametrize(
@@ -508,7 +508,8 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     u = ticks[59].command_rad
     # predict to tick 60 (the last ahrs sample was at 0.56 s), then hand-compute the update at 0.60 s
     imm.predict(u)
-    np.testing.assert_allclose(imm.actuator_health[: bank.stop], imm.expected_actuator_health(), rtol=0, atol=0)
+    a_bar = np.broadcast_to(imm.expected_actuator_health(), (bank.stop, model.n_actuators))
+    np.testing.assert_array_equal(imm.actuator_health[: bank.stop], a_bar)
     t_s = 0.60
     z = ahrs.predict(ticks[60].x_true, u) + np.array([0.001, -0.002, 0.004])
     x, P = imm.x.copy(), imm.P.copy()

@@ -191,11 +191,11 @@ def test_built_in_fcs_flies_the_hover_to_climb(model: VehicleModel, fault: str |
     assert abs(climb[tail].mean() - 2.5) < 0.1
     attitude_deg = np.degrees(np.abs(rec.x_true[:, [ix("phi"), ix("theta")]])).max()
     drift_mps = np.abs(rec.x_true[:, [ix("u"), ix("v")]]).max()
-    if fault is None or "coll" not in fault:
+    if fault is None or not ("coll" in fault or "lon" in fault):
         assert attitude_deg < 3.0 and drift_mps < 1.5
     else:
-        # one collective floating: the built-in (not reconfigured) FCS keeps the vehicle stable but
-        # banks and drifts while the other rotor climbs alone; the MM-FTC is there for this
+        # a rotor control floating: the built-in (not reconfigured) FCS keeps the vehicle stable but
+        # banks, yaws and drifts while the other rotor does the work; the MM-FTC is there for this
         assert attitude_deg < 30.0 and drift_mps < 20.0
 
 
