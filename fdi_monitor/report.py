@@ -72,7 +72,6 @@ def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: st
     paths: list[Path] = []
     t = trace.t_s
     t_end = float(t[-1])
-    ix = model.state_index
     air = model.sensor("air_data")
     ahrs = model.sensor("ahrs")
     ta, za = trace.samples_of("air_data")

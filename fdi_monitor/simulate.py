@@ -8,15 +8,19 @@ Until the fault tolerant controller exists the SITL's built-in FCS flies.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.core.decision import Event
+from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.core.ftc import MultipleModelController, design_gains
+from fdi_monitor.core.lqr import climb_altitude_profile
 from fdi_monitor.core.monitor_config import MonitorConfig
 from fdi_monitor.core.pipeline import FdiPipeline
 from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.scenario import FaultSpec, Scenario
+from fdi_monitor.core.scenario import FaultSpec, Manoeuvre, Scenario
 from fdi_monitor.core.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
@@ -35,6 +39,9 @@ class RunTrace:
     samples: list[Sample] = field(default_factory=list)
     x_true: FloatArray | None = None
     climb_rate_cmd_mps: FloatArray | None = None
+    controller: str = "none"
+    commands: FloatArray | None = None
+    blend_weights: FloatArray | None = None
 
     def samples_of(self, sensor: str) -> tuple[FloatArray, FloatArray]:
         chosen = [s for s in self.samples if s.sensor == sensor]
@@ -43,31 +50,106 @@ class RunTrace:
         return np.array([s.t_s for s in chosen]), np.array([s.z for s in chosen])
 
 
-def run_simulation(model: VehicleModel, config: MonitorConfig, scenario: Scenario, *, seed: int | None = None) -> RunTrace:
-    """Fly ``scenario`` with the SITL plant and run the FDI pipeline on its samples."""
+Controller = Literal["mm-ftc", "nominal", "oracle", "fcs"]
+CONTROLLERS: tuple[Controller, ...] = ("mm-ftc", "nominal", "oracle", "fcs")
+
+
+def _oracle_weights(model: VehicleModel, faults: tuple[FaultSpec, ...], t_s: float) -> FloatArray:
+    """One-hot on the true actuator failure's hypothesis (floating; a stuck actuator maps to its
+    floating model, the nearest one the bank has), nominal otherwise."""
+    w = np.zeros(model.n_actuators + 1)
+    active = [f for f in faults if f.kind == "actuator" and f.active_at(t_s)]
+    w[1 + model.actuators.names.index(active[0].name) if active else 0] = 1.0
+    return w
+
+
+def run_simulation(
+    model: VehicleModel,
+    config: MonitorConfig,
+    scenario: Scenario,
+    *,
+    seed: int | None = None,
+    controller: Controller = "mm-ftc",
+) -> RunTrace:
+    """Fly ``scenario`` with the SITL plant, run the FDI pipeline on its samples and close the loop
+    with ``controller``: ``mm-ftc`` (the posterior-blended LQR bank on the FDI estimate), ``nominal``
+    (the no-failure LQR on the same estimate), ``oracle`` (switches to the true failure's LQR at onset;
+    an upper bound) or ``fcs`` (the SITL's built-in FCS on the true state; no reconfiguration)."""
     from sim_bridge.sim import Simulation
 
+    if controller not in CONTROLLERS:
+        raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
     sim = Simulation(model, scenario, seed=seed)
     pipe = FdiPipeline(model, config)
+    ftc = None
+    if controller != "fcs":
+        ftc = MultipleModelController(model, design_gains(model, model.spec.controller),
+                                      blend_rate_per_s=config.ftc.blend_rate_per_s)
+    ab = len(pipe.imm.banks) - 1
+    nominal_w = np.zeros(model.n_actuators + 1)
+    nominal_w[0] = 1.0
     n_ticks = round(scenario.duration_s * model.spec.base_rate_hz) + 1
     n = model.n_states
     t = np.empty(n_ticks)
     x_true = np.empty((n_ticks, n))
     x_est = np.empty((n_ticks, n))
     cmd = np.empty(n_ticks)
+    commands = np.empty((n_ticks, model.n_actuators))
+    weights = np.empty((n_ticks, model.n_actuators + 1))
     probs = np.empty((n_ticks, len(pipe.columns)))
     samples: list[Sample] = []
     for i in range(n_ticks):
-        out = sim.tick()
-        pipe.on_samples(out.samples)
+        tick_samples = sim.sense()
+        pipe.on_samples(tick_samples)
+        estimate = pipe.estimate()
+        if ftc is None:
+            out = sim.actuate(None, tick_samples)
+            weights[i] = nominal_w
+        else:
+            if controller == "mm-ftc":
+                target = pipe.imm.probabilities(ab)
+            elif controller == "oracle":
+                target = _oracle_weights(model, sim.faults(), sim.t_s)
+            else:
+                target = nominal_w
+            u = ftc.step(estimate, sim.climb_rate_cmd_mps(), target)
+            weights[i] = ftc.state.weights
+            out = sim.actuate(u, tick_samples)
         pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
         t[i] = out.t_s
         x_true[i] = out.x_true
-        x_est[i] = pipe.estimate()
+        x_est[i] = estimate
         probs[i] = pipe.probabilities()
         cmd[i] = out.climb_rate_cmd_mps
-        samples.extend(out.samples)
-    return RunTrace(t, x_est, probs, pipe.columns, list(pipe.events), sim.faults(), samples, x_true, cmd)
+        commands[i] = out.command_rad
+        samples.extend(tick_samples)
+    return RunTrace(t, x_est, probs, pipe.columns, list(pipe.events), sim.faults(), samples, x_true, cmd,
+                    controller=controller, commands=commands, blend_weights=weights)
+
+
+def control_metrics(model: VehicleModel, trace: RunTrace, manoeuvre: Manoeuvre) -> dict[str, object]:
+    """Issue-4 control metrics: climb-rate RMS error from the first fault onset to the end, attitude
+    and altitude excursions, and stability (attitude < 30 deg and body speeds < 20 m/s throughout)."""
+    if trace.x_true is None or trace.climb_rate_cmd_mps is None:
+        return {}
+    ix = model.state_index
+    climb = -trace.x_true[:, ix("w")]
+    onset = min((f.start_s for f in trace.faults), default=0.0)
+    after = trace.t_s >= onset
+    ramp = model.spec.controller.climb_ramp_s
+    profile = np.array([
+        climb_altitude_profile(t, manoeuvre.climb_start_s, manoeuvre.climb_rate_mps, ramp) for t in trace.t_s
+    ])
+    attitude = float(np.degrees(np.max(np.abs(trace.x_true[:, [ix("phi"), ix("theta")]]))))
+    speed = float(np.max(np.abs(trace.x_true[:, [ix("u"), ix("v"), ix("w")]])))
+    return {
+        "controller": trace.controller,
+        "climb_rate_rms_error_mps": float(np.sqrt(np.mean((climb[after] - trace.climb_rate_cmd_mps[after]) ** 2))),
+        "max_attitude_deg": attitude,
+        "max_altitude_error_m": float(np.max(np.abs(trace.x_true[:, ix("h")] - profile))),
+        "max_body_speed_mps": speed,
+        "stable": bool(attitude < 30.0 and speed < 20.0),
+    }
 
 
 def _rms(values: FloatArray) -> float | None:

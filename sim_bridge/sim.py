@@ -112,6 +112,12 @@ class Simulation:
     # ---------------------------------------------------------------- stepping
     def tick(self, external_command_rad: FloatArray | None = None) -> TickOutput:
         """Advance one base period; see the module docstring for the order of events."""
+        samples = self.sense()
+        return self.actuate(external_command_rad, samples)
+
+    def sense(self) -> tuple[Sample, ...]:
+        """First half of a tick: the samples due in ``(t_{k-1}, t_k]``. A controller that uses them
+        (the monitor's MM-FTC) then passes its command to :meth:`actuate`."""
         k, t = self.k, self.t_s
         rate = self.model.spec.base_rate_hz
         samples = []
@@ -122,10 +128,22 @@ class Simulation:
                 alpha = (t_sample - (k - 1) / rate) * rate
                 x_s = self._x_prev + alpha * (self._x - self._x_prev)
             samples.append(self._sensors.sample(index, t_sample, x_s, self._u_prev, self.active_faults(t_sample)))
+        return tuple(samples)
 
-        cmd_rate = climb_rate_command(
-            t, self.scenario.manoeuvre.climb_start_s, self.scenario.manoeuvre.climb_rate_mps, self._ctrl.climb_ramp_s
+    def climb_rate_cmd_mps(self, t_s: float | None = None) -> float:
+        """The hover-to-climb command at ``t_s`` (default: now)."""
+        m = self.scenario.manoeuvre
+        return climb_rate_command(
+            self.t_s if t_s is None else t_s, m.climb_start_s, m.climb_rate_mps, self._ctrl.climb_ramp_s
         )
+
+    def actuate(
+        self, external_command_rad: FloatArray | None = None, samples: tuple[Sample, ...] = ()
+    ) -> TickOutput:
+        """Second half of a tick: take the command for ``[t_k, t_{k+1})`` (external, or the built-in
+        FCS's), apply actuator faults and step the plant."""
+        k, t = self.k, self.t_s
+        cmd_rate = self.climb_rate_cmd_mps(t)
         ranges = self.model.actuators
         fcs = lqr_control(self._gain, self._x, self._xi, cmd_rate, ranges.low, ranges.high)
         self._xi = fcs.xi_next
@@ -139,7 +157,7 @@ class Simulation:
         out = TickOutput(
             k=k,
             t_s=t,
-            samples=tuple(samples),
+            samples=samples,
             x_true=self._x.copy(),
             command_rad=command.copy(),
             effective_rad=effective.copy(),

@@ -28,7 +28,7 @@ def _event(result: dict[str, object], action: str, target: str, mode: str) -> di
 
 
 def test_double_sensor_failure_contract_and_paper_targets(tmp_path: Path) -> None:
-    result, rows = _run(tmp_path, "paper-double-sensor", "--no-plots")
+    result, rows = _run(tmp_path, "paper-double-sensor", "--no-plots", "--controller", "fcs")
     assert result["scenario"] == "paper-double-sensor" and result["seed"] == 1 and result["duration_s"] == 20.0
     assert result["faults"] == [
         {"target": "sensor:ahrs", "mode": "no_signal", "start_s": 3.5, "end_s": 16.0},
@@ -61,7 +61,8 @@ def test_double_sensor_failure_contract_and_paper_targets(tmp_path: Path) -> Non
 
 
 def test_combined_failure_with_figures(tmp_path: Path) -> None:
-    result, _ = _run(tmp_path, "paper-combined")
+    """The FDI part of the paper, flown by the SITL's built-in FCS (as in the paper's FDI runs)."""
+    result, _ = _run(tmp_path, "paper-combined", "--controller", "fcs")
     lon = _event(result, "declared", "actuator:lon_L", "floating")
     gps = _event(result, "declared", "sensor:gps", "no_signal")
     assert 3.0 <= lon["t_s"] < 10.0     # declared while the failure lasts (paper target 0.5 s: see README)
@@ -83,3 +84,13 @@ def test_bad_scenario_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFix
     err = capsys.readouterr().err
     assert "bad.toml" in err and "faults[0].target" in err
     assert not (tmp_path / "o").exists()
+
+
+def test_mm_ftc_flies_the_combined_scenario(tmp_path: Path) -> None:
+    result, _ = _run(tmp_path, "paper-combined", "--no-plots")  # default controller: mm-ftc
+    control = result["metrics"]["control"]  # type: ignore[index]
+    assert control["controller"] == "mm-ftc" and control["stable"] is True
+    assert control["climb_rate_rms_error_mps"] < 0.3
+    assert control["max_attitude_deg"] < 10.0
+    _event(result, "declared", "actuator:lon_L", "floating")
+    _event(result, "declared", "sensor:gps", "no_signal")

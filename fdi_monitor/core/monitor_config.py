@@ -45,10 +45,16 @@ class StaleConfig:
 
 
 @dataclass(frozen=True)
+class FtcConfig:
+    blend_rate_per_s: float = 4.0   # largest change of a blend weight per second (bumpless switching)
+
+
+@dataclass(frozen=True)
 class MonitorConfig:
     fdi: FdiConfig = FdiConfig()
     decision: DecisionConfig = DecisionConfig()
     stale: StaleConfig = StaleConfig()
+    ftc: FtcConfig = FtcConfig()
     source: str = "<defaults>"
 
 
@@ -71,6 +77,7 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "clear_confirm_s": (0.0, math.inf, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {"periods": (1.0, math.inf, True)}
+_FTC_RULES: dict[str, tuple[float, float, bool]] = {"blend_rate_per_s": (0.0, math.inf, False)}
 
 
 def _numbers(
@@ -107,8 +114,8 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
     reported together, each naming the file and key. Missing keys keep their defaults."""
     problems: list[str] = []
     for key in data:
-        if key not in ("fdi", "decision", "stale", "service", "mqtt", "sensor_map"):
-            problems.append(f"{source}: {key}: unknown section; expected fdi, decision, stale, service, mqtt")
+        if key not in ("fdi", "decision", "stale", "ftc", "service", "mqtt", "sensor_map"):
+            problems.append(f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, service, mqtt")
     fdi = _numbers(data.get("fdi"), "fdi", _FDI_RULES, source, problems)
     sigma: tuple[float, ...] = FdiConfig.initial_sigma
     raw_fdi = data.get("fdi")
@@ -129,7 +136,8 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         raw = raw_fdi["measurement_variance_scale"]
         if isinstance(raw, Mapping) and all(
-            isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0
+            isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
+            and math.isfinite(v) and v > 0
             for k, v in raw.items()
         ):
             scales = tuple((str(k), float(v)) for k, v in raw.items())
@@ -139,6 +147,7 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
             )
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
+    ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     merged = {**DecisionConfig().__dict__, **decision}
     if merged["clear_probability"] > merged["declare_probability"]:
         problems.append(
@@ -148,8 +157,9 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
     if problems:
         raise ConfigError("\n".join(problems))
     return MonitorConfig(
-        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales),  # type: ignore[arg-type]
+        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales),
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
+        ftc=FtcConfig(**ftc),
         source=source,
     )

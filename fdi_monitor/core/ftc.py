@@ -1,0 +1,101 @@
+"""Multiple-model fault tolerant control (Rago et al. 1998, section 4).
+
+One discrete LQR per actuator hypothesis of the actuator IMM (nominal, and each actuator floating:
+that actuator's column of ``Bd`` zeroed), each with integral action on the climb-rate error, all
+designed once at start-up (:func:`design_gains`). The control is the posterior-weighted blend
+
+    u = sum_j w_j u_j,   u_j = -K_j [x_c - x_ref; xi]
+
+where every controller uses the FDI's combined state estimate and the one shared integrator ``xi``.
+The weights ``w`` follow the actuator IMM's posteriors through a rate limit (``blend_rate_per_s``: the
+largest change of any weight per second), so a switch of belief is bumpless; the output is saturated
+at the actuator ranges and the integrator is held while integrating would push a saturated actuator
+further (conditional-integration anti-windup, as the built-in FCS does).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from fdi_monitor.core.lqr import LqrGain, design_lqr
+from fdi_monitor.core.vehicle import ControllerSpec, VehicleModel
+
+FloatArray = NDArray[np.float64]
+
+
+def design_gains(model: VehicleModel, spec: ControllerSpec) -> tuple[LqrGain, ...]:
+    """Gains for the actuator bank's hypotheses, in its order: nominal, then each actuator floating.
+
+    Raises :class:`~fdi_monitor.core.errors.ConfigError` naming the hypothesis for which no stabilising
+    gain exists.
+    """
+    gains = [design_lqr(model, spec, label="nominal")]
+    for j, name in enumerate(model.actuators.names):
+        Bd = model.Bd.copy()
+        Bd[:, j] = 0.0
+        gains.append(design_lqr(model, spec, Bd=Bd, label=f"actuator:{name}:floating"))
+    return tuple(gains)
+
+
+def rate_limited(weights: FloatArray, target: FloatArray, max_step: float) -> FloatArray:
+    """Move ``weights`` toward ``target`` by at most ``max_step`` per component, keeping them a
+    probability vector (both are; the result is renormalised against rounding)."""
+    step = np.clip(target - weights, -max_step, max_step)
+    out = np.clip(weights + step, 0.0, None)
+    total = float(out.sum())
+    result: FloatArray = out / total if total > 0 else np.asarray(target, dtype=float)
+    return result
+
+
+@dataclass
+class BlendState:
+    """What the MM-FTC carries from tick to tick."""
+
+    weights: FloatArray
+    xi: float = 0.0
+
+
+class MultipleModelController:
+    """The posterior-blended LQR bank. :meth:`step` takes the estimate and the blend target."""
+
+    def __init__(self, model: VehicleModel, gains: tuple[LqrGain, ...], *, blend_rate_per_s: float = 4.0) -> None:
+        self.model = model
+        self.gains = gains
+        self.K = np.stack([g.K for g in gains])             # (hypotheses, actuators, states + 1)
+        self.state_index = list(gains[0].state_index)
+        self.w_position = gains[0].w_position
+        self.dt_s = model.dt_s
+        self.max_step = blend_rate_per_s * model.dt_s
+        self.low = model.actuators.low
+        self.high = model.actuators.high
+        first = np.zeros(len(gains))
+        first[0] = 1.0
+        self.state = BlendState(first)
+
+    def outputs(self, x_est: FloatArray, climb_rate_cmd_mps: float, xi: float) -> FloatArray:
+        """Every controller's unsaturated output ``-K_j [x_c - x_ref; xi]`` (hypotheses x actuators)."""
+        e = x_est[self.state_index].copy()
+        e[self.w_position] += climb_rate_cmd_mps  # w - w_ref with w_ref = -hdot_cmd
+        z = np.append(e, xi)
+        out: FloatArray = -(self.K @ z)
+        return out
+
+    def step(self, x_est: FloatArray, climb_rate_cmd_mps: float, target_weights: FloatArray) -> FloatArray:
+        """One control period: blend, saturate, update the integrator. Returns the command (rad)."""
+        st = self.state
+        st.weights = rate_limited(st.weights, target_weights, self.max_step)
+        raw = st.weights @ self.outputs(x_est, climb_rate_cmd_mps, st.xi)
+        command = np.clip(raw, self.low, self.high)
+        e_w = x_est[self.state_index[self.w_position]] + climb_rate_cmd_mps
+        xi_next = st.xi - self.dt_s * e_w
+        if np.any(command != raw):
+            # d(raw)/d(xi) = -(w @ K[:, :, -1]); hold xi if the step drives a saturated channel further out
+            push = -(st.weights @ self.K[:, :, -1]) * (xi_next - st.xi)
+            if np.any(((raw > self.high) & (push > 0)) | ((raw < self.low) & (push < 0))):
+                xi_next = st.xi
+        st.xi = xi_next
+        out: FloatArray = command
+        return out
