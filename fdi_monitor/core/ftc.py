@@ -41,13 +41,14 @@ def design_gains(model: VehicleModel, spec: ControllerSpec) -> tuple[LqrGain, ..
 
 
 def rate_limited(weights: FloatArray, target: FloatArray, max_step: float) -> FloatArray:
-    """Move ``weights`` toward ``target`` by at most ``max_step`` per component, keeping them a
-    probability vector (both are; the result is renormalised against rounding)."""
-    step = np.clip(target - weights, -max_step, max_step)
-    out = np.clip(weights + step, 0.0, None)
-    total = float(out.sum())
-    result: FloatArray = out / total if total > 0 else np.asarray(target, dtype=float)
-    return result
+    """Move ``weights`` toward ``target`` along the straight line between them, far enough that no
+    component changes by more than ``max_step``. Both are probability vectors, so the result (a convex
+    combination of the two) is one too."""
+    d = np.asarray(target, dtype=float) - weights
+    largest = float(np.max(np.abs(d)))
+    alpha = 1.0 if largest <= max_step else max_step / largest
+    out: FloatArray = weights + alpha * d
+    return out
 
 
 @dataclass
