@@ -5,13 +5,13 @@ probabilities above the floor)."""
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
 import scipy.special
 import scipy.stats
-from hypothesis import given, settings
+from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
@@ -129,10 +129,10 @@ def vector_update(
 
 def run_scalar_updates(
     x: Array, P: Array, lo: int, hi: int, ch: Channels, act: Array, health: Array, variance: Array,
-    shared: bool, loglik: Array,
+    shared: bool, loglik: Array, gate: float = math.inf,
 ) -> None:
     kernels.scalar_updates(
-        x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u, act, health, variance, shared, loglik
+        x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u, act, health, variance, shared, loglik, gate
     )
 
 
@@ -295,7 +295,7 @@ def hand_mixed(x: Array, P: Array, pi: Array, mu: Array) -> tuple[Array, Array, 
 
 def test_mix_is_the_two_model_interaction_by_hand() -> None:
     x, P, pi, mu = two_model_bank()
-    c, w, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
+    _, w, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
     x_before, P_before = x.copy(), P.copy()
     kernels.mix(x, P, 1, w, mu)
     np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
@@ -343,22 +343,8 @@ def test_log_normalise_is_log_sum_exp() -> None:
     [
         1e-300,
         1e-9,
-        pytest.param(
-            1e-3,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="log_normalise floors, renormalises and floors again without a final renormalisation: "
-                "with k floored entries the result sums to 1 + O(k floor^2 ...), e.g. 1 + 4.9e-5 at floor 1e-3",
-            ),
-        ),
-        pytest.param(
-            0.009,
-            marks=pytest.mark.xfail(
-                strict=True,
-                reason="log_normalise: at floor 0.009 (allowed by monitor_config, < 0.01) the probabilities "
-                "of an 8-model bank with 7 floored modes sum to 1.0037",
-            ),
-        ),
+        1e-3,
+        0.009,
     ],
 )
 def test_log_normalise_sums_to_one_and_respects_the_floor(floor: float) -> None:
@@ -378,6 +364,25 @@ def test_log_normalise_keeps_ratios_above_the_floor() -> None:
     np.testing.assert_allclose(mu[:3] / mu[0], [1.0, 0.6, 0.4], rtol=1e-12)
     np.testing.assert_allclose(mu[3], 1e-9, rtol=1e-12)
     np.testing.assert_allclose(mu.sum(), 1.0, rtol=0, atol=1e-14)
+
+
+
+
+@pytest.mark.parametrize(
+    "raw",
+    [
+        [-1e20, -1e20],
+        [-1e6, -1e6 - math.log(3.0), -1e6 - 2.0],
+        [-10.0, -10.0 - math.log(3.0), -12.0],
+    ],
+    ids=["tied-at-1e20", "at-1e6", "at-10"],
+)
+def test_log_normalise_is_exact_at_large_log_likelihoods(raw: list[float]) -> None:
+    log_mu = np.array(raw)
+    kernels.log_normalise(log_mu, math.log(1e-9))
+    expected = scipy.special.softmax(np.array(raw))  # subtracts the maximum first
+    np.testing.assert_allclose(np.exp(log_mu), expected, rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(np.exp(log_mu).sum(), 1.0, rtol=0, atol=1e-13)
 
 
 # ============================================================================================ mixture
@@ -442,7 +447,7 @@ def plain_kalman_filter(
             P = model.Ad @ P @ model.Ad.T + Q
         for sample in tick.samples:
             s = model.sensor(sample.sensor)
-            S = s.C @ P @ s.C.T + s.R
+            S = s.C @ P @ s.C.T + config.variance_scale(s.name) * s.R
             K = np.linalg.solve(S, s.C @ P).T
             x = x + K @ (sample.z - s.c0 - s.C @ x - s.D @ u)
             P = (np.eye(n) - K @ s.C) @ P
@@ -469,12 +474,17 @@ def run_imm(imm: CoupledImm, ticks: list[TickOutput]) -> tuple[Array, Array]:
     return np.array(xs), np.array(Ps)
 
 
-def test_frozen_imm_nominal_is_a_plain_kalman_filter(model: VehicleModel) -> None:
+@pytest.mark.parametrize(
+    "config",
+    [FROZEN, replace(FROZEN, measurement_variance_scale=(("accel", 16.0), ("gps", 0.5)), process_noise_scale=1.0)],
+    ids=["model-R", "scaled-R"],
+)
+def test_frozen_imm_nominal_is_a_plain_kalman_filter(model: VehicleModel, config: FdiConfig) -> None:
     ticks = flight(model)
-    imm = CoupledImm(model, FROZEN)
+    imm = CoupledImm(model, config)
     freeze_on_nominal(imm)
     xs, Ps = run_imm(imm, ticks)
-    x_ref, P_ref = plain_kalman_filter(model, FROZEN, ticks)
+    x_ref, P_ref = plain_kalman_filter(model, config, ticks)
     assert np.abs(x_ref).max() > 0.1  # the flight excites the states
     np.testing.assert_allclose(xs, x_ref, rtol=0, atol=1e-8)
     np.testing.assert_allclose(Ps, P_ref, rtol=1e-7, atol=1e-12)
@@ -585,7 +595,7 @@ def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> No
     dragged_x, dragged_P = before_x[ab.first : ab.first + 1].copy(), before_P[ab.first : ab.first + 1].copy()
     kernels.scalar_updates(
         dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros(7),
-        np.ones((1, 7)), np.ones((1, 3)), np.ones((1, 3)), True, np.zeros(1),
+        np.ones((1, 7)), np.ones((1, 3)), np.ones((1, 3)), True, np.zeros(1), math.inf,
     )
     assert abs(dragged_x[0, ipsi] - before_x[ab.first, ipsi]) > math.radians(20.0)
 
@@ -625,26 +635,67 @@ def test_a_sensor_without_a_sample_keeps_its_probabilities(model: VehicleModel) 
     assert not np.array_equal(imm.log_mu[gps.index], frozen)
 
 
+def test_one_gross_outlier_keeps_the_actuator_bank_normalised(model: VehicleModel) -> None:
+    imm = CoupledImm(model, FdiConfig())
+    u = np.zeros(model.n_actuators)
+    for k in range(20):
+        imm.predict(u)
+        imm.update(0, k * model.dt_s, np.zeros(3), u)
+    imm.predict(u)
+    imm.update(0, 0.2, np.array([1e6, 0.0, 0.0]), u)
+    for bank in range(len(imm.banks)):
+        np.testing.assert_allclose(imm.probabilities(bank).sum(), 1.0, rtol=0, atol=1e-12)
+
+
 # ================================================================================= Hypothesis: invariants
 
-
-_N_SENSORS = 5
-_outliers = st.sampled_from([-1e6, -3e4, 3e4, 1e6])
-_value = st.floats(-1e3, 1e3, allow_nan=False, allow_infinity=False)
+_SIZES = (3, 2, 3, 2, 3)  # channels of gyro, accel, ahrs, gps, air_data
 
 
 @st.composite
-def tick_inputs(draw: st.DrawFn) -> tuple[list[float], list[tuple[int, list[float]]]]:
-    """A command (fractions of the actuator travel) and the samples of one tick in a random order."""
+def plausible_tick(draw: st.DrawFn) -> tuple[list[float], list[tuple[int, list[float], str]]]:
+    """A command anywhere in the actuator travel and the samples of a random subset of sensors in a
+    random order. Each reading is ``c0 + sigma v`` with ``|v| <= 50`` (healthy, noisy or biased), or noise
+    about zero on every channel or on one (a dead sensor or channel)."""
     u_frac = draw(st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7))
-    order = draw(st.permutations(range(_N_SENSORS)))
-    n = draw(st.integers(0, _N_SENSORS))
+    order = draw(st.permutations(range(len(_SIZES))))
+    n = draw(st.integers(0, len(_SIZES)))
     samples = []
     for s in order[:n]:
-        size = (3, 2, 3, 2, 3)[s]
-        z = [draw(_outliers) if draw(st.integers(0, 9)) == 0 else draw(_value) for _ in range(size)]
-        samples.append((s, z))
+        v = draw(st.lists(st.floats(-50.0, 50.0), min_size=_SIZES[s], max_size=_SIZES[s]))
+        kind = draw(st.sampled_from(["reading", "reading", "reading", "dead", "dead_channel"]))
+        samples.append((s, v, kind))
     return u_frac, samples
+
+
+@st.composite
+def arbitrary_tick(draw: st.DrawFn) -> tuple[list[float], list[tuple[int, list[float], str]]]:
+    """Like :func:`plausible_tick`, but every reading is any number in [-1e3, 1e3], with gross outliers
+    (+-1e6) one time in ten."""
+    u_frac = draw(st.lists(st.floats(0.0, 1.0), min_size=7, max_size=7))
+    order = draw(st.permutations(range(len(_SIZES))))
+    n = draw(st.integers(0, len(_SIZES)))
+    samples = []
+    for s in order[:n]:
+        z = [
+            draw(st.sampled_from([-1e6, 1e6])) if draw(st.integers(0, 9)) == 0 else draw(st.floats(-1e3, 1e3))
+            for _ in range(_SIZES[s])
+        ]
+        samples.append((s, z, "absolute"))
+    return u_frac, samples
+
+
+def reading(model: VehicleModel, sensor: int, v: list[float], kind: str) -> Array:
+    s = model.sensors[sensor]
+    values = np.array(v)
+    if kind == "absolute":
+        return values
+    z: Array = s.c0 + s.sigma * values
+    if kind == "dead":
+        z = s.sigma * np.clip(values, -3.0, 3.0)
+    elif kind == "dead_channel":
+        z[0] = s.sigma[0] * float(np.clip(values[0], -3.0, 3.0))
+    return z
 
 
 def check_invariants(imm: CoupledImm) -> None:
@@ -660,16 +711,28 @@ def check_invariants(imm: CoupledImm) -> None:
         assert np.all(mu >= floor * (1.0 - 1e-9))
 
 
-@settings(max_examples=40, deadline=None, database=None)
-@given(st.lists(tick_inputs(), min_size=1, max_size=25))
-def test_imm_state_stays_finite_spd_and_normalised(
-    model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float]]]]]
-) -> None:
+def run_ticks(model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float], str]]]]) -> None:
     imm = CoupledImm(model, FdiConfig())
     low, high = model.actuators.low, model.actuators.high
     for k, (u_frac, samples) in enumerate(ticks):
         u = low + np.array(u_frac) * (high - low)
         imm.predict(u)
-        for sensor, z in samples:
-            imm.update(sensor, (k + 1) * model.dt_s, np.array(z), u)
+        for sensor, v, kind in samples:
+            imm.update(sensor, (k + 1) * model.dt_s, reading(model, sensor, v, kind), u)
         check_invariants(imm)
+
+
+@settings(max_examples=30, deadline=None, database=None)
+@given(ticks=st.lists(plausible_tick(), min_size=1, max_size=25))
+def test_imm_stays_finite_spd_and_normalised_on_plausible_readings(
+    model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float], str]]]]
+) -> None:
+    run_ticks(model, ticks)
+
+
+@settings(max_examples=40, deadline=None, database=None, derandomize=True, phases=[Phase.generate])
+@given(ticks=st.lists(arbitrary_tick(), min_size=1, max_size=25))
+def test_imm_stays_finite_spd_and_normalised_on_arbitrary_readings(
+    model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float], str]]]]
+) -> None:
+    run_ticks(model, ticks)

@@ -65,6 +65,7 @@ class CoupledImm:
         self._Bd = np.ascontiguousarray(model.Bd)
         self._Q = config.process_noise_scale * model.Qd
         self._log_floor = math.log(config.probability_floor)
+        self._gate = config.innovation_gate_sigma
         self.x = np.zeros((self.n_models, n))
         self.P = np.tile(np.diag(np.square(config.initial_sigma)), (self.n_models, 1, 1))
         self.log_mu: list[FloatArray] = []
@@ -161,11 +162,12 @@ class CoupledImm:
         # 1. the bank about this sensor, each model with its own measurement model
         kernels.scalar_updates(
             self.x, self.P, bank.first, bank.stop, *rows, z, u, self.actuator_health,
-            bank.channel_health, bank.channel_variance, False, loglik,
+            bank.channel_health, bank.channel_variance, False, loglik, self._gate,
         )
         lm = self.log_mu[sensor]
         if self.learning:
-            lm += loglik[bank.first : bank.stop]
+            ll = loglik[bank.first : bank.stop]
+            lm += ll - ll.max()  # only differences matter; keeps log_mu small
             kernels.log_normalise(lm, self._log_floor)
         # 2. its posterior-expected model for everybody else (the ordering rule of DESIGN §5)
         mu = np.exp(self.log_mu[sensor])
@@ -174,11 +176,14 @@ class CoupledImm:
         h, f = expected.health[None, :], expected.variance[None, :]
         for lo, hi in ((0, bank.first), (bank.stop, self.n_models)):
             if hi > lo:
-                kernels.scalar_updates(self.x, self.P, lo, hi, *rows, z, u, self.actuator_health, h, f, True, loglik)
+                kernels.scalar_updates(
+                    self.x, self.P, lo, hi, *rows, z, u, self.actuator_health, h, f, True, loglik, self._gate
+                )
         # 3. the actuator bank's likelihoods
         ab = self.actuator_bank
         ai = len(self.banks) - 1
         lm = self.log_mu[ai]
         if self.learning:
-            lm += loglik[ab.first : ab.stop]
+            ll = loglik[ab.first : ab.stop]
+            lm += ll - ll.max()
             kernels.log_normalise(lm, self._log_floor)

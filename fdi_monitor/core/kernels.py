@@ -74,13 +74,17 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A) -> None:
 @_jit
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u: A,
-    act_health: A, health: A, variance: A, shared: bool, loglik: A,
+    act_health: A, health: A, variance: A, shared: bool, loglik: A, gate: float,
 ) -> None:
     """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample.
 
     Model ``m`` sees channel ``c`` as ``h (c0_c + C_c x + D_c (a_m * u)) + v``, ``v ~ N(0, f r_c)``,
     with ``(h, f) = (health, variance)[row, c]`` and ``row = 0`` if ``shared`` else ``m - lo``.
     Adds each model's log-likelihood to ``loglik[m]``. ``P - (P c)(P c)' / s`` is exactly symmetric.
+
+    Validation gate: an innovation beyond ``gate`` standard deviations does not update that model's
+    state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
+    innovation at the gate, which still rules the model out against one that explains the reading.
     """
     n = x.shape[1]
     n_ch = C.shape[0]
@@ -107,6 +111,10 @@ def scalar_updates(
             for i in range(n):
                 cpc += C[ch, i] * pc[i]
             s += h * cpc
+            nis = nu * nu / s
+            if nis > gate * gate:
+                loglik[m] += -0.5 * (gate * gate + math.log(s) + _LOG_2PI)
+                continue
             g = nu / s
             for i in range(n):
                 x[m, i] += pc[i] * g
@@ -116,26 +124,46 @@ def scalar_updates(
                     v = P[m, i, j] - pi_s * pc[j]
                     P[m, i, j] = v
                     P[m, j, i] = v
-            loglik[m] += -0.5 * (nu * nu / s + math.log(s) + _LOG_2PI)
+            loglik[m] += -0.5 * (nis + math.log(s) + _LOG_2PI)
 
 
 @_jit
 def log_normalise(log_mu: A, log_floor: float) -> None:
-    """Normalise log-probabilities in place (log-sum-exp), then floor them and normalise again."""
-    for _ in range(2):
-        top = log_mu.max()
-        total = 0.0
-        for i in range(log_mu.shape[0]):
-            total += math.exp(log_mu[i] - top)
-        shift = top + math.log(total)
-        floored = False
-        for i in range(log_mu.shape[0]):
-            log_mu[i] -= shift
-            if log_mu[i] < log_floor:
-                log_mu[i] = log_floor
-                floored = True
-        if not floored:
+    """Normalise log-probabilities in place (log-sum-exp, shifting by the maximum first so large
+    magnitudes lose nothing), then floor them: floored entries sit exactly at the floor and the others
+    are rescaled to share what is left, repeated until no further entry falls below it."""
+    n = log_mu.shape[0]
+    top = log_mu.max()
+    total = 0.0
+    for i in range(n):
+        total += math.exp(log_mu[i] - top)
+    log_total = math.log(total)
+    for i in range(n):
+        log_mu[i] = (log_mu[i] - top) - log_total
+    floored = np.zeros(n, dtype=np.bool_)
+    floor_mass = math.exp(log_floor)
+    for _ in range(n):
+        changed = False
+        k = 0
+        free = 0.0
+        for i in range(n):
+            if floored[i]:
+                k += 1
+            elif log_mu[i] < log_floor:
+                floored[i] = True
+                changed = True
+                k += 1
+            else:
+                free += math.exp(log_mu[i])
+        if not changed:
             return
+        if free <= 0.0:
+            for i in range(n):
+                log_mu[i] = -math.log(n)
+            return
+        shift = math.log(1.0 - k * floor_mass) - math.log(free)
+        for i in range(n):
+            log_mu[i] = log_floor if floored[i] else log_mu[i] + shift
 
 
 @_jit

@@ -26,6 +26,8 @@ class FdiConfig:
     #: declared: the state estimates converge first (a wide initial covariance favours "dead sensor"
     #: hypotheses while the prediction is still vague)
     warmup_s: float = 2.0
+    #: innovations beyond this many sigma do not update a model's state (gross-outlier gate)
+    innovation_gate_sigma: float = 30.0
 
     def variance_scale(self, sensor: str) -> float:
         return dict(self.measurement_variance_scale).get(sensor, 1.0)
@@ -69,6 +71,7 @@ _FDI_RULES: dict[str, tuple[float, float, bool]] = {
     "process_noise_scale": (0.0, math.inf, False),
     "probability_floor": (0.0, 0.01, False),
     "warmup_s": (0.0, 600.0, True),
+    "innovation_gate_sigma": (1.0, math.inf, False),
 }
 _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "declare_probability": (0.0, 1.0, True),

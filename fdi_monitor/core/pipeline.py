@@ -6,7 +6,9 @@ Offline simulation, the live service and tlog replay all call :meth:`FdiPipeline
 Time: the IMM predicts on the base-rate grid ``t_k = t0 + k dt``. A sample taken at ``t`` is applied
 at the first grid time ``>= t`` (the 3 Hz air data falls between ticks: at most one base period late),
 after predicting to that tick with the command held over the preceding period. A command stamped
-``t`` applies from ``t`` on. Samples are validated at the boundary (:class:`InputError`): unknown
+``t`` applies from ``t`` on, whatever order it arrives in relative to the samples: the prediction over
+``[t_k, t_{k+1})`` uses the latest command stamped at or before ``t_k``. Samples are validated at
+the boundary (:class:`InputError`): unknown
 sensor, wrong length, non-finite values, or time before the current tick.
 
 Silence is not failure: a sensor without a sample for ``stale.periods`` of its own periods is
@@ -17,6 +19,7 @@ cleared when samples return.
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -32,6 +35,7 @@ from fdi_monitor.core.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 _TICK_EPS = 1e-6
+_MAX_PENDING_COMMANDS = 256   # commands ahead of the samples; the oldest is dropped beyond this
 
 
 @dataclass
@@ -58,8 +62,9 @@ class FdiPipeline:
         self._dt = model.dt_s
         self._t0: float | None = None
         self.k = 0
-        self._u = np.zeros(model.n_actuators)       # applied over the current period
-        self._u_next = np.zeros(model.n_actuators)  # latest command, for the next period
+        self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
+        self._u_held = np.zeros(model.n_actuators)  # latest command in force at the current tick
+        self._pending: deque[ActuatorCommand] = deque()  # commands stamped after the current tick
         self.events: list[Event] = []
 
     # ------------------------------------------------------------------ time
@@ -81,7 +86,11 @@ class FdiPipeline:
         target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
         out: list[Event] = []
         while self.k < target_k:
-            self._u = self._u_next
+            # the command for [t_k, t_{k+1}) is the latest one stamped at or before t_k
+            t_k = self.t_s
+            while self._pending and self._pending[0].t_s <= t_k + _TICK_EPS:
+                self._u_held = self._pending.popleft().delta_rad
+            self._u = self._u_held
             self.imm.predict(self._u)
             self.k += 1
             out.extend(self._check_stale())
@@ -120,9 +129,14 @@ class FdiPipeline:
                 f"got {command.delta_rad.shape[0]}"
             )
         self._start(command.t_s)
-        if command.t_s < self.t_s - self._dt - _TICK_EPS:
-            raise InputError(f"actuator command at t={command.t_s}: time goes backwards (filter at {self.t_s})")
-        self._u_next = command.delta_rad
+        last = self._pending[-1].t_s if self._pending else self.t_s - self._dt
+        if command.t_s < last - _TICK_EPS:
+            raise InputError(
+                f"actuator command at t={command.t_s}: time goes backwards (latest command or filter tick at {last})"
+            )
+        if len(self._pending) >= _MAX_PENDING_COMMANDS:
+            self._pending.popleft()
+        self._pending.append(command)
 
     def validate(self, sample: Sample) -> _SensorTrack:
         track = self._tracks.get(sample.sensor)

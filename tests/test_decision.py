@@ -1,0 +1,236 @@
+"""BankDecision: declare after the confirmation time above the threshold, clear after staying below the
+clear threshold, hysteresis between the two, switching modes, and the event fields."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+import pytest
+from numpy.typing import NDArray
+
+from fdi_monitor.core.decision import BankDecision, Event
+from fdi_monitor.core.hypotheses import Bank, build_banks
+from fdi_monitor.core.monitor_config import DecisionConfig, FdiConfig
+from fdi_monitor.core.vehicle import VehicleModel
+
+CONFIG = DecisionConfig(declare_probability=0.9, declare_confirm_s=0.04, clear_probability=0.5, clear_confirm_s=0.5)
+DT = 0.01
+
+
+@pytest.fixture(scope="module")
+def banks(model: VehicleModel) -> dict[str, Bank]:
+    return {b.name: b for b in build_banks(model, FdiConfig())}
+
+
+@pytest.fixture
+def ahrs(banks: dict[str, Bank]) -> Bank:
+    return banks["sensor:ahrs"]
+
+
+def probs(bank: Bank, **failures: float) -> NDArray[np.float64]:
+    """Posteriors with the given failure probabilities (``channel_theta=0.95``), the rest on nominal."""
+    labels = [h.label for h in bank.hypotheses]
+    mu = np.zeros(bank.size)
+    for name, p in failures.items():
+        mu[labels.index(name.replace("channel_", "channel:"))] = p
+    mu[0] = 1.0 - mu.sum()
+    return mu
+
+
+def feed(decision: BankDecision, start_s: float, mus: Iterable[NDArray[np.float64]], dt_s: float = DT) -> list[Event]:
+    """Evaluate a sequence of posteriors at ``start_s, start_s + dt_s, ...`` (times from the index, not
+    accumulated); all events."""
+    out: list[Event] = []
+    for i, mu in enumerate(mus):
+        out.extend(decision.evaluate(round(start_s + i * dt_s, 9), mu))
+    return out
+
+
+def declared_at(events: list[Event]) -> list[float]:
+    return [e.t_s for e in events if e.action == "declared"]
+
+
+# ================================================================================================ declare
+
+
+def test_declares_only_after_the_confirmation_time(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, CONFIG)
+    mu = probs(ahrs, channel_theta=0.95)
+    for t in (1.00, 1.01, 1.02, 1.03):
+        assert d.evaluate(t, mu) == []
+        assert d.declared is None
+    events = d.evaluate(1.04, mu)
+    assert events == [Event(1.04, "declared", "sensor:ahrs", "channel:theta", 0.95)]
+    assert d.declared == [h.label for h in ahrs.hypotheses].index("channel:theta")
+    assert d.evaluate(1.05, mu) == []  # declared once, not again
+
+
+def test_confirmation_counts_from_the_first_crossing_at_any_cadence(ahrs: Bank) -> None:
+    """The 25 Hz ahrs bank is evaluated every 0.04 s: crossed at 2.00, declared at 2.04."""
+    d = BankDecision(ahrs, CONFIG)
+    events = feed(d, 2.0, [probs(ahrs, no_signal=0.99)] * 2, dt_s=0.04)
+    assert declared_at(events) == [2.04]
+    # and at 3 Hz (air data): crossed at 0, declared at the next evaluation 1/3 s later
+    d = BankDecision(ahrs, CONFIG)
+    assert d.evaluate(0.0, probs(ahrs, no_signal=0.99)) == []
+    assert [e.action for e in d.evaluate(1.0 / 3.0, probs(ahrs, no_signal=0.99))] == ["declared"]
+
+
+def test_the_threshold_itself_counts_as_above(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, CONFIG)
+    events = feed(d, 0.0, [probs(ahrs, noisy=0.9)] * 5)
+    assert declared_at(events) == [0.04]
+
+
+def test_zero_confirmation_time_declares_at_once(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, DecisionConfig(0.9, 0.0, 0.5, 0.5))
+    assert [e.action for e in d.evaluate(0.5, probs(ahrs, noisy=0.93))] == ["declared"]
+
+
+def test_a_dip_below_the_threshold_restarts_the_confirmation(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, CONFIG)
+    high, low = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.85)
+    events = feed(d, 1.0, [high, high, high, low, high, high, high, high, high, high])
+    # crossed at 1.00, dipped at 1.03 (no declaration at 1.04), crossed again at 1.04: declared at 1.08
+    assert declared_at(events) == [1.08]
+
+
+def test_another_mode_taking_over_restarts_the_confirmation(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, CONFIG)
+    theta, nosig = probs(ahrs, channel_theta=0.95), probs(ahrs, no_signal=0.95)
+    events = feed(d, 1.0, [theta, theta, theta, nosig, nosig, nosig, nosig, nosig])
+    assert [(e.t_s, e.mode) for e in events] == [(1.07, "no_signal")]
+
+
+def test_below_the_threshold_nothing_is_declared(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, CONFIG)
+    assert feed(d, 0.0, [probs(ahrs, no_signal=0.89)] * 300) == []
+    # nor by splitting the belief over two modes that together exceed it
+    assert feed(d, 3.0, [probs(ahrs, no_signal=0.5, channel_psi=0.45)] * 300) == []
+    assert d.declared is None
+
+
+# ================================================================================================= clear
+
+
+def declared_decision(bank: Bank, **failure: float) -> BankDecision:
+    d = BankDecision(bank, CONFIG)
+    events = feed(d, 0.0, [probs(bank, **failure)] * 5)
+    assert [e.action for e in events] == ["declared"]
+    return d
+
+
+def test_clears_only_after_staying_below_the_clear_threshold(ahrs: Bank) -> None:
+    d = declared_decision(ahrs, no_signal=0.99)
+    low = probs(ahrs, no_signal=0.3)
+    # below from 1.00: nothing until 1.50, cleared at 1.50 with the probability at that time
+    assert feed(d, 1.0, [low] * 50) == []
+    events = d.evaluate(1.5, low)
+    assert events == [Event(1.5, "cleared", "sensor:ahrs", "no_signal", 0.3)]
+    assert d.declared is None
+    assert d.evaluate(1.51, low) == []
+
+
+def test_a_return_above_the_clear_threshold_restarts_the_clear_timer(ahrs: Bank) -> None:
+    d = declared_decision(ahrs, no_signal=0.99)
+    low, mid = probs(ahrs, no_signal=0.3), probs(ahrs, no_signal=0.6)
+    # below 1.00-1.39, back to 0.6 at 1.40, below again from 1.41: cleared at 1.91, not at 1.50
+    events = feed(d, 1.0, [low] * 40 + [mid] + [low] * 60)
+    assert [(e.t_s, e.action) for e in events] == [(1.91, "cleared")]
+
+
+def test_hysteresis_between_the_clear_and_declare_thresholds(ahrs: Bank) -> None:
+    """0.5 <= p < 0.9: a declared failure stays declared, an undeclared one stays undeclared."""
+    d = declared_decision(ahrs, channel_psi=0.95)
+    index = d.declared
+    for i, p in enumerate((0.89, 0.7, 0.5)):
+        assert feed(d, 1.0 + i, [probs(ahrs, channel_psi=p)] * 100) == []
+        assert d.declared == index
+    fresh = BankDecision(ahrs, CONFIG)
+    for i, p in enumerate((0.89, 0.7, 0.5)):
+        assert feed(fresh, 1.0 + i, [probs(ahrs, channel_psi=p)] * 100) == []
+        assert fresh.declared is None
+
+
+def test_can_be_declared_again_after_clearing(ahrs: Bank) -> None:
+    d = declared_decision(ahrs, noisy=0.99)
+    events = feed(d, 1.0, [probs(ahrs, noisy=0.1)] * 51 + [probs(ahrs, noisy=0.99)] * 5)
+    assert [(e.t_s, e.action) for e in events] == [(1.5, "cleared"), (1.55, "declared")]
+
+
+# ============================================================================================= switching
+
+
+def test_switching_mode_clears_then_declares_at_the_same_time(ahrs: Bank) -> None:
+    d = declared_decision(ahrs, channel_theta=0.97)
+    theta_then = probs(ahrs, channel_theta=0.02, no_signal=0.96)
+    events = feed(d, 2.0, [theta_then] * 5)
+    assert events == [
+        Event(2.04, "cleared", "sensor:ahrs", "channel:theta", 0.02),
+        Event(2.04, "declared", "sensor:ahrs", "no_signal", 0.96),
+    ]
+    assert ahrs.hypotheses[d.declared if d.declared is not None else 0].label == "no_signal"
+    # the old mode's clear timer does not fire later on its own
+    assert feed(d, 2.05, [theta_then] * 100) == []
+
+
+def test_a_quick_clear_comes_before_a_slow_switch(ahrs: Bank) -> None:
+    """With clear_confirm_s shorter than declare_confirm_s the old mode is cleared on its own first."""
+    d = BankDecision(ahrs, DecisionConfig(0.9, 0.1, 0.5, 0.02))
+    feed(d, 0.0, [probs(ahrs, channel_theta=0.97)] * 11)
+    assert d.declared is not None
+    events = feed(d, 1.0, [probs(ahrs, no_signal=0.96)] * 11)
+    assert [(e.t_s, e.action, e.mode) for e in events] == [
+        (1.02, "cleared", "channel:theta"),
+        (1.1, "declared", "no_signal"),
+    ]
+
+
+# ================================================================================================ events
+
+
+def test_actuator_events_name_the_actuator(banks: dict[str, Bank]) -> None:
+    bank = banks["actuator"]
+    d = BankDecision(bank, CONFIG)
+    mu = np.full(bank.size, 0.001)
+    targets = [h.target for h in bank.hypotheses]
+    mu[targets.index("actuator:lon_L")] = 0.95
+    mu[0] = 1.0 - (mu.sum() - mu[0])
+    events = feed(d, 3.0, [mu] * 5)
+    assert len(events) == 1
+    e = events[0]
+    assert (e.action, e.target, e.mode) == ("declared", "actuator:lon_L", "floating")
+    assert e.as_dict() == {
+        "t_s": 3.04,
+        "action": "declared",
+        "target": "actuator:lon_L",
+        "mode": "floating",
+        "probability": 0.95,
+    }
+
+
+def test_event_labels_of_every_sensor_mode(banks: dict[str, Bank]) -> None:
+    bank = banks["sensor:gyro"]
+    assert [h.label for h in bank.hypotheses] == [
+        "nominal", "no_signal", "channel:p", "channel:q", "channel:r", "noisy",
+    ]
+    for index in range(1, bank.size):
+        d = BankDecision(bank, CONFIG)
+        mu = np.zeros(bank.size)
+        mu[index], mu[0] = 0.99, 0.01
+        (e,) = feed(d, 0.0, [mu] * 5)
+        assert e.target == "sensor:gyro"
+        assert e.mode == bank.hypotheses[index].label
+        assert f"{e.target}:{e.mode}" == bank.hypotheses[index].column
+
+
+def test_as_dict_rounds_to_microseconds_and_millionths() -> None:
+    e = Event(1.23456789, "cleared", "sensor:gps", "channel:ve", 0.123456789)
+    assert e.as_dict() == {
+        "t_s": 1.234568,
+        "action": "cleared",
+        "target": "sensor:gps",
+        "mode": "channel:ve",
+        "probability": 0.123457,
+    }
