@@ -142,7 +142,9 @@ class GateConfig:
         if not (math.isfinite(self.window_s) and self.window_s > 0.0):
             raise ValueError(f"GateConfig.window_s: expected a number > 0, got {self.window_s!r}")
         if self.min_window_samples < 1:
-            raise ValueError(f"GateConfig.min_window_samples: expected an integer >= 1, got {self.min_window_samples!r}")
+            raise ValueError(
+                f"GateConfig.min_window_samples: expected an integer >= 1, got {self.min_window_samples!r}"
+            )
         if not 0.0 < self.declare_fraction <= 1.0:
             raise ValueError(f"GateConfig.declare_fraction: expected a number in (0, 1], got {self.declare_fraction!r}")
         if not 0.0 <= self.clear_fraction < self.declare_fraction:

@@ -96,19 +96,43 @@ def test_a_dip_below_the_threshold_restarts_the_confirmation(ahrs: Bank) -> None
     assert declared_at(events) == [1.08]
 
 
-def test_another_mode_taking_over_restarts_the_confirmation(ahrs: Bank) -> None:
+def test_a_mode_change_within_the_target_does_not_restart_the_confirmation(ahrs: Bank) -> None:
+    """Confirmation counts per target: the AHRS has failed throughout, whichever mode leads."""
     d = BankDecision(ahrs, CONFIG)
     theta, nosig = probs(ahrs, channel_theta=0.95), probs(ahrs, no_signal=0.95)
     events = feed(d, 1.0, [theta, theta, theta, nosig, nosig, nosig, nosig, nosig])
-    assert [(e.t_s, e.mode) for e in events] == [(1.07, "no_signal")]
+    assert [(e.t_s, e.mode) for e in events] == [(1.04, "no_signal")]
+
+
+def test_another_target_taking_over_restarts_the_confirmation(banks: dict[str, Bank]) -> None:
+    bank = banks["actuator"]
+    targets = [h.target for h in bank.hypotheses]
+
+    def on(name: str) -> np.ndarray:
+        mu = np.full(bank.size, 0.001)
+        mu[targets.index(f"actuator:{name}")] = 0.95
+        mu[0] = 1.0 - (mu.sum() - mu[0])
+        return mu
+
+    d = BankDecision(bank, CONFIG)
+    events = feed(d, 1.0, [on("lon_L")] * 3 + [on("lon_R")] * 5)
+    assert [(e.t_s, e.target) for e in events] == [(1.07, "actuator:lon_R")]
 
 
 def test_below_the_threshold_nothing_is_declared(ahrs: Bank) -> None:
     d = BankDecision(ahrs, CONFIG)
     assert feed(d, 0.0, [probs(ahrs, no_signal=0.89)] * 300) == []
-    # nor by splitting the belief over two modes that together exceed it
-    assert feed(d, 3.0, [probs(ahrs, no_signal=0.5, channel_psi=0.45)] * 300) == []
     assert d.declared is None
+
+
+def test_belief_split_over_two_modes_of_one_sensor_still_declares_it(ahrs: Bank) -> None:
+    """E.g. a dead accelerometer whose y channel reads about zero anyway: no_signal and channel:az
+    share the belief; the sensor has failed either way, reported with the more probable mode."""
+    d = BankDecision(ahrs, CONFIG)
+    events = feed(d, 3.0, [probs(ahrs, no_signal=0.5, channel_psi=0.45)] * 10)
+    assert [(e.action, e.mode) for e in events] == [("declared", "no_signal")]
+    assert events[0].probability == pytest.approx(0.95)
+    assert events[0].t_s == pytest.approx(3.04)
 
 
 # ================================================================================================= clear
@@ -175,14 +199,15 @@ def test_switching_mode_clears_then_declares_at_the_same_time(ahrs: Bank) -> Non
     assert feed(d, 2.05, [theta_then] * 100) == []
 
 
-def test_a_quick_clear_comes_before_a_slow_switch(ahrs: Bank) -> None:
-    """With clear_confirm_s shorter than declare_confirm_s the old mode is cleared on its own first."""
+def test_a_mode_change_is_a_switch_not_a_clear(ahrs: Bank) -> None:
+    """While the target stays failed a new mode is a cleared + declared pair once the new mode alone
+    has held the threshold for the confirmation time, even if clearing would be quicker."""
     d = BankDecision(ahrs, DecisionConfig(0.9, 0.1, 0.5, 0.02))
     feed(d, 0.0, [probs(ahrs, channel_theta=0.97)] * 11)
     assert d.declared is not None
     events = feed(d, 1.0, [probs(ahrs, no_signal=0.96)] * 11)
     assert [(e.t_s, e.action, e.mode) for e in events] == [
-        (1.02, "cleared", "channel:theta"),
+        (1.1, "cleared", "channel:theta"),
         (1.1, "declared", "no_signal"),
     ]
 

@@ -1,12 +1,8 @@
 """Declare / clear decisions from a bank's posteriors, with thresholds and confirmation times.
 
 Per bank at most one failure is declared at a time (the hypotheses of one bank are mutually
-exclusive). A failure hypothesis is **declared** once it has been the most probable failure mode with
-posterior >= ``declare_probability`` for ``declare_confirm_s`` of vehicle time, counted from the first
-evaluation at which it crossed; a declared failure is **cleared** once its posterior has stayed below
-``clear_probability`` for ``clear_confirm_s``. The two thresholds give hysteresis, the two times
-debounce. If another failure mode of the same bank is confirmed while one is declared, the old one is
-cleared and the new one declared at the same instant.
+exclusive); see :class:`BankDecision` for the rules. The two thresholds give hysteresis, the two
+confirmation times (vehicle time, from the first evaluation past the threshold) debounce.
 """
 
 from __future__ import annotations
@@ -44,42 +40,82 @@ class Event:
 
 
 class BankDecision:
-    """The declare/clear state machine of one bank."""
+    """The declare/clear state machine of one bank.
+
+    Hypotheses that fail the same target form a group (a sensor bank: all its failure modes; the
+    actuator bank: one group per actuator). A target is declared when its group's posterior mass stays
+    >= ``declare_probability`` for ``declare_confirm_s``, with the group's most probable mode as the
+    mode: a dead accelerometer whose y channel reads about zero in hover (so ``no_signal`` and
+    ``channel:az`` explain the data equally) is still declared failed. The declared mode changes only
+    when another mode *alone* reaches ``declare_probability`` for the confirmation time (a cleared and
+    a declared event at the same instant), so near-ties do not flip-flop. A declared target is cleared
+    when its group's mass stays below ``clear_probability`` for ``clear_confirm_s``. Event
+    probabilities are the group mass (declared, cleared) or the mode's probability (mode changes).
+    """
 
     def __init__(self, bank: Bank, config: DecisionConfig) -> None:
         self.bank = bank
         self.config = config
+        targets = [h.target for h in bank.hypotheses]
+        self._group = [
+            np.array([j for j in range(1, len(targets)) if targets[j] == targets[i]]) for i in range(len(targets))
+        ]
         self.declared: int | None = None
-        self._candidate: int | None = None
+        self._candidate: int | None = None      # group representative (a mode index) being confirmed
         self._candidate_since = 0.0
+        self._switch: int | None = None         # a mode of the declared target being confirmed
+        self._switch_since = 0.0
         self._clear_since: float | None = None
+
+    def _mass(self, mu: NDArray[np.float64], index: int) -> float:
+        return float(mu[self._group[index]].sum())
 
     def evaluate(self, t_s: float, mu: NDArray[np.float64]) -> list[Event]:
         cfg = self.config
+        eps = 1e-9
         events: list[Event] = []
-        failures = mu[1:]
-        best = int(np.argmax(failures)) + 1
-        if mu[best] >= cfg.declare_probability and best != self.declared:
-            if self._candidate != best:
-                self._candidate, self._candidate_since = best, t_s
-            if t_s - self._candidate_since >= cfg.declare_confirm_s - 1e-9:
-                if self.declared is not None:
-                    events.append(self._event(t_s, "cleared", self.declared, mu))
-                events.append(self._event(t_s, "declared", best, mu))
-                self.declared, self._candidate, self._clear_since = best, None, None
-        elif self._candidate is not None and (mu[self._candidate] < cfg.declare_probability or best != self._candidate):
+        best = int(np.argmax(mu[1:])) + 1
+        declared = self.declared
+        hyps = self.bank.hypotheses
+        same_target = declared is not None and hyps[best].target == hyps[declared].target
+        if declared is None or not same_target:
+            # a (new) target
+            if self._mass(mu, best) >= cfg.declare_probability:
+                if self._candidate is None or hyps[self._candidate].target != hyps[best].target:
+                    self._candidate, self._candidate_since = best, t_s
+                if t_s - self._candidate_since >= cfg.declare_confirm_s - eps:
+                    if declared is not None:
+                        events.append(self._event(t_s, "cleared", declared, self._mass(mu, declared)))
+                    events.append(self._event(t_s, "declared", best, self._mass(mu, best)))
+                    self.declared, self._candidate, self._switch, self._clear_since = best, None, None, None
+                    return events
+            else:
+                self._candidate = None
+        else:
             self._candidate = None
-        if self.declared is not None and not events:
-            if mu[self.declared] < cfg.clear_probability:
+            # a mode change within the declared target
+            if best != declared and mu[best] >= cfg.declare_probability:
+                if self._switch != best:
+                    self._switch, self._switch_since = best, t_s
+                if t_s - self._switch_since >= cfg.declare_confirm_s - eps:
+                    events.append(self._event(t_s, "cleared", declared, float(mu[declared])))
+                    events.append(self._event(t_s, "declared", best, float(mu[best])))
+                    self.declared, self._switch, self._clear_since = best, None, None
+                    return events
+            else:
+                self._switch = None
+        if self.declared is not None:
+            mass = self._mass(mu, self.declared)
+            if mass < cfg.clear_probability:
                 if self._clear_since is None:
                     self._clear_since = t_s
-                if t_s - self._clear_since >= cfg.clear_confirm_s - 1e-9:
-                    events.append(self._event(t_s, "cleared", self.declared, mu))
-                    self.declared, self._clear_since = None, None
+                if t_s - self._clear_since >= cfg.clear_confirm_s - eps:
+                    events.append(self._event(t_s, "cleared", self.declared, mass))
+                    self.declared, self._clear_since, self._switch = None, None, None
             else:
                 self._clear_since = None
         return events
 
-    def _event(self, t_s: float, action: Action, index: int, mu: NDArray[np.float64]) -> Event:
+    def _event(self, t_s: float, action: Action, index: int, probability: float) -> Event:
         h = self.bank.hypotheses[index]
-        return Event(t_s, action, h.target, h.label, float(mu[index]))
+        return Event(t_s, action, h.target, h.label, probability)
