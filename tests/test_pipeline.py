@@ -263,11 +263,11 @@ def test_silence_is_reported_stale_not_failed(
     assert config.fdi.warmup_s < GPS_SILENT_S[0]
     gps = model.sensor("gps")
     last_before = LAST_GPS_BEFORE_S
-    limit = config.stale.periods * gps.period_s  # 0.4 s
+    limit = config.stale.limit_s(gps.period_s)  # max(5 x 0.08 s, stale.min_s)
     events = [(e.action, e.target, e.mode) for e in pipe.events]
     assert events == [("declared", "sensor:gps", "stale"), ("cleared", "sensor:gps", "stale")]
     declared, cleared = pipe.events
-    # declared at the first tick more than `periods` periods after the last sample (2.48 + 0.4 -> 2.89 s)
+    # declared at the first tick more than the stale limit after the last sample
     assert last_before + limit < declared.t_s <= last_before + limit + model.dt_s + 1e-9
     assert math.isclose(cleared.t_s, FIRST_GPS_BACK_S)  # with the first sample back
     assert (declared.probability, cleared.probability) == (1.0, 0.0)
@@ -302,13 +302,12 @@ def test_a_sensor_that_never_reports_goes_stale(model: VehicleModel, config: Mon
     for k in range(200):
         events.extend(pipe.on_sample(Sample(k * 0.01, "gyro", np.zeros(3))))
     stale = {e.target: round(e.t_s, 6) for e in events if e.mode == "stale" and e.action == "declared"}
-    periods = config.stale.periods
     for s in model.sensors:
         if s.name == "gyro":
             assert s.name not in stale
             continue
         assert stale[f"sensor:{s.name}"] == round(
-            math.ceil(periods * s.period_s / model.dt_s + 1e-6) * model.dt_s, 6
+            math.ceil(config.stale.limit_s(s.period_s) / model.dt_s + 1e-6) * model.dt_s, 6
         ), s.name
     assert all(e.mode == "stale" for e in events)
 

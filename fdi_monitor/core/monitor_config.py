@@ -44,6 +44,11 @@ class DecisionConfig:
 @dataclass(frozen=True)
 class StaleConfig:
     periods: float = 5.0
+    min_s: float = 0.0
+
+    def limit_s(self, period_s: float) -> float:
+        """Silence after which a sensor is stale: ``periods`` of its own periods, at least ``min_s``."""
+        return max(self.periods * period_s, self.min_s)
 
 
 @dataclass(frozen=True)
@@ -79,7 +84,10 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "clear_probability": (0.0, 1.0, True),
     "clear_confirm_s": (0.0, math.inf, True),
 }
-_STALE_RULES: dict[str, tuple[float, float, bool]] = {"periods": (1.0, math.inf, True)}
+_STALE_RULES: dict[str, tuple[float, float, bool]] = {
+    "periods": (1.0, math.inf, True),
+    "min_s": (0.0, 600.0, True),
+}
 _FTC_RULES: dict[str, tuple[float, float, bool]] = {"blend_rate_per_s": (0.0, math.inf, False)}
 
 
@@ -118,7 +126,9 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
     problems: list[str] = []
     for key in data:
         if key not in ("fdi", "decision", "stale", "ftc", "service", "mqtt", "sensor_map"):
-            problems.append(f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, service, mqtt")
+            problems.append(
+                f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, service, mqtt, sensor_map"
+            )
     fdi = _numbers(data.get("fdi"), "fdi", _FDI_RULES, source, problems)
     sigma: tuple[float, ...] = FdiConfig.initial_sigma
     raw_fdi = data.get("fdi")

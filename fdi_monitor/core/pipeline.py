@@ -11,9 +11,9 @@ after predicting to that tick with the command held over the preceding period. A
 the boundary (:class:`InputError`): unknown
 sensor, wrong length, non-finite values, or time before the current tick.
 
-Silence is not failure: a sensor without a sample for ``stale.periods`` of its own periods is
-reported with mode ``stale`` and its bank is frozen (no sample, no likelihood, no mixing); it is
-cleared when samples return.
+Silence is not failure: a sensor without a sample for ``stale.periods`` of its own periods (and at
+least ``stale.min_s``) is reported with mode ``stale`` and its bank is frozen (no sample, no
+likelihood, no mixing); it is cleared when samples return.
 """
 
 from __future__ import annotations
@@ -100,12 +100,12 @@ class FdiPipeline:
     def _check_stale(self) -> list[Event]:
         t = self.t_s
         out = []
-        limit = self.config.stale.periods
+        stale = self.config.stale
         for track in self._tracks.values():
             since = self._t0 if track.last_t is None else track.last_t
             if since is None or track.stale:
                 continue
-            if t - since > limit * track.period_s + _TICK_EPS:
+            if t - since > stale.limit_s(track.period_s) + _TICK_EPS:
                 track.stale = True
                 out.append(Event(t, "declared", f"sensor:{track.name}", "stale", 1.0))
         self.events.extend(out)

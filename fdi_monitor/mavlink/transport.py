@@ -196,6 +196,21 @@ def _signing_now() -> int:
     return int((max(time.time(), _SIGNING_EPOCH_S) - _SIGNING_EPOCH_S) * 100_000)
 
 
+UDP_BUFFER_BYTES: Final = 4 * 1024 * 1024
+
+
+def _enlarge_buffers(transport: asyncio.BaseTransport) -> None:
+    """Ask for 4 MiB socket buffers: a 100 Hz vehicle sends ~1,200 datagrams per second (more at a SITL
+    speed-up), and the default ~200 KiB receive buffer overflows silently whenever the event loop is
+    busy for a few tens of milliseconds. The kernel may grant less (net.core.rmem_max); that is fine."""
+    sock = transport.get_extra_info("socket")
+    if sock is None:
+        return
+    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
+        with contextlib.suppress(OSError):
+            sock.setsockopt(socket.SOL_SOCKET, opt, UDP_BUFFER_BYTES)
+
+
 class _DatagramProtocol(asyncio.DatagramProtocol):
     """Forwards datagrams to the owning link; tracks flow control and closure."""
 
@@ -376,6 +391,7 @@ class MavLink:
                     lambda: _DatagramProtocol(self), local_addr=(url.host, url.port)
                 )
                 self._udp_transport, self._udp_protocol = transport, protocol
+                _enlarge_buffers(transport)
             elif url.kind == "udpout":
                 infos = await loop.getaddrinfo(url.host, url.port, type=socket.SOCK_DGRAM)
                 if not infos:
@@ -387,6 +403,7 @@ class MavLink:
                     lambda: _DatagramProtocol(self), local_addr=(wildcard, 0), family=family
                 )
                 self._udp_transport, self._udp_protocol = transport, protocol
+                _enlarge_buffers(transport)
             elif url.kind == "tcpin":
                 self._server = await loop.create_server(lambda: _StreamProtocol(self), url.host, url.port)
             else:

@@ -1,0 +1,166 @@
+"""``fdi-monitor demo``: the SITL as a separate process, the monitor with MM-FTC live against it.
+
+The SITL (``eagle-eye-sitl``) flies the paper's combined scenario on loopback UDP (it sends to the
+monitor's ``udpin`` port); the monitor detects and identifies the failures, flies the vehicle through
+them with the MM-FTC across the link, shows a live console view, and when the SITL's scenario ends
+writes a report directory (paper-style figures, result.json, indicators.csv) and prints its path.
+Ctrl-C stops both processes (the SITL by its PID).
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from fdi_monitor.core.decision import Event
+from fdi_monitor.core.lqr import climb_rate_command
+from fdi_monitor.core.monitor_config import MonitorConfig
+from fdi_monitor.core.samples import Sample
+from fdi_monitor.core.scenario import Scenario
+from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.mavlink.sensor_map import SensorMap
+from fdi_monitor.service import MonitorService, ServiceOptions, TickRecord
+from fdi_monitor.simulate import RunTrace
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class ConsoleView:
+    """Indicator bars per sensor and actuator, and events as they happen."""
+
+    def __init__(self, service: MonitorService, *, tty: bool) -> None:
+        self.service = service
+        self.tty = tty
+        self._lines = 0
+        self._last = 0.0
+
+    def event(self, e: Event) -> None:
+        self._clear()
+        mark = "!!" if e.action == "declared" else "ok"
+        print(f"[{mark}] t={e.t_s:6.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}", flush=True)
+        self._lines = 0
+
+    def _clear(self) -> None:
+        if self.tty and self._lines:
+            sys.stdout.write(f"\x1b[{self._lines}F\x1b[J")
+
+    def refresh(self) -> None:
+        now = time.monotonic()
+        if now - self._last < (0.2 if self.tty else 2.0):
+            return
+        self._last = now
+        values = self.service.indicator_values()
+        rows = [f"vehicle t={self.service.pipeline.t_s:6.2f} s   failure indicators (posterior probability)"]
+        for name, v in values.items():
+            if name == "fdi_drops":
+                continue
+            bar = "#" * round(v * 30)
+            rows.append(f"  {name:10s} |{bar:<30s}| {v:4.2f}")
+        if self.tty:
+            self._clear()
+            print("\n".join(rows), flush=True)
+            self._lines = len(rows)
+        else:
+            active = ", ".join(f"{t} {m}" for t, m in self.service.pipeline.active_failures()) or "none"
+            print(f"  t={self.service.pipeline.t_s:6.2f} s  declared: {active}", flush=True)
+
+
+async def _watch(proc: subprocess.Popen[bytes], service: MonitorService, view: ConsoleView) -> None:
+    while proc.poll() is None:
+        view.refresh()
+        await asyncio.sleep(0.05)
+    await asyncio.sleep(0.3)  # let the last datagrams in
+    service.stop()
+
+
+async def run_demo_async(
+    model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path, scenario: Scenario,
+    *, speedup: float, out: Path, tlog: Path | None,
+) -> tuple[RunTrace, dict[str, object]]:
+    port = free_udp_port()
+    sitl_cmd = [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario_path), "--speedup", str(speedup),
+                "--out", f"udpout:127.0.0.1:{port}", "--tlog", str(out / "sitl.tlog")]
+    ticks: list[TickRecord] = []
+    samples: list[Sample] = []
+    service = MonitorService(model, config, sensor_map, ServiceOptions(
+        link=f"udpin:127.0.0.1:{port}", ftc=True, manoeuvre=scenario.manoeuvre, tlog=tlog))
+    view = ConsoleView(service, tty=sys.stdout.isatty())
+    service.on_event = view.event
+    service.on_tick = ticks.append
+    service.on_sample = samples.append
+    print(f"demo: SITL flying {scenario.name!r} at {speedup:g}x real time -> monitor on udpin:127.0.0.1:{port} "
+          "with MM-FTC", flush=True)
+    proc = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        await asyncio.gather(service.run(), _watch(proc, service, view))
+    finally:
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=2.0)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+    t = np.array([r.t_s for r in ticks])
+    ramp = model.spec.controller.climb_ramp_s
+    m = scenario.manoeuvre
+    trace = RunTrace(
+        t_s=t,
+        x_est=np.array([r.x_est for r in ticks]),
+        probabilities=np.array([r.probabilities for r in ticks]),
+        columns=service.pipeline.columns,
+        events=list(service.events),
+        faults=scenario.faults,
+        samples=samples,
+        climb_rate_cmd_mps=np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp) for x in t]),
+        controller="mm-ftc (live)",
+    )
+    info = {"sitl_returncode": proc.returncode, "monitor_counters": dict(service.counters),
+            "decoder_counters": dict(service.decoder.counters), "control_sent": service.counters["control_sent"]}
+    return trace, info
+
+
+def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path,
+             scenario: Scenario, *, speedup: float, out: Path, plots: bool = True) -> Path:
+    from fdi_monitor import report
+    from fdi_monitor.simulate import metrics
+
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    try:
+        trace, info = asyncio.run(run_demo_async(model, config, sensor_map, scenario_path, scenario,
+                                                 speedup=speedup, out=out, tlog=out / "monitor.tlog"))
+    except KeyboardInterrupt:
+        print("demo: interrupted; both processes stopped", flush=True)
+        raise
+    if len(trace.t_s) == 0:
+        raise RuntimeError("demo: the monitor received no data from the SITL")
+    m = metrics(model, trace)
+    m["live"] = info
+    report.write_result(out, scenario=scenario.name, seed=scenario.seed, duration_s=scenario.duration_s,
+                        trace=trace, metrics=m)
+    report.write_indicators(out, trace)
+    if plots:
+        report.write_figures(out, model, trace, f"{scenario.name} (live demo, MM-FTC)")
+    with contextlib.suppress(Exception):
+        for row in m["faults"]:  # type: ignore[attr-defined]
+            delay = f"declared after {row['delay_s']:.2f} s" if row.get("detected") else "NOT declared"
+            clear = f", cleared {row['clear_delay_s']:+.2f} s after recovery" if "clear_delay_s" in row else ""
+            print(f"demo: {row['target']} {row['mode']}: {delay}{clear}")
+        print(f"demo: false declarations: {len(m['false_declarations'])}; "  # type: ignore[arg-type]
+              f"MM-FTC commands sent: {info['control_sent']}")
+    print(f"demo: report written to {out.resolve()}")
+    return out
