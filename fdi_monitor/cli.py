@@ -40,6 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", type=Path, default=DEFAULT_MONITOR)
     run.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE)
     run.add_argument("--ftc", action="store_true", help="stream SET_ACTUATOR_CONTROL_TARGET from the MM-FTC")
+    run.add_argument("--out", action="append", default=[], metavar="URL",
+                     help="extra link (repeatable, e.g. a GCS) that gets a copy of events, indicators and heartbeats")
     run.add_argument("--scenario", type=Path,
                      help="with --ftc: track this scenario's climb-rate command (default: hover)")
     run.add_argument("--mqtt", metavar="HOST[:PORT]", help="also publish to this MQTT broker")
@@ -168,6 +170,7 @@ def _run(args: argparse.Namespace) -> int:
     options = ServiceOptions(
         link=args.link, ftc=args.ftc, manoeuvre=manoeuvre, tlog=args.tlog, vehicle_sysid=args.sysid,
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key), mqtt=mqtt,
+        mirrors=tuple(args.out),
     )
     service = MonitorService(model, config, _sensor_map(args.config, model), options)
     service.on_event = lambda e: print(f"t={e.t_s:7.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}",

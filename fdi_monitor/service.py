@@ -80,6 +80,7 @@ class ServiceOptions:
     queue_size: int = 4096
     repin_after_s: float = 5.0
     mqtt: Any = None                       # fdi_monitor.mqtt.MqttOptions, imported only when used
+    mirrors: tuple[str, ...] = ()          # extra links (a GCS) that get a copy of events, indicators, heartbeats
 
 
 @dataclass
@@ -113,6 +114,7 @@ class MonitorService:
         self._wake = asyncio.Event()
         self._stop = asyncio.Event()
         self._link: MavLink | None = None
+        self._mirrors: list[MavLink] = []
         self._tlog: TlogWriter | None = None
         self._mqtt: Any = None
         self._pinned_at = 0.0
@@ -145,6 +147,12 @@ class MonitorService:
                                             src_component=MONITOR_COMPID, on_message=self._on_message)
             if self.options.signing_key is not None:
                 self._link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
+            for url in self.options.mirrors:
+                mirror = await MavLink.open(url, src_system=self.options.vehicle_sysid, src_component=MONITOR_COMPID,
+                                            on_message=self._on_mirror_message)
+                if self.options.signing_key is not None:
+                    mirror.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
+                self._mirrors.append(mirror)
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._ingest(), name="ingest")
                 tg.create_task(self._every(self.options.heartbeat_period_s, self._heartbeat), name="heartbeat")
@@ -166,6 +174,8 @@ class MonitorService:
                 loop.remove_signal_handler(sig)
             if self._link is not None:
                 await self._link.close()
+            for mirror in self._mirrors:
+                await mirror.close()
             if self._tlog is not None:
                 self._tlog.close()
 
@@ -243,7 +253,11 @@ class MonitorService:
             self.on_tick(TickRecord(self.pipeline.t_s, self.pipeline.estimate(), self.pipeline.probabilities()))
 
     # ------------------------------------------------------------------ output
-    def _send(self, msg: Any) -> None:
+    def _on_mirror_message(self, msg: Any, peer: Peer) -> None:
+        """Mirrors are output only: what a GCS sends there is counted, not acted on."""
+        self.counters["mirror_input_ignored"] += 1
+
+    def _send(self, msg: Any, *, mirror: bool = True) -> None:
         if self._link is None:
             return
         try:
@@ -253,6 +267,12 @@ class MonitorService:
             return
         if self._tlog is not None and packet:
             self._tlog.write(packet)
+        if mirror:
+            for link in self._mirrors:
+                try:
+                    link.send(msg)
+                except Exception:
+                    self.counters["mirror_send_error"] += 1
 
     def _emit(self, events: list[Event]) -> None:
         for e in events:
@@ -279,7 +299,7 @@ class MonitorService:
         u = ftc.step(self.pipeline.estimate(), climb, weights)
         controls = [float(v) for v in self.model.actuators.normalise(u)] + [0.0]
         self._send(self._codec.set_actuator_control_target_encode(
-            round(t * 1e6), 0, self.options.vehicle_sysid, self.options.vehicle_compid, controls))
+            round(t * 1e6), 0, self.options.vehicle_sysid, self.options.vehicle_compid, controls), mirror=False)
         self.counters["control_sent"] += 1
 
     def _heartbeat(self) -> None:
@@ -310,7 +330,7 @@ class MonitorService:
             self._mqtt.set_indicators(self.pipeline.t_s, values)
 
     def total_drops(self) -> int:
-        dropped = sum(v for k, v in self.counters.items() if k != "control_sent")
+        dropped = sum(v for k, v in self.counters.items() if k not in ("control_sent", "mirror_input_ignored"))
         dropped += sum(v for k, v in self.decoder.counters.items() if not k.startswith("ignored"))
         if self._link is not None:
             c = self._link.counters

@@ -1,0 +1,197 @@
+"""The live monitor against the SITL over real UDP on 127.0.0.1: plain, and through a real MAVProxy.
+
+Every process here is started by the test and stopped by its PID; every loop is bounded in time.
+"""
+
+from __future__ import annotations
+
+import collections
+import json
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from pymavlink import mavutil
+
+from fdi_monitor.cli import main as fdi_main
+from tests.conftest import ROOT, free_udp_port
+
+pytestmark = pytest.mark.network
+
+SCENARIO = """
+name = "live-test"
+duration_s = 12.0
+seed = 5
+[manoeuvre]
+climb_start_s = 2.0
+climb_rate_mps = 2.5
+"""
+EVENT = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=")
+INJECT_AT_S = 5.0
+
+
+def _sitl(tmp_path: Path, *outs: str, speedup: float = 2.0) -> subprocess.Popen[str]:
+    scenario = tmp_path / "live.toml"
+    scenario.write_text(SCENARIO)
+    args = [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--speedup", str(speedup),
+            "--tlog", str(tmp_path / "sitl.tlog")]
+    for o in outs:
+        args += ["--out", o]
+    return subprocess.Popen(args, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _monitor(tmp_path: Path, link: str, *extra: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "fdi_monitor.cli", "run", "--link", link, "--tlog", str(tmp_path / "monitor.tlog"),
+         *extra],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+
+
+def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: float = 5.0) -> tuple[str, str, float]:
+    """Signal a process we started, by its PID; return its output and how long it took to exit."""
+    started = time.monotonic()
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        out, err = proc.communicate(timeout=within_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        out, err = proc.communicate()
+    return out, err, time.monotonic() - started
+
+
+def _events(stdout: str) -> list[tuple[float, str, str, str]]:
+    return [(float(m[1]), m[2], m[3], m[4]) for m in EVENT.finditer(stdout)]
+
+
+def _inject_mag_off(conn: mavutil.mavfile) -> None:
+    conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0,
+                               mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_OFF,
+                               0, 0, 0, 0, 0)
+
+
+def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
+    """A fault injected from a ground station is detected; the monitor's STATUSTEXT, indicators and
+    heartbeat reach a pymavlink listener; SIGINT stops the monitor within 2 s."""
+    p_mon, p_gcs, p_listen = free_udp_port(), free_udp_port(), free_udp_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
+    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--out", f"udpout:127.0.0.1:{p_listen}")
+    time.sleep(1.5)  # the monitor binds its port
+    sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
+    heard: dict[str, list[object]] = collections.defaultdict(list)
+    injected_at_wall = None
+    vehicle_t = 0.0
+    try:
+        deadline = time.monotonic() + 40.0
+        last_hb = 0.0
+        while time.monotonic() < deadline and sitl.poll() is None:
+            if time.monotonic() - last_hb > 0.5:
+                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                last_hb = time.monotonic()
+            m = gcs.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.05)
+            if m is not None:
+                vehicle_t = m.time_usec * 1e-6
+            if injected_at_wall is None and vehicle_t >= INJECT_AT_S:
+                _inject_mag_off(gcs)
+                injected_at_wall = time.monotonic()
+            while (msg := listener.recv_match(blocking=False)) is not None:
+                heard[msg.get_type()].append(msg)
+        sitl_out, sitl_err, _ = _stop(sitl, within_s=10.0)
+        time.sleep(0.3)
+        while (msg := listener.recv_match(blocking=False)) is not None:
+            heard[msg.get_type()].append(msg)
+        mon_out, mon_err, stop_s = _stop(monitor)
+    finally:
+        for p in (sitl, monitor):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        listener.close()
+        gcs.close()
+    assert injected_at_wall is not None, sitl_err
+    assert monitor.returncode == 0, mon_err
+    assert stop_s < 2.0
+    events = _events(mon_out)
+    declared = [e for e in events if e[1:] == ("declared", "sensor:ahrs", "no_signal")]
+    assert declared, mon_out
+    assert INJECT_AT_S <= declared[0][0] <= INJECT_AT_S + 0.3
+    assert not [e for e in events if e[1] == "declared" and e[2] != "sensor:ahrs"], events
+    texts = [m.text for m in heard["STATUSTEXT"] if m.get_srcComponent() == 191]
+    assert any(t.startswith("FDI sensor:ahrs no_signal") for t in texts), texts
+    crit = [m for m in heard["STATUSTEXT"] if m.text.startswith("FDI sensor:ahrs no_signal")]
+    assert crit[0].severity == mavutil.mavlink.MAV_SEVERITY_CRITICAL
+    names = {m.name for m in heard["NAMED_VALUE_FLOAT"]}
+    assert {"ahrs_fail", "gyro_fail", "lonL_flt", "fdi_drops"} <= names
+    ahrs_fail = [m.value for m in heard["NAMED_VALUE_FLOAT"] if m.name == "ahrs_fail"]
+    assert ahrs_fail[-1] > 0.9 and min(ahrs_fail) < 0.1
+    beats = [m for m in heard["HEARTBEAT"] if m.get_srcComponent() == 191]
+    assert beats and beats[0].type == mavutil.mavlink.MAV_TYPE_ONBOARD_CONTROLLER
+    assert beats[0].autopilot == mavutil.mavlink.MAV_AUTOPILOT_INVALID and beats[0].get_srcSystem() == 1
+    assert all(m.get_msgbuf()[0] == 0xFD for m in beats)  # MAVLink 2
+
+
+@pytest.mark.skipif(shutil.which("mavproxy.py") is None and not (Path(sys.executable).parent / "mavproxy.py").exists(),
+                    reason="MAVProxy (PyPI MAVProxy) is not installed")
+def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
+    """SITL -> MAVProxy -> monitor and GCS; the fault is injected by the GCS through MAVProxy. The
+    monitor's STATUSTEXT is in MAVProxy's tlog, and replaying that tlog declares the same failure at
+    the same vehicle time within one base tick."""
+    mavproxy = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
+    p_master, p_mon, p_gcs = free_udp_port(), free_udp_port(), free_udp_port()
+    state = tmp_path / "mavproxy"
+    state.mkdir()
+    router = subprocess.Popen(
+        [sys.executable, mavproxy, f"--master=udpin:127.0.0.1:{p_master}", f"--out=udpout:127.0.0.1:{p_mon}",
+         f"--out=udpout:127.0.0.1:{p_gcs}", "--daemon", "--nowait", "--default-modules=link",
+         f"--state-basedir={state}", f"--logfile={state / 'mav.tlog'}"],
+        cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+    )
+    gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
+    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}")
+    time.sleep(3.0)  # MAVProxy and the monitor bind their ports
+    sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_master}")
+    injected = False
+    try:
+        deadline = time.monotonic() + 45.0
+        while time.monotonic() < deadline and sitl.poll() is None:
+            m = gcs.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.1)
+            if m is not None and not injected and m.time_usec * 1e-6 >= INJECT_AT_S:
+                _inject_mag_off(gcs)  # udpin replies to MAVProxy, which forwards to its master
+                injected = True
+        _, sitl_err, _ = _stop(sitl, within_s=10.0)
+        time.sleep(0.5)
+        mon_out, mon_err, _ = _stop(monitor)
+        _stop(router, sig=signal.SIGTERM)
+    finally:
+        for p in (sitl, monitor, router):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        gcs.close()
+    assert injected, sitl_err
+    live = [e for e in _events(mon_out) if e[1] == "declared"]
+    assert [e[2:] for e in live] == [("sensor:ahrs", "no_signal")], (mon_out, mon_err)
+
+    log = mavutil.mavlink_connection(str(state / "mav.tlog"))
+    texts, commands = [], 0
+    while (m := log.recv_match()) is not None:
+        if m.get_type() == "STATUSTEXT" and m.get_srcComponent() == 191:
+            texts.append(m.text)
+        if m.get_type() == "COMMAND_LONG" and m.command == mavutil.mavlink.MAV_CMD_INJECT_FAILURE:
+            commands += 1
+    log.close()
+    assert any(t.startswith("FDI sensor:ahrs no_signal") for t in texts), texts
+    assert commands >= 1
+
+    out = tmp_path / "replay"
+    assert fdi_main(["replay", str(state / "mav.tlog"), "--out", str(out), "--no-plots"]) == 0
+    replayed = [e for e in json.loads((out / "result.json").read_text())["events"] if e["action"] == "declared"]
+    assert [(e["target"], e["mode"]) for e in replayed] == [("sensor:ahrs", "no_signal")]
+    assert abs(replayed[0]["t_s"] - live[0][0]) <= 0.01 + 1e-9
