@@ -103,7 +103,7 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
                 injected_at_wall = time.monotonic()
             while (msg := listener.recv_match(blocking=False)) is not None:
                 heard[msg.get_type()].append(msg)
-        sitl_out, sitl_err, _ = _stop(sitl, within_s=10.0)
+        _, sitl_err, _ = _stop(sitl, within_s=10.0)
         time.sleep(0.3)
         while (msg := listener.recv_match(blocking=False)) is not None:
             heard[msg.get_type()].append(msg)
@@ -195,3 +195,55 @@ def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
     replayed = [e for e in json.loads((out / "result.json").read_text())["events"] if e["action"] == "declared"]
     assert [(e["target"], e["mode"]) for e in replayed] == [("sensor:ahrs", "no_signal")]
     assert abs(replayed[0]["t_s"] - live[0][0]) <= 0.01 + 1e-9
+
+
+def test_live_monitor_publishes_to_a_real_broker(tmp_path: Path) -> None:
+    """--mqtt: retained status, one JSON object per event on fdi/1/events, the active fault set retained
+    on fdi/1/faults, indicators; a clean stop leaves the retained status "offline"."""
+    import paho.mqtt.client as paho
+
+    from tests.mqtt_broker import MosquittoBroker, find_mosquitto
+
+    exe = find_mosquitto()
+    if exe is None:
+        pytest.skip("mosquitto is not installed (apt-get install -y mosquitto)")
+    received: dict[str, list[bytes]] = collections.defaultdict(list)
+    with MosquittoBroker(exe, tmp_path / "broker") as broker:
+        sub = paho.Client(paho.CallbackAPIVersion.VERSION2, client_id="test-subscriber")
+        sub.on_message = lambda _c, _u, m: received[m.topic].append(m.payload)
+        sub.connect(broker.host, broker.port)
+        sub.subscribe("fdi/1/#", qos=1)
+        sub.loop_start()
+        p_mon = free_udp_port()
+        monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--mqtt", f"{broker.host}:{broker.port}")
+        time.sleep(1.5)
+        scenario = tmp_path / "mqtt.toml"
+        scenario.write_text(SCENARIO.replace("duration_s = 12.0", "duration_s = 8.0")
+                            + '[[faults]]\ntarget = "sensor:air_data"\nmode = "no_signal"\nstart_s = 4.0\n')
+        sitl = subprocess.Popen(
+            [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--speedup", "2",
+             "--out", f"udpout:127.0.0.1:{p_mon}"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        try:
+            sitl.communicate(timeout=30)
+            time.sleep(0.5)
+            _, mon_err, _ = _stop(monitor)
+            time.sleep(0.5)
+        finally:
+            for p in (sitl, monitor):
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+            sub.loop_stop()
+            sub.disconnect()
+    assert monitor.returncode == 0, mon_err
+    events = [json.loads(p) for p in received["fdi/1/events"]]
+    assert [(e["action"], e["target"], e["mode"]) for e in events][:1] == [("declared", "sensor:air_data", "no_signal")]
+    assert set(events[0]) == {"t_s", "action", "target", "mode", "probability"}
+    assert 4.0 <= events[0]["t_s"] <= 4.8
+    faults = json.loads(received["fdi/1/faults"][-1])
+    assert {"target": "sensor:air_data", "mode": "no_signal"} in faults["active"]
+    assert received["fdi/1/status"][0] == b"online" and received["fdi/1/status"][-1] == b"offline"
+    indicators = [json.loads(p) for p in received["fdi/1/indicators"]]
+    assert indicators and "air_fail" in json.dumps(indicators[-1])
