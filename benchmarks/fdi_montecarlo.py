@@ -43,6 +43,7 @@ Results go to stdout in Markdown and to ``benchmarks/results/fdi_montecarlo.md``
 from __future__ import annotations
 
 import argparse
+import contextlib
 import hashlib
 import math
 import multiprocessing
@@ -614,8 +615,11 @@ def _run_all(specs: Sequence[RunSpec], jobs: int, init_args: tuple[str, str, Gat
 def _config_summary(config: MonitorConfig, monitor_path: str) -> str:
     digest = hashlib.sha256(Path(monitor_path).read_bytes()).hexdigest()[:12]
     f, d = config.fdi, config.decision
+    shown = Path(monitor_path).resolve()
+    with contextlib.suppress(ValueError):
+        shown = shown.relative_to(Path(__file__).resolve().parent.parent)
     return (
-        f"monitor config `{monitor_path}` (sha256 {digest}): sensor/actuator failure rate "
+        f"monitor config `{shown}` (sha256 {digest}): sensor/actuator failure rate "
         f"{f.sensor_failure_rate_per_h:g}/{f.actuator_failure_rate_per_h:g} per h, recovery "
         f"{f.sensor_recovery_rate_per_h:g}/{f.actuator_recovery_rate_per_h:g} per h, "
         f"noisy x{f.noisy_variance_factor:g}, "
