@@ -45,6 +45,7 @@ class ConsoleView:
         self.tty = tty
         self._lines = 0
         self._last = 0.0
+        self._last_t = -1.0
 
     def event(self, e: Event) -> None:
         self._clear()
@@ -72,7 +73,8 @@ class ConsoleView:
             self._clear()
             print("\n".join(rows), flush=True)
             self._lines = len(rows)
-        else:
+        elif self.service.pipeline.t_s > self._last_t:  # only once the vehicle's clock has moved
+            self._last_t = self.service.pipeline.t_s
             active = ", ".join(f"{t} {m}" for t, m in self.service.pipeline.active_failures()) or "none"
             print(f"  t={self.service.pipeline.t_s:6.2f} s  declared: {active}", flush=True)
 
