@@ -7,7 +7,14 @@ import sys
 import time
 from pathlib import Path
 
-from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_scenario, load_vehicle
+from fdi_monitor.config import (
+    DEFAULT_MONITOR,
+    DEFAULT_VEHICLE,
+    load_monitor_config,
+    load_scenario,
+    load_vehicle,
+    read_signing_key,
+)
 from fdi_monitor.core.errors import FdiError
 
 
@@ -64,25 +71,6 @@ def _sensor_map(config_path: Path, model):  # type: ignore[no-untyped-def]
 
     raw = load_toml(config_path).get("sensor_map")
     return parse_sensor_map(raw, source=str(config_path), model=model)
-
-
-def read_signing_key(path: Path) -> bytes:
-    """A 32-byte key: the raw bytes, or 64 hexadecimal digits (a passphrase file is not accepted)."""
-    from fdi_monitor.core.errors import ConfigError
-
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise ConfigError(f"{path}: cannot read the signing key ({exc.strerror or exc})") from exc
-    text = data.strip()
-    if len(text) == 64:
-        try:
-            return bytes.fromhex(text.decode("ascii"))
-        except (UnicodeDecodeError, ValueError):
-            pass
-    if len(data) == 32:
-        return data
-    raise ConfigError(f"{path}: expected a 32-byte signing key (raw or 64 hex digits), got {len(data)} bytes")
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -18,7 +18,15 @@ from fdi_monitor.core.monitor_config import MonitorConfig, parse_monitor_config
 from fdi_monitor.core.scenario import Scenario, parse_scenario
 from fdi_monitor.core.vehicle import VehicleModel, assemble, parse_vehicle
 
-__all__ = ["DEFAULT_MONITOR", "DEFAULT_VEHICLE", "load_monitor_config", "load_scenario", "load_toml", "load_vehicle"]
+__all__ = [
+    "DEFAULT_MONITOR",
+    "DEFAULT_VEHICLE",
+    "load_monitor_config",
+    "load_scenario",
+    "load_toml",
+    "load_vehicle",
+    "read_signing_key",
+]
 
 #: The bundled Eagle-Eye model (in the source tree next to the packages).
 DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "config" / "eagle_eye.toml"
@@ -127,3 +135,20 @@ def load_monitor_config(path: str | os.PathLike[str] = DEFAULT_MONITOR, *, n_sta
         If the file cannot be read or any key is unknown, of the wrong type or out of range.
     """
     return parse_monitor_config(load_toml(path), source=str(path), n_states=n_states)
+
+
+def read_signing_key(path: str | os.PathLike[str]) -> bytes:
+    """A 32-byte key: the raw bytes, or 64 hexadecimal digits (a passphrase file is not accepted)."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read the signing key ({exc.strerror or exc})") from exc
+    text = data.strip()
+    if len(text) == 64:
+        try:
+            return bytes.fromhex(text.decode("ascii"))
+        except (UnicodeDecodeError, ValueError):
+            pass
+    if len(data) == 32:
+        return data
+    raise ConfigError(f"{path}: expected a 32-byte signing key (raw or 64 hex digits), got {len(data)} bytes")

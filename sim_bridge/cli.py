@@ -8,10 +8,11 @@ import logging
 import sys
 from pathlib import Path
 
-from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_vehicle
+from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_vehicle, read_signing_key
 from fdi_monitor.core.errors import FdiError
 
 DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
+REJECT_COUNTERS = ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid", "truncated", "decode_error")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -36,6 +37,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="no link: fly the scenario as fast as possible, print a summary and save a plot")
     p.add_argument("--plot", type=Path, default=Path("sitl-report/sitl.png"),
                    help="with --offline: where to save the plot (default sitl-report/sitl.png)")
+    p.add_argument("--signing-key", type=Path,
+                   help="32-byte MAVLink 2 signing key file (raw or 64 hex digits): sign what the SITL sends and "
+                   "reject unsigned or wrongly signed input (commands, external control)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -73,13 +77,16 @@ def _run(args: argparse.Namespace) -> int:
         run_to_end=args.scenario is not None,
         external_timeout_s=args.external_timeout_s,
         tlog=args.tlog,
+        signing_key=None if args.signing_key is None else read_signing_key(args.signing_key),
     )
     server = SitlServer(sim, options)
     urls = args.out or ["udpout:127.0.0.1:14550"]
     print(f"eagle-eye-sitl: scenario {scenario.name!r}, seed {sim.seed}, speedup {args.speedup:g}, "
           f"links {', '.join(urls)}", flush=True)
     asyncio.run(server.serve(urls))
-    print(f"eagle-eye-sitl: stopped at t={sim.t_s:.2f} s; counters {server.counters}", flush=True)
+    rejected = {k: v for k, v in server.link_counters().items() if k in REJECT_COUNTERS and v}
+    print(f"eagle-eye-sitl: stopped at t={sim.t_s:.2f} s; counters {server.counters}; rejected input {rejected}",
+          flush=True)
     return 0
 
 

@@ -109,6 +109,7 @@ class SitlOptions:
     external_timeout_s: float = 0.25        # vehicle time without SET_ACTUATOR_CONTROL_TARGET
     tlog: Path | None = None
     allowed_systems: frozenset[int] | None = None   # None = any system may command
+    signing_key: bytes | None = None                # sign output, reject unsigned / wrongly signed input
 
 
 @dataclass
@@ -144,6 +145,14 @@ class SitlServer:
     def stop(self) -> None:
         self._stop.set()
 
+    def link_counters(self) -> dict[str, int]:
+        """The links' counters summed (bad data, unsigned_rejected, ...)."""
+        out: dict[str, int] = {}
+        for link in self._links:
+            for k, v in link.counters.items():
+                out[k] = out.get(k, 0) + v
+        return out
+
     async def serve(self, urls: Sequence[str]) -> None:
         """Open the links, run until the scenario ends or :meth:`stop` / SIGINT / SIGTERM, close."""
         loop = asyncio.get_running_loop()
@@ -156,11 +165,12 @@ class SitlServer:
             if self.options.tlog is not None:
                 self._tlog = TlogWriter(self.options.tlog)
             for url in urls:
-                self._links.append(
-                    await MavLink.open(
-                        url, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message
-                    )
+                link = await MavLink.open(
+                    url, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message
                 )
+                if self.options.signing_key is not None:
+                    link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
+                self._links.append(link)
             await self._run()
         finally:
             for sig in installed:
