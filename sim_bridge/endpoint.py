@@ -216,17 +216,18 @@ class SitlServer:
             messages.append(self._encoder.heartbeat())
         messages.extend(self._pending)
         self._pending.clear()
-        for msg in messages:
-            self._send(msg)
+        self._send(messages)
 
-    def _send(self, msg: mavlink2.MAVLink_message) -> None:
-        packet = b""
+    def _send(self, messages: list[mavlink2.MAVLink_message]) -> None:
+        """One tick's messages, batched into as few datagrams as fit (as autopilots do)."""
+        packets: list[bytes] = []
         for link in self._links:
-            packet = link.send(msg)
+            packets = link.send_batch(messages)
         if not self._links:
-            packet = msg.pack(self._codec)
-        if self._tlog is not None and packet:
-            self._tlog.write(packet)
+            packets = [bytes(m.pack(self._codec)) for m in messages]
+        if self._tlog is not None:
+            for packet in packets:
+                self._tlog.write(packet)
 
     def _status(self, severity: int, text: str) -> None:
         self._pending.extend(self._texts.encode(severity, text))

@@ -611,6 +611,44 @@ class MavLink:
             self._write(peer, packet)
         return packet
 
+    def send_batch(self, messages: Iterable[MAVLink_message], *, max_datagram_bytes: int = 1200) -> list[bytes]:
+        """Encode several messages and write them together: on UDP as few datagrams as fit in
+        ``max_datagram_bytes`` (several MAVLink packets per datagram, as autopilots do; a receiver
+        decodes them in order), on TCP as one write. Returns each message's packed bytes, in order.
+        Same errors as :meth:`send`."""
+        if self._closing:
+            raise LinkError(f"{self._url} is closed")
+        codec = self._codec
+        packets: list[bytes] = []
+        for msg in messages:
+            try:
+                packet = bytes(msg.pack(codec))
+            except Exception as exc:
+                raise InputError(f"cannot encode {msg.get_type()}: {exc}") from exc
+            codec.seq = (codec.seq + 1) % 256
+            codec.total_packets_sent += 1
+            codec.total_bytes_sent += len(packet)
+            self._counters["tx_messages"] += 1
+            self._counters["tx_bytes"] += len(packet)
+            packets.append(packet)
+        if not packets:
+            return packets
+        chunks: list[bytes] = []
+        current = b""
+        for packet in packets:
+            if current and len(current) + len(packet) > max_datagram_bytes:
+                chunks.append(current)
+                current = b""
+            current += packet
+        chunks.append(current)
+        targets = self.targets
+        if not targets:
+            self._count("send_no_peer")
+        for peer in targets:
+            for chunk in chunks:
+                self._write(peer, chunk)
+        return packets
+
     def _write(self, peer: Peer, packet: bytes) -> None:
         try:
             if self._udp_transport is not None and self._udp_protocol is not None:

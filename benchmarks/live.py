@@ -1,0 +1,129 @@
+"""Live-monitor measurements on loopback: detection latency over the link, monitor CPU, replay speed.
+
+    .venv/bin/python -m benchmarks.live [--duration-s S]
+
+One run: the SITL (separate process, real time) flies a hover-to-climb with the AHRS failing
+(no_signal) at 4 s, sending to the monitor (separate process, ``fdi-monitor run --ftc``, so the full
+bank and the MM-FTC run and the closed loop crosses the link), whose events are mirrored to a
+pymavlink listener in this process. Measured:
+
+* latency: from the SITL sending the first failed sample (its tlog stamp of the first ATTITUDE at or
+  after the onset) to the monitor's STATUSTEXT arriving at the listener, minus the detection delay in
+  vehicle time (real time: 1 s of vehicle time is 1 s of wall time). Target: <= 20 ms.
+* CPU: the monitor process's user + system time over its wall time (from /proc). Target: <= 10 % of
+  one core.
+* replay: ``fdi-monitor replay`` of the SITL's tlog, as vehicle seconds per wall second, decoding
+  included. Target: >= 50x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from pymavlink import mavutil
+
+ROOT = Path(__file__).resolve().parent.parent
+ONSET_S = 4.0
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    ticks = os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--duration-s", type=float, default=20.0)
+    args = p.parse_args(argv)
+    work = Path(tempfile.mkdtemp(prefix="fdi-live-"))
+    scenario = work / "live.toml"
+    scenario.write_text(
+        f'name = "live-bench"\nduration_s = {args.duration_s}\nseed = 4\n[manoeuvre]\nclimb_start_s = 2.0\n'
+        f'climb_rate_mps = 2.5\n[[faults]]\ntarget = "sensor:ahrs"\nmode = "no_signal"\nstart_s = {ONSET_S}\n'
+    )
+    p_mon, p_listen = _free_port(), _free_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
+    monitor = subprocess.Popen(
+        [sys.executable, "-m", "fdi_monitor.cli", "run", "--link", f"udpin:127.0.0.1:{p_mon}", "--ftc",
+         "--scenario", str(scenario), "--out", f"udpout:127.0.0.1:{p_listen}"],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    time.sleep(2.0)
+    sitl_tlog = work / "sitl.tlog"
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--out", f"udpout:127.0.0.1:{p_mon}",
+         "--tlog", str(sitl_tlog)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )
+    arrival = None
+    cpu0 = _cpu_s(monitor.pid)
+    wall0 = time.monotonic()
+    deadline = wall0 + args.duration_s + 20.0
+    while time.monotonic() < deadline and sitl.poll() is None:
+        m = listener.recv_match(type="STATUSTEXT", blocking=True, timeout=0.2)
+        if m is not None and arrival is None and m.text.startswith("FDI sensor:ahrs no_signal"):
+            arrival = time.time()
+    cpu1 = _cpu_s(monitor.pid)
+    wall1 = time.monotonic()
+    monitor.send_signal(signal.SIGINT)
+    mon_out, _ = monitor.communicate(timeout=10)
+    sitl.communicate(timeout=10)
+    listener.close()
+
+    events = re.findall(r"t=\s*([0-9.]+) s\s+declared\s+sensor:ahrs no_signal", mon_out)
+    log = mavutil.mavlink_connection(str(sitl_tlog))
+    sent = None
+    while (m := log.recv_match(type="ATTITUDE")) is not None:
+        if m.time_boot_ms >= ONSET_S * 1e3:
+            sent = m._timestamp
+            break
+    log.close()
+    rows = []
+    if events and arrival is not None and sent is not None:
+        delay = float(events[0]) - ONSET_S
+        over = (arrival - sent) - delay
+        rows.append(("latency: STATUSTEXT arrival - first failed sample sent", f"{(arrival - sent) * 1e3:.1f} ms", ""))
+        rows.append(("  of which detection delay (vehicle time)", f"{delay * 1e3:.1f} ms", ""))
+        rows.append(("  link + processing beyond the detection delay", f"{over * 1e3:.1f} ms", "<= 20 ms"))
+    else:
+        rows.append(("latency", "not measured: no declaration seen", "<= 20 ms"))
+    cpu = (cpu1 - cpu0) / (wall1 - wall0)
+    rows.append(("monitor CPU with full bank + MM-FTC, real time", f"{cpu * 100:.1f} % of one core", "<= 10 %"))
+    started = time.monotonic()
+    out = work / "replay"
+    subprocess.run([sys.executable, "-m", "fdi_monitor.cli", "replay", str(sitl_tlog), "--out", str(out), "--no-plots"],
+                   cwd=ROOT, check=True, capture_output=True)
+    replay_wall = time.monotonic() - started
+    import json
+
+    inner = json.loads((out / "result.json").read_text())["metrics"]["replay"]["wall_time_s"]
+    rows.append(("replay of the 100 Hz SITL tlog: reading, decoding, FDI",
+                 f"{args.duration_s / inner:.1f}x real time ({inner:.2f} s for {args.duration_s:g} s)", ">= 50x"))
+    rows.append(("  the whole `fdi-monitor replay` command, interpreter start and imports included",
+                 f"{args.duration_s / replay_wall:.1f}x ({replay_wall:.2f} s)", ""))
+    print(f"Live measurements on 127.0.0.1 ({args.duration_s:g} s at real time; AHRS no_signal at {ONSET_S:g} s)\n")
+    print("| quantity | measured | target |\n|---|---|---|")
+    for r in rows:
+        print(f"| {r[0]} | {r[1]} | {r[2]} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
