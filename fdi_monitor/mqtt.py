@@ -52,10 +52,10 @@ import numbers
 import random
 import time
 from collections import deque
-from collections.abc import Iterable, Mapping
+from collections.abc import Awaitable, Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Final, Literal
+from typing import TYPE_CHECKING, Final, Literal, TypeVar
 
 import aiomqtt
 
@@ -69,6 +69,7 @@ __all__ = ["COUNTER_NAMES", "MqttOptions", "MqttPublisher", "Status"]
 log = logging.getLogger(__name__)
 
 Status = Literal["connected", "disconnected"]
+T = TypeVar("T")
 
 #: Keys of :attr:`MqttPublisher.counters`.
 COUNTER_NAMES: Final = (
@@ -355,7 +356,7 @@ class MqttPublisher:
         except BaseException as exc:
             await client.__aexit__(type(exc), exc, exc.__traceback__)
             raise
-        await client.__aexit__(None, None, None)
+        await _keeping_cancellation(client.__aexit__(None, None, None))
 
     async def _connect(self, client: aiomqtt.Client) -> None:
         """``client.__aenter__()``, made leak-free.
@@ -464,10 +465,29 @@ class MqttPublisher:
         self, client: aiomqtt.Client, topic: str, payload: bytes, *, qos: int, retain: bool = False
     ) -> None:
         try:
-            await client.publish(topic, payload, qos=qos, retain=retain, timeout=self.options.timeout_s)
+            await _keeping_cancellation(
+                client.publish(topic, payload, qos=qos, retain=retain, timeout=self.options.timeout_s)
+            )
         except aiomqtt.MqttError:
             self._counters["publish_errors"] += 1
             raise
+
+
+async def _keeping_cancellation(awaitable: Awaitable[T]) -> T:
+    """``await awaitable``, but re-raise a cancellation that it swallowed.
+
+    aiomqtt waits for PUBACK, CONNACK and DISCONNECT with ``asyncio.wait_for``, which in Python 3.11
+    returns the result and DROPS a cancellation that arrives in the same loop iteration as the result
+    (fixed in 3.12). A stop or cancel would then be lost and the TaskGroup would wait forever for a
+    sender that went back to sleep. A cancellation request raises the task's ``cancelling()`` count; if
+    it grew while we awaited and we still got a result, it was swallowed: raise it again.
+    """
+    task = asyncio.current_task()
+    before = task.cancelling() if task is not None else 0
+    result = await awaitable
+    if task is not None and task.cancelling() > before:
+        raise asyncio.CancelledError
+    return result
 
 
 async def _watch_connection(client: aiomqtt.Client) -> None:

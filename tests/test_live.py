@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import collections
 import json
+import math
 import re
 import shutil
 import signal
@@ -247,3 +248,60 @@ def test_live_monitor_publishes_to_a_real_broker(tmp_path: Path) -> None:
     assert received["fdi/1/status"][0] == b"online" and received["fdi/1/status"][-1] == b"offline"
     indicators = [json.loads(p) for p in received["fdi/1/indicators"]]
     assert indicators and "air_fail" in json.dumps(indicators[-1])
+
+
+def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path: Path) -> None:
+    """The closed loop runs across the link: the monitor's MM-FTC flies the SITL (external control),
+    a ground station floats lon_L with MAV_CMD_INJECT_FAILURE (SYSTEM_SERVO instance 3), the monitor
+    identifies it and the vehicle stays upright and keeps climbing."""
+    p_mon, p_gcs = free_udp_port(), free_udp_port()
+    scenario = tmp_path / "live.toml"
+    scenario.write_text(SCENARIO)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
+    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--ftc", "--scenario", str(scenario))
+    time.sleep(1.5)
+    sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
+    attitude: list[tuple[float, float, float]] = []
+    climb: list[tuple[float, float]] = []
+    texts: list[str] = []
+    injected = False
+    try:
+        deadline = time.monotonic() + 40.0
+        last_hb = 0.0
+        while time.monotonic() < deadline and sitl.poll() is None:
+            if time.monotonic() - last_hb > 0.5:
+                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                last_hb = time.monotonic()
+            m = gcs.recv_match(blocking=True, timeout=0.05)
+            if m is None:
+                continue
+            if m.get_type() == "ATTITUDE":
+                attitude.append((m.time_boot_ms * 1e-3, m.roll, m.pitch))
+                if not injected and m.time_boot_ms >= INJECT_AT_S * 1e3:
+                    gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0,
+                                              mavutil.mavlink.FAILURE_UNIT_SYSTEM_SERVO,
+                                              mavutil.mavlink.FAILURE_TYPE_OFF, 3, 0, 0, 0, 0)
+                    injected = True
+            elif m.get_type() == "VFR_HUD" and attitude:
+                climb.append((attitude[-1][0], m.climb))
+            elif m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+        _stop(sitl, within_s=10.0)
+        mon_out, mon_err, _ = _stop(monitor)
+    finally:
+        for p in (sitl, monitor):
+            if p.poll() is None:
+                p.kill()
+                p.wait()
+        gcs.close()
+    assert injected
+    assert any("external controller flies" in t for t in texts), texts
+    assert not any("timed out" in t for t in texts), texts  # the MM-FTC kept control across the link
+    assert any("injected actuator:lon_L floating" in t for t in texts)
+    declared = [e for e in _events(mon_out) if e[1] == "declared"]
+    assert ("sensor:ahrs", "no_signal") not in [e[2:] for e in declared]
+    assert ("actuator:lon_L", "floating") in [e[2:] for e in declared], (mon_out, mon_err)
+    worst = max(max(abs(r), abs(p)) for _, r, p in attitude)
+    assert math.degrees(worst) < 10.0  # upright (the issue's bar is 30 deg)
+    late = [c for t, c in climb if t >= 8.0]
+    assert late and abs(sum(late) / len(late) - 2.5) < 0.5  # still climbing as commanded
