@@ -5,7 +5,7 @@ Topics, with ``<sysid>`` the MAVLink system id of the monitored vehicle (DESIGN.
 ``fdi/<sysid>/status``
     ``online`` (retained, QoS 1) after every connect; the MQTT Will is a retained ``offline``, so a
     crash, a SIGKILL or a network loss shows once the broker notices (at once for a closed socket,
-    after 1.5 keepalive periods for a silent network). A requested stop publishes ``offline``
+    after 1.5 keepalive periods of silence otherwise). A requested stop publishes ``offline``
     explicitly, because a clean DISCONNECT makes the broker discard the Will.
 ``fdi/<sysid>/events``
     One JSON object per decision event, exactly the fields of
@@ -30,10 +30,13 @@ whatever the broker does. Delivery happens in :meth:`MqttPublisher.run`, a task 
 
 Delivery guarantee for events: **at least once, in order, from the client's point of view.** An event
 stays at the head of the buffer until its QoS 1 PUBACK arrives, then it is removed; one publish is in
-flight at a time. If the connection dies after the broker got the PUBLISH but before the PUBACK reached
-us, the event is sent again after the reconnect, so a subscriber can see it twice (the only duplicate
-case; subscribers may de-duplicate on ``t_s, action, target, mode``). Nothing is lost while the buffer
-has room: events produced while the broker is unreachable wait in the buffer.
+flight at a time (so throughput is one broker round trip per event: thousands per second on a LAN,
+plenty for decision events). Each connection is a clean session, and after a reconnect the buffer is
+sent again from its head. So if the PUBACK never comes (the connection dies, or ``timeout_s`` passes)
+after the broker did get the PUBLISH, that one event is sent twice and a subscriber sees it twice: the
+only duplicate case (subscribers may de-duplicate on ``t_s, action, target, mode``). Nothing is lost
+while the buffer has room: events produced while the broker is unreachable wait in it. What is still
+buffered when :meth:`MqttPublisher.stop`'s drain times out, or when the task is cancelled, is lost.
 
 Buffer: ``event_buffer`` events (default 1000, a few hundred bytes each, so ~0.5 MB at most). When it
 is full, the OLDEST event is dropped and counted in ``counters["events_dropped"]``: the newest events
@@ -69,7 +72,7 @@ __all__ = ["COUNTER_NAMES", "MqttOptions", "MqttPublisher", "Status"]
 log = logging.getLogger(__name__)
 
 Status = Literal["connected", "disconnected"]
-T = TypeVar("T")
+_T = TypeVar("_T")
 
 #: Keys of :attr:`MqttPublisher.counters`.
 COUNTER_NAMES: Final = (
@@ -78,7 +81,7 @@ COUNTER_NAMES: Final = (
     "disconnects",           # connected sessions that ended with a connection error (not stop / cancel)
     "events_published",      # events whose QoS 1 publish completed (PUBACK received)
     "events_dropped",        # events evicted from the full buffer before being delivered
-    "events_invalid",        # publish_event / set_faults arguments that could not be used
+    "events_invalid",        # publish_event / set_faults / set_indicators arguments that were unusable
     "faults_published",      # retained fault-set messages sent
     "indicators_published",  # indicator messages sent
     "publish_errors",        # publish calls that failed (connection lost, timeout)
@@ -108,7 +111,10 @@ class MqttOptions:
     reconnect_min_s, reconnect_max_s
         Bounds of the jittered exponential backoff between connection attempts.
     keepalive_s
-        MQTT keepalive; a silently dead network is noticed after about 1.5 of it.
+        MQTT keepalive. A silent network (no FIN, no RST) is noticed by the broker after 1.5 of it
+        (then it publishes the Will) and by this client after one to two of it, plus up to 1 s
+        (paho sends PINGREQ after a keepalive without traffic and gives up a keepalive later without
+        an answer; aiomqtt runs that check once a second), or earlier by a PUBACK ``timeout_s``.
     timeout_s
         Bound on each broker round trip: CONNACK, PUBACK, DISCONNECT.
     shutdown_timeout_s
@@ -276,7 +282,11 @@ class MqttPublisher:
             self._wake.set()
 
     def stop(self) -> None:
-        """Ask :meth:`run` to drain (at most ``shutdown_timeout_s``), publish "offline", disconnect and return."""
+        """Ask :meth:`run` to drain (at most ``shutdown_timeout_s``), publish "offline", disconnect and return.
+
+        Non-blocking; await the run task afterwards. If the broker is unreachable at that moment,
+        run() returns at once and the buffered events are not delivered.
+        """
         self._stop.set()
         self._wake.set()
 
@@ -320,7 +330,7 @@ class MqttPublisher:
             self._running = False
 
     def _backoff_s(self, failures: int) -> float:
-        """Full jitter: uniform in [min, min * 2^(failures+1)], the upper end capped at ``reconnect_max_s``."""
+        """Jittered exponential backoff: uniform in [min, min(max, min * 2^(failures+1))] seconds."""
         o = self.options
         high = min(o.reconnect_max_s, o.reconnect_min_s * 2.0 ** min(failures + 1, 32))
         return self._rng.uniform(o.reconnect_min_s, high)
@@ -473,7 +483,7 @@ class MqttPublisher:
             raise
 
 
-async def _keeping_cancellation(awaitable: Awaitable[T]) -> T:
+async def _keeping_cancellation(awaitable: Awaitable[_T]) -> _T:
     """``await awaitable``, but re-raise a cancellation that it swallowed.
 
     aiomqtt waits for PUBACK, CONNACK and DISCONNECT with ``asyncio.wait_for``, which in Python 3.11

@@ -54,6 +54,7 @@ from fdi_monitor.mavlink.transport import MavLink, Peer
 logger = logging.getLogger(__name__)
 
 MONITOR_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
+MQTT_DRAIN_S = 1.2  # at shutdown, time the MQTT publisher gets to deliver its buffer
 
 #: NAMED_VALUE_FLOAT names (<= 10 characters): per sensor, the posterior that it has failed (sum over its
 #: failure modes); per actuator, the posterior that it floats; and the count of dropped inputs.
@@ -158,14 +159,19 @@ class MonitorService:
                 tg.create_task(self._every(self.options.heartbeat_period_s, self._heartbeat), name="heartbeat")
                 tg.create_task(self._every(1.0 / self.options.indicator_rate_hz, self._indicators), name="indicators")
                 tg.create_task(self._every(self.options.status_period_s, self._log_status), name="status")
+                mqtt_task = None
                 if self.options.mqtt is not None:
                     from fdi_monitor.mqtt import MqttPublisher
 
                     self._mqtt = MqttPublisher(self.options.mqtt)
-                    tg.create_task(self._mqtt.run(), name="mqtt")
+                    mqtt_task = tg.create_task(self._mqtt.run(), name="mqtt")
                 await self._stop.wait()
-                if self._mqtt is not None:
+                if self._mqtt is not None and mqtt_task is not None:
+                    # let the publisher deliver what is buffered and say "offline", within the 2 s
+                    # shutdown budget; what is left after that is lost (counted by the publisher)
                     self._mqtt.stop()
+                    with contextlib.suppress(TimeoutError):
+                        await asyncio.wait_for(asyncio.shield(mqtt_task), MQTT_DRAIN_S)
                 raise _Stopped
         except* _Stopped:
             pass
