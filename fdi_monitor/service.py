@@ -125,6 +125,7 @@ class MonitorService:
             self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
                                                blend_rate_per_s=self.config.ftc.blend_rate_per_s)
         self._bank_of = {b.name: i for i, b in enumerate(self.pipeline.imm.banks)}
+        _warm_up(self.model, self.config)
         self.started_monotonic = 0.0
         self.events: list[Event] = []
 
@@ -353,6 +354,17 @@ class MonitorService:
             self.pipeline.t_s, len(self.events), self.total_drops(), dict(self.counters),
             dict(self.decoder.counters), link.get("bad_data", 0), link.get("unsigned_rejected", 0),
         )
+
+
+def _warm_up(model: VehicleModel, config: MonitorConfig) -> None:
+    """Run every compiled kernel once on a scratch pipeline, so loading the machine code (about a
+    second) happens at start-up rather than on the vehicle's first samples."""
+    scratch = FdiPipeline(model, config)
+    for k in range(2):
+        for s in model.sensors:
+            scratch.on_sample(Sample(k * 0.01, s.name, s.c0.copy()))
+        scratch.on_command(ActuatorCommand(k * 0.01, np.zeros(model.n_actuators)))
+    scratch.estimate()
 
 
 class _Stopped(Exception):
