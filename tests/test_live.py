@@ -286,7 +286,7 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
                 climb.append((attitude[-1][0], m.climb))
             elif m.get_type() == "STATUSTEXT":
                 texts.append(m.text)
-        _stop(sitl, within_s=10.0)
+        sitl_out, _, _ = _stop(sitl, within_s=10.0)
         mon_out, mon_err, _ = _stop(monitor)
     finally:
         for p in (sitl, monitor):
@@ -295,8 +295,11 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
                 p.wait()
         gcs.close()
     assert injected
-    assert any("external controller flies" in t for t in texts), texts
-    assert not any("timed out" in t for t in texts), texts  # the MM-FTC kept control across the link
+    # the MM-FTC flew the vehicle across the link: nearly every tick's command came from it, and it
+    # never fell silent long enough for the SITL's own FCS to take over
+    external = re.search(r"'external_commands': (\d+)", sitl_out)
+    assert external is not None and int(external[1]) > 0.9 * 12.0 * 100, sitl_out
+    assert not any("timed out" in t for t in texts), texts
     assert any("injected actuator:lon_L floating" in t for t in texts)
     declared = [e for e in _events(mon_out) if e[1] == "declared"]
     assert ("sensor:ahrs", "no_signal") not in [e[2:] for e in declared]
