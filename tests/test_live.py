@@ -9,6 +9,7 @@ import collections
 import json
 import math
 import re
+import select
 import shutil
 import signal
 import subprocess
@@ -54,6 +55,23 @@ def _monitor(tmp_path: Path, link: str, *extra: str) -> subprocess.Popen[str]:
     )
 
 
+def _wait_ready(proc: subprocess.Popen[str], timeout_s: float = 30.0) -> None:
+    """Wait for the monitor's "watching" line: its kernels are warm and its link opens right after."""
+    deadline = time.monotonic() + timeout_s
+    assert proc.stdout is not None
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            break
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if "watching" in line:
+            time.sleep(0.3)  # the socket is bound just after the line is printed
+            return
+    raise AssertionError(f"the monitor did not start: {proc.poll()=}")
+
+
 def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: float = 5.0) -> tuple[str, str, float]:
     """Signal a process we started, by its PID; return its output and how long it took to exit."""
     started = time.monotonic()
@@ -84,7 +102,7 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
     monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--out", f"udpout:127.0.0.1:{p_listen}")
-    time.sleep(1.5)  # the monitor binds its port
+    _wait_ready(monitor)
     sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
     heard: dict[str, list[object]] = collections.defaultdict(list)
     injected_at_wall = None
@@ -156,7 +174,8 @@ def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
     )
     gcs = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
     monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}")
-    time.sleep(3.0)  # MAVProxy and the monitor bind their ports
+    _wait_ready(monitor)
+    time.sleep(1.0)  # MAVProxy binds its ports
     sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_master}")
     injected = False
     try:
@@ -217,7 +236,7 @@ def test_live_monitor_publishes_to_a_real_broker(tmp_path: Path) -> None:
         sub.loop_start()
         p_mon = free_udp_port()
         monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--mqtt", f"{broker.host}:{broker.port}")
-        time.sleep(1.5)
+        _wait_ready(monitor)
         scenario = tmp_path / "mqtt.toml"
         scenario.write_text(SCENARIO.replace("duration_s = 12.0", "duration_s = 8.0")
                             + '[[faults]]\ntarget = "sensor:air_data"\nmode = "no_signal"\nstart_s = 4.0\n')
@@ -259,7 +278,7 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
     scenario.write_text(SCENARIO)
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
     monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--ftc", "--scenario", str(scenario))
-    time.sleep(1.5)
+    _wait_ready(monitor)
     sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
     attitude: list[tuple[float, float, float]] = []
     climb: list[tuple[float, float]] = []

@@ -59,18 +59,24 @@ def test_signed_sitl_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None
         deadline = time.monotonic() + 25.0
         phase = 0
         started = time.monotonic()
+        heard_sitl = False
         while time.monotonic() < deadline and sitl.poll() is None:
             for c in (signed, unsigned, wrong):
                 c.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            if not heard_sitl:
+                # the SITL is up (and has accepted the signed client as a peer) once it talks to it
+                heard_sitl = signed.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.1) is not None
+                started = time.monotonic()
+                continue
             elapsed = time.monotonic() - started
-            if phase == 0 and elapsed > 1.0:
+            if phase == 0 and elapsed > 0.2:
                 for _ in range(20):  # unsigned and wrongly signed: fault injection and external control
                     _inject(unsigned, mavutil.mavlink.FAILURE_UNIT_SENSOR_GPS)
                     _inject(wrong, mavutil.mavlink.FAILURE_UNIT_SENSOR_GPS)
                     for c in (unsigned, wrong):
                         c.mav.set_actuator_control_target_send(0, 0, 1, 1, [1.0] * 8)
                 phase = 1
-            if phase == 1 and elapsed > 2.0:
+            if phase == 1 and elapsed > 0.8:
                 _inject(signed, mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG)
                 phase = 2
             for sysid, c in ((250, signed), (251, unsigned), (252, wrong)):
