@@ -26,7 +26,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
-import signal
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -50,6 +49,7 @@ from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.mavlink.tlog import TlogWriter
 from fdi_monitor.mavlink.transport import MavLink, Peer
+from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 
 logger = logging.getLogger(__name__)
 
@@ -135,12 +135,7 @@ class MonitorService:
         self._wake.set()
 
     async def run(self) -> None:
-        loop = asyncio.get_running_loop()
-        installed = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(sig, self.stop)
-                installed.append(sig)
+        installed = install_stop_handlers(self.stop)
         self.started_monotonic = time.monotonic()
         try:
             if self.options.tlog is not None:
@@ -177,8 +172,7 @@ class MonitorService:
         except* _Stopped:
             pass
         finally:
-            for sig in installed:
-                loop.remove_signal_handler(sig)
+            remove_stop_handlers(installed)
             if self._link is not None:
                 await self._link.close()
             for mirror in self._mirrors:

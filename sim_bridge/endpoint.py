@@ -22,7 +22,6 @@ import asyncio
 import contextlib
 import logging
 import math
-import signal
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -35,6 +34,7 @@ from fdi_monitor.core.scenario import FaultSpec
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.mavlink.tlog import TlogWriter
 from fdi_monitor.mavlink.transport import MavLink, Peer
+from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 from sim_bridge.messages import MessageEncoder
 from sim_bridge.sim import Simulation
 
@@ -155,12 +155,7 @@ class SitlServer:
 
     async def serve(self, urls: Sequence[str]) -> None:
         """Open the links, run until the scenario ends or :meth:`stop` / SIGINT / SIGTERM, close."""
-        loop = asyncio.get_running_loop()
-        installed = []
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
-                loop.add_signal_handler(sig, self.stop)
-                installed.append(sig)
+        installed = install_stop_handlers(self.stop)
         try:
             if self.options.tlog is not None:
                 self._tlog = TlogWriter(self.options.tlog)
@@ -173,8 +168,7 @@ class SitlServer:
                 self._links.append(link)
             await self._run()
         finally:
-            for sig in installed:
-                loop.remove_signal_handler(sig)
+            remove_stop_handlers(installed)
             for link in self._links:
                 await link.close()
             if self._tlog is not None:

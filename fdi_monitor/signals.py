@@ -1,0 +1,32 @@
+"""SIGINT / SIGTERM -> a clean stop, for the asyncio services (monitor and SITL)."""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import signal
+from collections.abc import Callable
+
+STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def install_stop_handlers(stop: Callable[[], None]) -> list[signal.Signals]:
+    """Make SIGINT and SIGTERM call ``stop`` in the running loop; returns those installed.
+
+    A loop that cannot take signal handlers (not the main thread, or a platform without
+    ``add_signal_handler``) keeps Python's defaults; the service then stops on KeyboardInterrupt.
+    """
+    loop = asyncio.get_running_loop()
+    installed = []
+    for sig in STOP_SIGNALS:
+        with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+            loop.add_signal_handler(sig, stop)
+            installed.append(sig)
+    return installed
+
+
+def remove_stop_handlers(installed: list[signal.Signals]) -> None:
+    """Restore the default handling of the signals :func:`install_stop_handlers` took."""
+    loop = asyncio.get_running_loop()
+    for sig in installed:
+        loop.remove_signal_handler(sig)
