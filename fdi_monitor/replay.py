@@ -25,9 +25,10 @@ import numpy as np
 
 from fdi_monitor.core.errors import FdiError, InputError
 from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
+from fdi_monitor.core.pipeline import FdiPipeline, warm_up
 from fdi_monitor.core.samples import Sample
 from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.mavlink.fastframe import FrameDecoder
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
 from fdi_monitor.mavlink.tlog import TlogStats, read_tlog
 from fdi_monitor.simulate import RunTrace
@@ -242,6 +243,7 @@ def replay(
     size = _check_file(p)
     smap = sensor_map if sensor_map is not None else parse_sensor_map(None, source="<defaults>", model=model)
     decoder = MavlinkDecoder(model, smap, vehicle_sysid=vehicle_sysid, vehicle_compid=vehicle_compid)
+    warm_up(model, config)  # load the compiled kernels before the clock starts, as the live service does
     pipe = FdiPipeline(model, config)
     rec = _Recorder(pipe)
     stats = TlogStats()
@@ -253,7 +255,7 @@ def replay(
     first_stamp = last_stamp = math.nan
     t_start = time.perf_counter()
     try:
-        for stamp_s, msg in read_tlog(p, stats):
+        for stamp_s, msg in read_tlog(p, stats, fast=FrameDecoder(smap.messages)):
             if math.isnan(first_stamp):
                 first_stamp = stamp_s
             last_stamp = stamp_s

@@ -519,7 +519,7 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     # predict to tick 60 (the last ahrs sample was at 0.56 s), then hand-compute the update at 0.60 s
     imm.predict(u)
     a_bar = np.broadcast_to(imm.expected_actuator_health(), (bank.stop, model.n_actuators))
-    np.testing.assert_array_equal(imm.actuator_health[: bank.stop], a_bar)
+    np.testing.assert_allclose(imm.actuator_health[: bank.stop], a_bar, rtol=1e-13, atol=0)
     t_s = 0.60
     z = ahrs.predict(ticks[60].x_true, u) + np.array([0.001, -0.002, 0.004])
     x, P = imm.x.copy(), imm.P.copy()

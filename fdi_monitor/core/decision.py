@@ -73,6 +73,10 @@ class BankDecision:
     def evaluate(self, t_s: float, mu: NDArray[np.float64]) -> list[Event]:
         cfg = self.config
         eps = 1e-9
+        if self.declared is None and 1.0 - float(mu[0]) < cfg.declare_probability - eps:
+            # the common case, exactly: no target's mass (at most 1 - mu[0]) can reach the threshold
+            self._candidate = None
+            return []
         events: list[Event] = []
         best = int(np.argmax(mu[1:])) + 1
         declared = self.declared

@@ -89,9 +89,12 @@ class CoupledImm:
         self.learning = True  # False: mode probabilities frozen (warm-up), states still filtered
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
-        self.expected = [
-            ExpectedSensor(np.ones(s.size), np.ones(s.size)) for s in model.sensors
-        ]
+        # each sensor's expected model, written in place by every update of its bank: the kernel
+        # takes the (1, channels) arrays, ``expected`` holds 1-D views of them
+        self._expected_rows = [(np.ones((1, s.size)), np.ones((1, s.size))) for s in model.sensors]
+        self.expected = [ExpectedSensor(h[0], f[0]) for h, f in self._expected_rows]
+        self._loglik = np.zeros(self.n_models)
+        self._no_mix = np.eye(1)
 
     # ------------------------------------------------------------------ probabilities
     def probabilities(self, bank_index: int) -> FloatArray:
@@ -130,60 +133,33 @@ class CoupledImm:
             self._transition_cache[key] = pi
         return pi
 
-    def _mix(self, bank_index: int, dt_s: float) -> None:
-        bank = self.banks[bank_index]
-        kernels.mix_bank(
-            self.x, self.P, bank.first, self.log_mu[bank_index], self._transition(bank_index, dt_s), self._log_floor
-        )
-
     # ------------------------------------------------------------------ predict
     def predict(self, u: FloatArray) -> None:
         """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
-        self._mix(len(self.banks) - 1, self.model.dt_s)
-        self.actuator_health[: self.actuator_bank.first] = self.expected_actuator_health()
-        kernels.predict(self.x, self.P, self._Ad, self._Bd, self._Q, self.actuator_health, np.asarray(u, float))
+        ab = self.actuator_bank
+        kernels.predict_step(
+            self.x, self.P, self._Ad, self._Bd, self._Q, self.actuator_health, np.asarray(u, dtype=np.float64),
+            ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
+            self._log_floor,
+        )
 
     # ------------------------------------------------------------------ update
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
         """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
         command applied when it was taken."""
         bank = self.sensor_banks[sensor]
-        if bank.channel_health is None or bank.channel_variance is None:
+        health, variance = bank.channel_health, bank.channel_variance
+        if health is None or variance is None:
             raise RuntimeError(f"sensor bank {bank.name} without channel health")
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
-        if dt > 0.0:
-            self._mix(sensor, dt)
-        rows = (self._C[sensor], self._c0[sensor], self._D[sensor], self._r[sensor])
-        z = np.asarray(z, dtype=float)
-        u = np.asarray(u, dtype=float)
-        loglik = np.zeros(self.n_models)
-        # 1. the bank about this sensor, each model with its own measurement model
-        kernels.scalar_updates(
-            self.x, self.P, bank.first, bank.stop, *rows, z, u, self.actuator_health,
-            bank.channel_health, bank.channel_variance, False, loglik, self._gate,
+        exp_health, exp_variance = self._expected_rows[sensor]
+        kernels.update_step(
+            self.x, self.P, bank.first, bank.first + bank.size, self.actuator_bank.first,
+            self._C[sensor], self._c0[sensor], self._D[sensor], self._r[sensor],
+            np.asarray(z, dtype=np.float64), np.asarray(u, dtype=np.float64), self.actuator_health,
+            health, variance, self.log_mu[sensor], self.log_mu[-1],
+            self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
+            self._log_floor, self._gate, exp_health, exp_variance, self._loglik,
         )
-        lm = self.log_mu[sensor]
-        if self.learning:
-            ll = loglik[bank.first : bank.stop]
-            lm += ll - ll.max()  # only differences matter; keeps log_mu small
-            kernels.log_normalise(lm, self._log_floor)
-        # 2. its posterior-expected model for everybody else (the ordering rule of DESIGN §5)
-        mu = np.exp(self.log_mu[sensor])
-        expected = ExpectedSensor(mu @ bank.channel_health, mu @ bank.channel_variance)
-        self.expected[sensor] = expected
-        h, f = expected.health[None, :], expected.variance[None, :]
-        for lo, hi in ((0, bank.first), (bank.stop, self.n_models)):
-            if hi > lo:
-                kernels.scalar_updates(
-                    self.x, self.P, lo, hi, *rows, z, u, self.actuator_health, h, f, True, loglik, self._gate
-                )
-        # 3. the actuator bank's likelihoods
-        ab = self.actuator_bank
-        ai = len(self.banks) - 1
-        lm = self.log_mu[ai]
-        if self.learning:
-            ll = loglik[ab.first : ab.stop]
-            lm += ll - ll.max()
-            kernels.log_normalise(lm, self._log_floor)

@@ -102,11 +102,16 @@ def scalar_updates(
                 pred += D[ch, j] * act_health[m, j] * u[j]
             nu = z[ch] - h * pred
             s = var
+            # P c from the rows of P picked by c's nonzero entries (P is exactly symmetric): measurement
+            # rows are mostly unit vectors, so this skips most of the products
+            pc[:] = 0.0
+            for k in range(n):
+                c = C[ch, k]
+                if c != 0.0:
+                    for i in range(n):
+                        pc[i] += P[m, k, i] * c
             for i in range(n):
-                acc = 0.0
-                for k in range(n):
-                    acc += P[m, i, k] * C[ch, k]
-                pc[i] = h * acc
+                pc[i] *= h
             cpc = 0.0
             for i in range(n):
                 cpc += C[ch, i] * pc[i]
@@ -207,17 +212,19 @@ def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
             Pm[b, a] = Pm[a, b]
 
 
-@_jit
+@_jit_fast
 def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
     """IMM interaction for one bank (models ``first..first+len(mu)-1``), in place.
 
     ``w[i, j] = mu_{i|j}`` are the mixing weights. ``x0_j = sum_i w_ij x_i`` and
     ``P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)')`` (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6).
+    The upper triangle is accumulated and mirrored, so every ``P0_j`` is exactly symmetric.
     """
     size = mu.shape[0]
     n = x.shape[1]
     x0 = np.zeros((size, n))
     P0 = np.zeros((size, n, n))
+    d = np.empty(n)
     for j in range(size):
         for i in range(size):
             wij = w[i, j]
@@ -227,14 +234,94 @@ def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
             wij = w[i, j]
             if wij < 1e-300:
                 continue
+            for k in range(n):
+                d[k] = x[first + i, k] - x0[j, k]
             for a in range(n):
-                da = x[first + i, a] - x0[j, a]
+                wda = wij * d[a]
                 for b in range(a, n):
-                    db = x[first + i, b] - x0[j, b]
-                    P0[j, a, b] += wij * (P[first + i, a, b] + da * db)
+                    P0[j, a, b] += wij * P[first + i, a, b] + wda * d[b]
     for j in range(size):
         for a in range(n):
             x[first + j, a] = x0[j, a]
             for b in range(a, n):
                 P[first + j, a, b] = P0[j, a, b]
                 P[first + j, b, a] = P0[j, a, b]
+
+
+# ---------------------------------------------------------------------------- fused steps
+# One compiled call per base tick and one per sample: the Python side of the IMM then costs a few
+# microseconds of dispatch instead of one per kernel and per numpy temporary (the per-call overhead
+# was most of the pipeline's time). They call the kernels above, so the algebra is theirs.
+
+
+@_jit
+def predict_step(
+    x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A,
+    act_first: int, act_log_mu: A, act_pi: A, own_health: A, log_floor: float,
+) -> None:
+    """One base tick of the coupled IMM: the actuator bank mixes with ``act_pi``, every sensor-bank
+    model (``0..act_first-1``) takes the actuator bank's posterior-expected health, then every model
+    predicts (:func:`predict`)."""
+    mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor)
+    size = act_log_mu.shape[0]
+    n_act = own_health.shape[1]
+    for j in range(n_act):
+        a_bar = 0.0
+        for i in range(size):
+            a_bar += math.exp(act_log_mu[i]) * own_health[i, j]
+        for m in range(act_first):
+            act_health[m, j] = a_bar
+    predict(x, P, Ad, Bd, Q, act_health, u)
+
+
+@_jit
+def update_step(
+    x: A, P: A, first: int, stop: int, act_first: int,
+    C: A, c0: A, D: A, r: A, z: A, u: A, act_health: A,
+    channel_health: A, channel_variance: A, log_mu: A, act_log_mu: A,
+    pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
+    expected_health: A, expected_variance: A, loglik: A,
+) -> None:
+    """One sample of the sensor whose bank is models ``first..stop-1`` (see
+    :meth:`fdi_monitor.core.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``),
+    update it model by model, update its probabilities (if ``learning``), write its
+    posterior-expected channel health and variance, update every other model with them, and give the
+    actuator bank (models ``act_first..``) its likelihoods."""
+    if do_mix:
+        mix_bank(x, P, first, log_mu, pi, log_floor)
+    loglik[:] = 0.0
+    scalar_updates(x, P, first, stop, C, c0, D, r, z, u, act_health, channel_health, channel_variance,
+                   False, loglik, gate)
+    size = stop - first
+    if learning:
+        top = loglik[first]
+        for i in range(1, size):
+            top = max(top, loglik[first + i])
+        for i in range(size):
+            log_mu[i] += loglik[first + i] - top
+        log_normalise(log_mu, log_floor)
+    n_ch = channel_health.shape[1]
+    for c in range(n_ch):
+        h = 0.0
+        f = 0.0
+        for i in range(size):
+            mu = math.exp(log_mu[i])
+            h += mu * channel_health[i, c]
+            f += mu * channel_variance[i, c]
+        expected_health[0, c] = h
+        expected_variance[0, c] = f
+    n_models = x.shape[0]
+    if first > 0:
+        scalar_updates(x, P, 0, first, C, c0, D, r, z, u, act_health, expected_health, expected_variance,
+                       True, loglik, gate)
+    if stop < n_models:
+        scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u, act_health, expected_health, expected_variance,
+                       True, loglik, gate)
+    if learning:
+        n_a = n_models - act_first
+        top = loglik[act_first]
+        for i in range(1, n_a):
+            top = max(top, loglik[act_first + i])
+        for i in range(n_a):
+            act_log_mu[i] += loglik[act_first + i] - top
+        log_normalise(act_log_mu, log_floor)

@@ -195,3 +195,15 @@ class FdiPipeline:
                 out.append((h.target, h.label))
         out.extend((f"sensor:{t.name}", "stale") for t in self._tracks.values() if t.stale)
         return out
+
+
+def warm_up(model: VehicleModel, config: MonitorConfig) -> None:
+    """Run every compiled kernel once on a scratch pipeline, so loading their machine code (a few
+    tenths of a second) happens now rather than on the vehicle's first samples or inside a timed
+    replay."""
+    scratch = FdiPipeline(model, config)
+    for k in range(2):
+        for s in model.sensors:
+            scratch.on_sample(Sample(k * model.dt_s, s.name, s.c0.copy()))
+        scratch.on_command(ActuatorCommand(k * model.dt_s, np.zeros(model.n_actuators)))
+    scratch.estimate()

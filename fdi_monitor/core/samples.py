@@ -32,7 +32,7 @@ class Sample:
         z = np.asarray(self.z, dtype=np.float64)
         if z.ndim != 1:
             raise InputError(f"sample of {self.sensor!r} at t={self.t_s}: expected a 1-D vector, got shape {z.shape}")
-        if not np.all(np.isfinite(z)):
+        if not np.isfinite(z).all():
             raise InputError(f"sample of {self.sensor!r} at t={self.t_s}: non-finite value in {z.tolist()}")
         object.__setattr__(self, "z", z)
 
@@ -48,6 +48,6 @@ class ActuatorCommand:
         if not math.isfinite(self.t_s):
             raise InputError(f"actuator command: time {self.t_s!r} is not finite")
         d = np.asarray(self.delta_rad, dtype=np.float64)
-        if d.ndim != 1 or not np.all(np.isfinite(d)):
+        if d.ndim != 1 or not np.isfinite(d).all():
             raise InputError(f"actuator command at t={self.t_s}: expected a finite 1-D vector, got {d.tolist()}")
         object.__setattr__(self, "delta_rad", d)

@@ -181,6 +181,11 @@ class SensorMap:
                 return b
         raise KeyError(sensor)
 
+    @property
+    def messages(self) -> tuple[str, ...]:
+        """Every message type the map reads (sensors and actuators), each once."""
+        return tuple(dict.fromkeys([*(b.message for b in self.sensors), self.actuators.message]))
+
     def message_of(self, sensor: str) -> str:
         """The message type carrying ``sensor`` (for error messages: "no VFR_HUD (air_data)")."""
         return self.binding(sensor).message
@@ -669,14 +674,14 @@ class MavlinkDecoder:
         if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in raw):
             self.counters[f"non_finite:{s.name}"] += 1
             return None
-        z = np.empty(len(raw))
-        for i, v in enumerate(raw):
-            value = (float(v) - s.offset[i]) / s.scale[i]
-            c0 = s.wrap_c0[i]
-            z[i] = value if c0 is None else c0 + math.remainder(value - c0, _TWO_PI)
-        if not np.all(np.isfinite(z)):  # a huge float32 over a tiny scale
-            self.counters[f"non_finite:{s.name}"] += 1
-            return None
+        values = []
+        for v, offset, scale, c0 in zip(raw, s.offset, s.scale, s.wrap_c0, strict=True):
+            value = (float(v) - offset) / scale
+            if not math.isfinite(value):  # a huge float32 over a tiny scale
+                self.counters[f"non_finite:{s.name}"] += 1
+                return None
+            values.append(value if c0 is None else c0 + math.remainder(value - c0, _TWO_PI))
+        z = np.array(values)
         if not self._accept_time(s.name, t_s, allow_equal=False):
             return None
         try:
@@ -702,12 +707,12 @@ class MavlinkDecoder:
                     return None
         else:
             raw = [getattr(msg, f) for f in a.fields]
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in raw):
+        if not all(isinstance(v, (int, float)) for v in raw):
             self.counters["non_finite:actuators"] += 1
             return None
-        normalised = (np.asarray(raw, dtype=np.float64) - a.offset) / a.scale
+        normalised = (np.array(raw, dtype=np.float64) - a.offset) / a.scale
         delta = self.model.actuators.denormalise(normalised)
-        if not np.all(np.isfinite(delta)):
+        if not np.isfinite(delta).all():  # a non-finite input, or a huge one over a tiny scale
             self.counters["non_finite:actuators"] += 1
             return None
         if not self._accept_time("actuators", t_s, allow_equal=True):

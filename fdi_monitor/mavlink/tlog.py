@@ -25,6 +25,7 @@ from typing import BinaryIO, Final, Self, SupportsIndex
 from pymavlink.dialects.v20.common import MAVLink, MAVLink_message, MAVLink_unknown
 
 from fdi_monitor.core.errors import InputError
+from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
 
 __all__ = ["TlogStats", "TlogWriter", "read_tlog"]
 
@@ -214,15 +215,17 @@ def _decode(decoder: MAVLink, frame: bytearray) -> MAVLink_message | None:
 
 
 def read_tlog(
-    path: str | PathLike[str], stats: TlogStats | None = None
-) -> Iterator[tuple[float, MAVLink_message]]:
+    path: str | PathLike[str], stats: TlogStats | None = None, fast: FrameDecoder | None = None
+) -> Iterator[tuple[float, MAVLink_message | FastMessage]]:
     """Yield ``(timestamp_s, msg)`` for every valid record of the tlog at ``path``, in file order.
 
     ``timestamp_s`` is the record's wall-clock stamp in seconds (also set as ``msg._timestamp``, as
     ``mavutil`` does). Both MAVLink 1 and 2 packets are decoded with the MAVLink 2 codec; signatures
     are not checked. Damaged data never raises: a record whose packet does not decode starts a corrupt
     region, and reading resumes at the first later offset holding a record whose CRC checks; an
-    incomplete last record ends the iteration. Pass ``stats`` to learn what was skipped.
+    incomplete last record ends the iteration. Pass ``stats`` to learn what was skipped. With ``fast``,
+    the message types it knows are decoded by it (:class:`~fdi_monitor.mavlink.fastframe.FastMessage`,
+    same checks, same field values) and the rest by pymavlink.
 
     Raises only :class:`OSError` if the file cannot be opened or read.
     """
@@ -246,7 +249,7 @@ def read_tlog(
             remaining = len(buf) - pos
             if remaining == 0:
                 return
-            msg: MAVLink_message | None = None
+            msg: MAVLink_message | FastMessage | None = None
             record_len = 0
             if remaining < _PEEK_LEN:
                 if in_sync:
@@ -262,7 +265,9 @@ def read_tlog(
                             return
                         # Inside a corrupt region the "length" is just more garbage: keep scanning.
                     else:
-                        msg = _decode(decoder, buf[pos + _STAMP_LEN : pos + record_len])
+                        frame = buf[pos + _STAMP_LEN : pos + record_len]
+                        quick = fast.decode(frame) if fast is not None else False
+                        msg = _decode(decoder, frame) if isinstance(quick, bool) else quick
                         if isinstance(msg, MAVLink_unknown):
                             if in_sync:
                                 counts.unknown_messages += 1
