@@ -3,19 +3,58 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fdi_monitor.config import (
     DEFAULT_MONITOR,
     DEFAULT_VEHICLE,
     load_monitor_config,
     load_scenario,
+    load_sensor_map,
     load_vehicle,
     read_signing_key,
 )
 from fdi_monitor.core.errors import FdiError
+
+if TYPE_CHECKING:
+    from fdi_monitor.core.monitor_config import MonitorConfig
+    from fdi_monitor.core.scenario import Scenario
+    from fdi_monitor.core.vehicle import VehicleModel
+    from fdi_monitor.mavlink.sensor_map import SensorMap
+
+
+def _seed(text: str) -> int:
+    """argparse type of ``--seed``: an integer >= 0 (numpy's seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def _positive(text: str) -> float:
+    """argparse type of ``--speedup``: a finite number > 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def _broker(text: str) -> tuple[str, int]:
+    """argparse type of ``--mqtt``: ``HOST[:PORT]`` (port 1..65535, default 1883)."""
+    host, sep, port_text = text.rpartition(":") if ":" in text else (text, "", "")
+    if not host or (sep and not (port_text.isdigit() and 1 <= int(port_text) <= 65535)):
+        raise argparse.ArgumentTypeError(f"expected HOST[:PORT] with a port in 1..65535, got {text!r}")
+    return host, int(port_text) if sep else 1883
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="plant + FDI in-process, deterministic, faster than real time")
     sim.add_argument("--scenario", type=Path, required=True, help="scenario file (config/scenarios/*.toml)")
     sim.add_argument("--out", type=Path, required=True, help="report directory (created)")
-    sim.add_argument("--seed", type=int, help="override the scenario's seed")
+    sim.add_argument("--seed", type=_seed, help="override the scenario's seed")
     sim.add_argument("--no-plots", action="store_true", help="write result.json and indicators.csv only")
     sim.add_argument("--controller", choices=("mm-ftc", "nominal", "oracle", "fcs"), default="mm-ftc",
                      help="who flies: mm-ftc (posterior-blended LQRs on the FDI estimate, default), nominal "
@@ -51,26 +90,34 @@ def build_parser() -> argparse.ArgumentParser:
                      help="extra link (repeatable, e.g. a GCS) that gets a copy of events, indicators and heartbeats")
     run.add_argument("--scenario", type=Path,
                      help="with --ftc: track this scenario's climb-rate command (default: hover)")
-    run.add_argument("--mqtt", metavar="HOST[:PORT]", help="also publish to this MQTT broker")
+    run.add_argument("--mqtt", metavar="HOST[:PORT]", type=_broker, help="also publish to this MQTT broker")
     run.add_argument("--tlog", type=Path, help="record everything sent and received")
     run.add_argument("--signing-key", type=Path, help="32-byte MAVLink 2 signing key file (raw, or 64 hex digits)")
     run.add_argument("--sysid", type=int, default=1, help="the vehicle's system id (default 1)")
     run.add_argument("-v", "--verbose", action="store_true")
 
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
-    demo.add_argument("--speedup", type=float, default=1.0, help="run K times faster than real time")
+    demo.add_argument("--speedup", type=_positive, default=1.0, help="run K times faster than real time")
     demo.add_argument("--scenario", type=Path, default=DEFAULT_VEHICLE.parent / "scenarios" / "paper-combined.toml")
     demo.add_argument("--out", type=Path, default=Path("demo-report"), help="report directory (default demo-report)")
     demo.add_argument("--no-plots", action="store_true")
     return p
 
 
-def _sensor_map(config_path: Path, model):  # type: ignore[no-untyped-def]
-    from fdi_monitor.config import load_toml
-    from fdi_monitor.mavlink.sensor_map import parse_sensor_map
-
-    raw = load_toml(config_path).get("sensor_map")
-    return parse_sensor_map(raw, source=str(config_path), model=model)
+def _load_configuration(
+    vehicle_path: Path, config_path: Path, scenario_path: Path | None
+) -> tuple[VehicleModel, MonitorConfig, SensorMap, Scenario | None]:
+    """Every configuration file a command uses, validated before anything is started (no socket,
+    subprocess, output directory or tlog yet): the vehicle model (shapes, names, rates, stabilisability,
+    the controller bank), the monitor configuration with its ``[sensor_map]``, and the scenario.
+    Raises :class:`~fdi_monitor.core.errors.ConfigError` naming the file and the item."""
+    model = load_vehicle(vehicle_path)
+    config = load_monitor_config(config_path, n_states=model.n_states, sensors=[s.name for s in model.sensors])
+    sensor_map = load_sensor_map(config_path, model)
+    scenario = None
+    if scenario_path is not None:
+        scenario = load_scenario(scenario_path, model.sensor_channels(), model.actuators.names)
+    return model, config, sensor_map, scenario
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,9 +145,8 @@ def _simulate(args: argparse.Namespace) -> int:
     from fdi_monitor import report
     from fdi_monitor.simulate import control_metrics, metrics, run_simulation
 
-    model = load_vehicle(args.vehicle)
-    config = load_monitor_config(args.config, n_states=model.n_states)
-    scenario = load_scenario(args.scenario, model.sensor_channels(), model.actuators.names)
+    model, config, _, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
+    assert scenario is not None  # --scenario is required
     seed = scenario.seed if args.seed is None else args.seed
     started = time.perf_counter()
     trace = run_simulation(model, config, scenario, seed=seed, controller=args.controller)
@@ -140,27 +186,27 @@ def _run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
+    from fdi_monitor.mavlink.transport import parse_url
     from fdi_monitor.service import MonitorService, ServiceOptions
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
-    model = load_vehicle(args.vehicle)
-    config = load_monitor_config(args.config, n_states=model.n_states)
-    manoeuvre = None
-    if args.scenario is not None:
-        manoeuvre = load_scenario(args.scenario, model.sensor_channels(), model.actuators.names).manoeuvre
+    for url in (args.link, *args.out):
+        parse_url(url)  # a bad connection string fails here, before the tlog is created
+    model, config, sensor_map, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
+    manoeuvre = None if scenario is None else scenario.manoeuvre
     mqtt = None
     if args.mqtt:
         from fdi_monitor.mqtt import MqttOptions
 
-        host, _, port = args.mqtt.partition(":")
-        mqtt = MqttOptions(host=host, port=int(port) if port else 1883, sysid=args.sysid)
+        host, port = args.mqtt
+        mqtt = MqttOptions(host=host, port=port, sysid=args.sysid)
     options = ServiceOptions(
         link=args.link, ftc=args.ftc, manoeuvre=manoeuvre, tlog=args.tlog, vehicle_sysid=args.sysid,
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key), mqtt=mqtt,
         mirrors=tuple(args.out),
     )
-    service = MonitorService(model, config, _sensor_map(args.config, model), options)
+    service = MonitorService(model, config, sensor_map, options)
     service.on_event = lambda e: print(f"t={e.t_s:7.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}",
                                        flush=True)
     print(f"fdi-monitor: watching {args.link} (vehicle sysid {args.sysid}){' with MM-FTC' if args.ftc else ''}",
@@ -174,10 +220,11 @@ def _run(args: argparse.Namespace) -> int:
 def _demo(args: argparse.Namespace) -> int:
     from fdi_monitor.demo import run_demo
 
-    model = load_vehicle()
-    config = load_monitor_config(n_states=model.n_states)
-    scenario = load_scenario(args.scenario, model.sensor_channels(), model.actuators.names)
-    run_demo(model, config, _sensor_map(DEFAULT_MONITOR, model), args.scenario, scenario,
+    # Validated here, in the parent, before the SITL subprocess starts (it loads the same bundled vehicle
+    # and the same scenario file) and before the report directory is replaced.
+    model, config, sensor_map, scenario = _load_configuration(DEFAULT_VEHICLE, DEFAULT_MONITOR, args.scenario)
+    assert scenario is not None
+    run_demo(model, config, sensor_map, args.scenario, scenario,
              speedup=args.speedup, out=args.out, plots=not args.no_plots)
     return 0
 

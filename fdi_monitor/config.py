@@ -11,18 +11,22 @@ import re
 import tomllib
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from fdi_monitor.core.errors import ConfigError
 from fdi_monitor.core.monitor_config import MonitorConfig, parse_monitor_config
 from fdi_monitor.core.scenario import Scenario, parse_scenario
-from fdi_monitor.core.vehicle import VehicleModel, assemble, parse_vehicle
+from fdi_monitor.core.vehicle import VehicleModel, assemble, check_stabilisable, parse_vehicle
+
+if TYPE_CHECKING:
+    from fdi_monitor.mavlink.sensor_map import SensorMap
 
 __all__ = [
     "DEFAULT_MONITOR",
     "DEFAULT_VEHICLE",
     "load_monitor_config",
     "load_scenario",
+    "load_sensor_map",
     "load_toml",
     "load_vehicle",
     "read_signing_key",
@@ -111,30 +115,81 @@ def load_scenario(
 
 
 def load_vehicle(path: str | os.PathLike[str] = DEFAULT_VEHICLE) -> VehicleModel:
-    """Read a vehicle-model file (``config/eagle_eye.toml``) and assemble its matrices.
+    """Read a vehicle-model file (``config/eagle_eye.toml``), assemble its matrices and check that the
+    model can be flown: ``(A, B)`` stabilisable, also with any one actuator floating, and a stabilising
+    LQR of the file's ``[controller]`` for each of those hypotheses (what the built-in FCS and the MM-FTC
+    design at start-up), so a bad model fails here, before anything is started.
 
     Raises
     ------
     ConfigError
-        If the file cannot be read or decoded, or any key is missing, malformed or of the wrong shape;
-        the message lists every problem, each starting with the path and naming the key.
+        If the file cannot be read or decoded, or any key is missing, malformed or of the wrong shape,
+        or the model is not stabilisable; the message lists every problem, each starting with the path
+        and naming the key.
     """
-    return assemble(parse_vehicle(load_toml(path), source=str(path)))
+    model = assemble(parse_vehicle(load_toml(path), source=str(path)))
+    check_stabilisable(model)
+    _check_controllers(model)
+    return model
+
+
+def _check_controllers(model: VehicleModel) -> None:
+    """Design the LQR bank once (nominal, each actuator floating), reporting every failing hypothesis."""
+    from fdi_monitor.core.lqr import design_lqr
+
+    spec = model.spec.controller
+    problems: list[str] = []
+    design_lqr(model, spec, label="nominal")  # if this fails, the floating hypotheses fail the same way
+    for j, name in enumerate(model.actuators.names):
+        Bd = model.Bd.copy()
+        Bd[:, j] = 0.0
+        try:
+            design_lqr(model, spec, Bd=Bd, label=f"actuator:{name}:floating")
+        except ConfigError as exc:
+            problems.append(str(exc))
+    if problems:
+        raise ConfigError("\n".join(problems))
 
 
 #: The bundled monitor configuration.
 DEFAULT_MONITOR = DEFAULT_VEHICLE.parent / "monitor.toml"
 
 
-def load_monitor_config(path: str | os.PathLike[str] = DEFAULT_MONITOR, *, n_states: int = 10) -> MonitorConfig:
+def load_monitor_config(
+    path: str | os.PathLike[str] = DEFAULT_MONITOR,
+    *,
+    n_states: int = 10,
+    sensors: Sequence[str] | None = None,
+) -> MonitorConfig:
     """Read ``config/monitor.toml`` (FDI tuning, decisions, staleness).
+
+    ``sensors`` are the vehicle's sensor names that per-sensor keys (``fdi.measurement_variance_scale``)
+    are checked against (default: the bundled model's, which every valid vehicle file has).
 
     Raises
     ------
     ConfigError
         If the file cannot be read or any key is unknown, of the wrong type or out of range.
     """
-    return parse_monitor_config(load_toml(path), source=str(path), n_states=n_states)
+    data = load_toml(path)
+    if sensors is None:
+        return parse_monitor_config(data, source=str(path), n_states=n_states)
+    return parse_monitor_config(data, source=str(path), n_states=n_states, sensors=sensors)
+
+
+def load_sensor_map(path: str | os.PathLike[str], model: VehicleModel) -> SensorMap:
+    """The ``[sensor_map]`` section of a monitor configuration file, checked against ``model`` (the
+    built-in map of DESIGN §2 when the section is absent).
+
+    Raises
+    ------
+    ConfigError
+        If the file cannot be read, or the section names an unknown sensor, channel, message or field
+        (see :func:`fdi_monitor.mavlink.sensor_map.parse_sensor_map`).
+    """
+    from fdi_monitor.mavlink.sensor_map import parse_sensor_map
+
+    return parse_sensor_map(load_toml(path).get("sensor_map"), source=str(path), model=model)
 
 
 def read_signing_key(path: str | os.PathLike[str]) -> bytes:

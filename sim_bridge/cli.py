@@ -15,6 +15,17 @@ DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
 REJECT_COUNTERS = ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid", "truncated", "decode_error")
 
 
+def _seed(text: str) -> int:
+    """argparse type of ``--seed``: an integer >= 0 (numpy's seeds)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="eagle-eye-sitl",
@@ -28,7 +39,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default udpout:127.0.0.1:14550)")
     p.add_argument("--speedup", type=float, default=1.0, help="run K times faster than real time (default 1)")
     p.add_argument("--tlog", type=Path, help="record everything sent and received to this tlog")
-    p.add_argument("--seed", type=int, help="override the scenario's seed")
+    p.add_argument("--seed", type=_seed, help="override the scenario's seed")
     p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle model file")
     p.add_argument("--external-timeout-s", type=float, default=0.25,
                    help="vehicle time without SET_ACTUATOR_CONTROL_TARGET before the built-in FCS takes back "
@@ -58,9 +69,16 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from fdi_monitor.mavlink.transport import parse_url
     from sim_bridge.endpoint import SitlOptions, SitlServer
     from sim_bridge.sim import Simulation
 
+    # Everything is validated before anything is started (no socket, no tlog, no plot): a bad file is a
+    # ConfigError naming the file and the item, a bad connection string a LinkError; both exit 2.
+    urls = args.out or ["udpout:127.0.0.1:14550"]
+    if not args.offline:
+        for url in urls:
+            parse_url(url)
     model = load_vehicle(args.vehicle)
     scenario_path = args.scenario or DEFAULT_SCENARIO
     scenario = load_scenario(scenario_path, model.sensor_channels(), model.actuators.names)
@@ -80,7 +98,6 @@ def _run(args: argparse.Namespace) -> int:
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key),
     )
     server = SitlServer(sim, options)
-    urls = args.out or ["udpout:127.0.0.1:14550"]
     print(f"eagle-eye-sitl: scenario {scenario.name!r}, seed {sim.seed}, speedup {args.speedup:g}, "
           f"links {', '.join(urls)}", flush=True)
     asyncio.run(server.serve(urls))

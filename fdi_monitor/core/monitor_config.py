@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import difflib
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
 from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.core.vehicle import SENSOR_NAMES
 
 
 @dataclass(frozen=True)
@@ -67,10 +69,12 @@ class MonitorConfig:
 
 # key -> (lower bound, upper bound, bounds inclusive?) for every number
 _FDI_RULES: dict[str, tuple[float, float, bool]] = {
-    "sensor_failure_rate_per_h": (0.0, math.inf, False),
-    "sensor_recovery_rate_per_h": (0.0, math.inf, False),
-    "actuator_failure_rate_per_h": (0.0, math.inf, False),
-    "actuator_recovery_rate_per_h": (0.0, math.inf, False),
+    # a rate of 0 is a valid choice (a failure that never happens a priori, or one that never heals on its
+    # own); the probability floor still lets evidence move the posteriors either way
+    "sensor_failure_rate_per_h": (0.0, math.inf, True),
+    "sensor_recovery_rate_per_h": (0.0, math.inf, True),
+    "actuator_failure_rate_per_h": (0.0, math.inf, True),
+    "actuator_recovery_rate_per_h": (0.0, math.inf, True),
     "noisy_variance_factor": (1.0, math.inf, False),
     "failed_variance_factor": (0.0, math.inf, False),
     "process_noise_scale": (0.0, math.inf, False),
@@ -89,6 +93,20 @@ _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "min_s": (0.0, 600.0, True),
 }
 _FTC_RULES: dict[str, tuple[float, float, bool]] = {"blend_rate_per_s": (0.0, math.inf, False)}
+#: Keys whose value is a probability (the message says so).
+_PROBABILITIES = frozenset({"probability_floor", "declare_probability", "clear_probability"})
+#: Sections the file may hold that no code reads yet: they must be empty, lest a setting be silently ignored.
+_RESERVED_SECTIONS: dict[str, str] = {
+    "service": "the link and MAVLink options are command-line options (--link, --out, --sysid, --tlog)",
+    "mqtt": "the broker is the command-line option --mqtt HOST[:PORT]",
+}
+
+
+def _bounds(lo: float, hi: float, inclusive: bool) -> str:
+    """``in [0, 1]``, ``>= 0``, ``> 1``: how a rule reads to a user."""
+    if math.isinf(hi):
+        return f"{'>=' if inclusive else '>'} {lo:g}"
+    return f"in [{lo:g}, {hi:g}]" if inclusive else f"in ({lo:g}, {hi:g})"
 
 
 def _numbers(
@@ -113,22 +131,60 @@ def _numbers(
         lo, hi, inclusive = rules[key]
         ok = lo <= value <= hi if inclusive else lo < value < hi
         if not ok:
-            bounds = f"[{lo:g}, {hi:g}]" if inclusive else f"({lo:g}, {hi:g})"
-            problems.append(f"{path}: expected a number in {bounds}, got {value!r}")
+            what = "a probability" if key in _PROBABILITIES else "a number"
+            problems.append(f"{path}: expected {what} {_bounds(lo, hi, inclusive)}, got {value!r}")
             continue
         out[key] = float(value)
     return out
 
 
-def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: int = 10) -> MonitorConfig:
+def _variance_scales(
+    raw: object, source: str, sensors: Sequence[str], problems: list[str]
+) -> tuple[tuple[str, float], ...]:
+    """``fdi.measurement_variance_scale``: a table of ``<sensor> = factor > 0``, sensors of the vehicle."""
+    path = f"{source}: fdi.measurement_variance_scale"
+    if not isinstance(raw, Mapping):
+        problems.append(f"{path}: expected a table of sensor = positive number, got {raw!r}")
+        return ()
+    out: list[tuple[str, float]] = []
+    for key, value in raw.items():
+        name = str(key)
+        if name not in sensors:
+            hint = difflib.get_close_matches(name, list(sensors), n=1)
+            suggestion = f" (did you mean {hint[0]!r}?)" if hint else ""
+            problems.append(
+                f"{path}.{name}: unknown sensor {name!r}{suggestion}; the vehicle has {', '.join(sensors)}"
+            )
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            problems.append(f"{path}.{name}: expected a number > 0 (factor on the sensor's R), got {value!r}")
+            continue
+        out.append((name, float(value)))
+    return tuple(out)
+
+
+def parse_monitor_config(
+    data: Mapping[str, object], *, source: str, n_states: int = 10, sensors: Sequence[str] = SENSOR_NAMES
+) -> MonitorConfig:
     """Validate a ``monitor.toml`` mapping; unknown keys, wrong types and out-of-range values are
-    reported together, each naming the file and key. Missing keys keep their defaults."""
+    reported together, each naming the file and key. Missing keys keep their defaults. ``sensors`` are
+    the names per-sensor keys are checked against (``[sensor_map]`` is checked by
+    :func:`fdi_monitor.mavlink.sensor_map.parse_sensor_map`, which needs the whole vehicle model)."""
     problems: list[str] = []
     for key in data:
         if key not in ("fdi", "decision", "stale", "ftc", "service", "mqtt", "sensor_map"):
             problems.append(
                 f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, service, mqtt, sensor_map"
             )
+    for section, why in _RESERVED_SECTIONS.items():
+        table = data.get(section)
+        if table is None:
+            continue
+        if not isinstance(table, Mapping):
+            problems.append(f"{source}: {section}: expected a table, got {type(table).__name__}")
+            continue
+        for key in table:
+            problems.append(f"{source}: {section}.{key}: unknown key; [{section}] takes no keys yet ({why})")
     fdi = _numbers(data.get("fdi"), "fdi", _FDI_RULES, source, problems)
     sigma: tuple[float, ...] = FdiConfig.initial_sigma
     raw_fdi = data.get("fdi")
@@ -147,17 +203,7 @@ def parse_monitor_config(data: Mapping[str, object], *, source: str, n_states: i
             )
     scales: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
-        raw = raw_fdi["measurement_variance_scale"]
-        if isinstance(raw, Mapping) and all(
-            isinstance(k, str) and isinstance(v, (int, float)) and not isinstance(v, bool)
-            and math.isfinite(v) and v > 0
-            for k, v in raw.items()
-        ):
-            scales = tuple((str(k), float(v)) for k, v in raw.items())
-        else:
-            problems.append(
-                f"{source}: fdi.measurement_variance_scale: expected a table of sensor = positive number, got {raw!r}"
-            )
+        scales = _variance_scales(raw_fdi["measurement_variance_scale"], source, tuple(sensors), problems)
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)

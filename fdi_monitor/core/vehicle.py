@@ -320,9 +320,9 @@ def _vector(
         problems.add(path, f"{expected}, got non-numeric or non-finite entries {value!r}")
         return (math.nan,) * length
     numbers = tuple(float(v) for v in value)
-    if positive and min(numbers) <= 0.0:
+    if positive and numbers and min(numbers) <= 0.0:
         problems.add(path, f"expected every entry > 0, got {list(numbers)}")
-    if nonnegative and min(numbers) < 0.0:
+    if nonnegative and numbers and min(numbers) < 0.0:
         problems.add(path, f"expected every entry >= 0, got {list(numbers)}")
     return numbers
 
@@ -336,6 +336,9 @@ def _names(
         problems.add(path, f"expected a list of names, got {value!r}")
         return ()
     names = tuple(str(v) for v in value)
+    if not names:
+        problems.add(path, "expected a list of at least one name, got []")
+        return ()
     if len(set(names)) != len(names):
         problems.add(path, f"expected distinct names, got {list(names)}")
     if expected is not None and names != tuple(expected):
@@ -422,19 +425,7 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     mix = _table(data, "mixing", p)
     _unknown_keys(mix, "mixing", ("primary", "matrix"), p)
     primary = _names(mix, "mixing", "primary", p)
-    rows = mix.get("matrix")
-    mixing: tuple[tuple[float, ...], ...] = ()
-    if (
-        isinstance(rows, list)
-        and len(rows) == n_act
-        and all(isinstance(r, list) and len(r) == len(primary) and all(_is_number(v) for v in r) for r in rows)
-    ):
-        mixing = tuple(tuple(float(v) for v in r) for r in rows)
-        for j, name in enumerate(primary):
-            if all(r[j] == 0.0 for r in mixing):
-                p.add(f"mixing.matrix[*][{j}]", f"primary control {name!r} reaches no actuator")
-    else:
-        p.add("mixing.matrix", f"expected {n_act} rows (one per actuator) of {len(primary)} numbers (one per primary)")
+    mixing = _parse_mixing(mix.get("matrix"), primary, p)
 
     noise = _table(data, "process_noise", p)
     _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd"), p)
@@ -465,6 +456,37 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     )
 
 
+def _parse_mixing(
+    rows: object, primary: tuple[str, ...], p: _Problems
+) -> tuple[tuple[float, ...], ...]:
+    """The mixing matrix: one row per actuator (contract order), one column per primary control."""
+    n_act, n_pri = len(ACTUATORS), len(primary)
+    expected = f"expected {n_act} rows (one per actuator) of {n_pri} numbers (one per primary)"
+    if not isinstance(rows, list):
+        p.add("mixing.matrix", f"{expected}, got {'nothing' if rows is None else type(rows).__name__}")
+        return ()
+    if len(rows) != n_act:
+        p.add("mixing.matrix", f"{expected}, got {len(rows)} row{'' if len(rows) == 1 else 's'}")
+        return ()
+    ok = True
+    for i, (row, actuator) in enumerate(zip(rows, ACTUATORS, strict=True)):
+        if not isinstance(row, list) or len(row) != n_pri or not all(_is_number(v) for v in row):
+            got = f"{len(row)} entries {row!r}" if isinstance(row, list) else repr(row)
+            p.add(
+                f"mixing.matrix[{i}]",
+                f"expected {n_pri} finite numbers (row of actuator {actuator!r}, one per primary control "
+                f"{', '.join(primary)}), got {got}",
+            )
+            ok = False
+    if not ok or not primary:
+        return ()
+    mixing = tuple(tuple(float(v) for v in r) for r in rows)
+    for j, name in enumerate(primary):
+        if all(r[j] == 0.0 for r in mixing):
+            p.add(f"mixing.matrix[*][{j}]", f"primary control {name!r} reaches no actuator")
+    return mixing
+
+
 def _parse_sensors(table: Mapping[str, object], base_rate_hz: float, p: _Problems) -> tuple[SensorSpec, ...]:
     _unknown_keys(table, "sensors", SENSOR_NAMES, p)
     out: list[SensorSpec] = []
@@ -477,7 +499,14 @@ def _parse_sensors(table: Mapping[str, object], base_rate_hz: float, p: _Problem
         _unknown_keys(entry, prefix, ("rate_hz", "channels", "quantities", "sigma"), p)
         rate = _number(entry, prefix, "rate_hz", p, positive=True)
         if math.isfinite(rate) and math.isfinite(base_rate_hz) and rate > base_rate_hz:
-            p.add(f"{prefix}.rate_hz", f"expected a rate <= the base rate {base_rate_hz} Hz, got {rate}")
+            # The multirate rule: samples are taken at the exact times n / rate_hz (a rate need not divide
+            # the base rate: 3 Hz air data on a 100 Hz base is fine), but the filter and the SITL handle at
+            # most one sample of a sensor per base tick.
+            p.add(
+                f"{prefix}.rate_hz",
+                f"expected a rate <= the base rate {base_rate_hz:g} Hz (timing.base_rate_hz; at most one "
+                f"sample per base tick), got {rate:g}",
+            )
         channels = _names(entry, prefix, "channels", p)
         quantities = _names(entry, prefix, "quantities", p)
         if len(quantities) != len(channels):
@@ -501,6 +530,8 @@ def _parse_controller(table: Mapping[str, object], p: _Problems) -> ControllerSp
             p.add(f"{prefix}.states", f"unknown state {s!r}; expected names from {', '.join(STATES)}")
     if "h" in states:
         p.add(f"{prefix}.states", "h must not be a controller state: the climb-rate integrator stands in for it")
+    if states and "w" not in states:
+        p.add(f"{prefix}.states", f"expected 'w' among the controller states (climb-rate control), got {list(states)}")
     q = _vector(table, prefix, "state_weights", len(states), "one per controller state", p, positive=True)
     qi = _number(table, prefix, "integral_weight", p, positive=True)
     r = _vector(table, prefix, "actuator_weights", len(ACTUATORS), "one per actuator", p, positive=True)
@@ -640,3 +671,82 @@ def assemble(spec: VehicleSpec) -> VehicleModel:
         mixing=np.array(spec.mixing),
         _by_name={s.name: s for s in sensors},
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# Model checks (on the assembled matrices)
+
+#: A mode counts as "needs stabilising" when its real part is at least this (marginal modes, such as the
+#: heading and altitude integrators at 0, included).
+_MARGINAL_REAL: Final = -1e-9
+#: Relative tolerance of the PBH rank test (smallest singular value over the largest).
+_PBH_RTOL: Final = 1e-9
+
+
+def uncontrollable_unstable_modes(A: FloatArray, B: FloatArray) -> list[complex]:
+    """The eigenvalues of ``A`` with real part >= 0 that ``B`` cannot move (PBH test).
+
+    ``(A, B)`` is stabilisable exactly when this is empty: every mode that does not decay by itself has
+    ``rank [A - lambda I, B] = n``.
+    """
+    n = A.shape[0]
+    bad: list[complex] = []
+    for lam in np.linalg.eigvals(A):
+        if lam.real < _MARGINAL_REAL:
+            continue
+        s = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]), compute_uv=False)
+        if s[-1] <= _PBH_RTOL * max(1.0, float(s[0])):
+            bad.append(complex(lam))
+    return bad
+
+
+def _describe_modes(A: FloatArray, B: FloatArray, modes: Sequence[complex]) -> str:
+    """``+0.090 +- 0.535j 1/s (uncontrollable direction mostly p, phi)`` per distinct mode (a conjugate
+    pair or a repeated eigenvalue once). The direction is the left null space of ``[A - lambda I, B]``:
+    the combination of state equations no actuator acts on, which says where derivatives are missing."""
+    n = A.shape[0]
+    seen: list[complex] = []
+    parts: list[str] = []
+    for lam in modes:
+        if any(abs(lam - m) < 1e-6 or abs(lam - m.conjugate()) < 1e-6 for m in seen):
+            continue
+        seen.append(lam)
+        u, sv, _ = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]))
+        null = u[:, sv <= _PBH_RTOL * max(1.0, float(sv[0]))]
+        weight = np.sqrt(np.sum(np.abs(null) ** 2, axis=1)) if null.size else np.ones(n)
+        states = [STATES[i] for i in np.argsort(-weight) if weight[i] >= 0.3 * weight.max()]
+        value = f"{lam.real:+.3f} +- {abs(lam.imag):.3f}j" if abs(lam.imag) > 1e-9 else f"{lam.real:+.3f}"
+        parts.append(f"{value} 1/s (uncontrollable direction mostly {', '.join(states)})")
+    return "; ".join(parts)
+
+
+def check_stabilisable(model: VehicleModel) -> None:
+    """Raise :class:`ConfigError` unless the continuous ``(A, B)`` is stabilisable, and stays so with any
+    one actuator floating (its column of ``B`` zeroed: the MM-FTC needs a stabilising controller for
+    each of those hypotheses, DESIGN §2).
+
+    The message names the file, the item (``control_derivatives``), the hypothesis and each mode no
+    actuator reaches; a nominal model that fails is reported once, not once per actuator.
+    """
+    problems = _Problems(model.source)
+    nominal = uncontrollable_unstable_modes(model.A, model.B)
+    if nominal:
+        problems.add(
+            "control_derivatives",
+            "(A, B) is not stabilisable: no actuator reaches the unstable or marginal mode(s) "
+            f"{_describe_modes(model.A, model.B, nominal)}",
+        )
+    else:
+        for j, name in enumerate(model.actuators.names):
+            B = model.B.copy()
+            B[:, j] = 0.0
+            modes = uncontrollable_unstable_modes(model.A, B)
+            if modes:
+                problems.add(
+                    "control_derivatives",
+                    f"(A, B) with actuator {name!r} floating (its column of B zeroed) is not stabilisable: "
+                    f"the other actuators do not reach the unstable or marginal mode(s) "
+                    f"{_describe_modes(model.A, B, modes)}; the MM-FTC needs a stabilising controller for "
+                    "every single floating actuator",
+                )
+    problems.raise_if_any()
