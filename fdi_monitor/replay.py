@@ -26,7 +26,7 @@ import numpy as np
 from fdi_monitor.core.errors import FdiError, InputError
 from fdi_monitor.core.monitor_config import MonitorConfig
 from fdi_monitor.core.pipeline import FdiPipeline, warm_up
-from fdi_monitor.core.samples import Sample
+from fdi_monitor.core.samples import Sample, TimelineRestart
 from fdi_monitor.core.vehicle import VehicleModel
 from fdi_monitor.mavlink.fastframe import FrameDecoder
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
@@ -61,6 +61,7 @@ class ReplayResult:
     wall_clock_span_s: float
     wall_time_s: float
     size_bytes: int
+    restarts: tuple[str, ...] = ()   # why the pipeline started afresh (vehicle reboot, long gap), in order
 
     @property
     def ticks(self) -> int:
@@ -68,8 +69,8 @@ class ReplayResult:
 
     @property
     def duration_s(self) -> float:
-        """Vehicle-time span of the processed ticks."""
-        return float(self.trace.t_s[-1] - self.trace.t_s[0]) if self.ticks else 0.0
+        """Vehicle time covered by the processed ticks (across restarts: the sum of the forward steps)."""
+        return float(np.clip(np.diff(self.trace.t_s), 0.0, None).sum()) if self.ticks else 0.0
 
     def metrics_block(self) -> dict[str, object]:
         """The replay's own numbers for result.json's metrics."""
@@ -85,6 +86,7 @@ class ReplayResult:
             "decoder": dict(sorted(self.decoder_counters.items())),
             "rejected": dict(sorted(self.rejected.items())),
             "ticks": self.ticks,
+            "restarts": list(self.restarts),
             "vehicle_start_s": float(self.trace.t_s[0]) if self.ticks else None,
             "vehicle_end_s": float(self.trace.t_s[-1]) if self.ticks else None,
             "wall_clock_span_s": round(self.wall_clock_span_s, 6),
@@ -167,6 +169,10 @@ class _Recorder:
             self.t.append(self.pipe.t_s)
             self.x.append(self.pipe.estimate())
             self.p.append(self.pipe.probabilities())
+
+    def restarted(self) -> None:
+        """The pipeline started afresh (its tick counter restarts)."""
+        self._recorded_k = -1
 
 
 def _check_file(path: Path) -> int:
@@ -253,6 +259,7 @@ def replay(
     bar = _Progress(size, p.name, progress_stream or sys.stderr) if progress and size >= PROGRESS_MIN_BYTES else None
     started = False
     first_stamp = last_stamp = math.nan
+    restarts: list[str] = []
     t_start = time.perf_counter()
     try:
         for stamp_s, msg in read_tlog(p, stats, fast=FrameDecoder(smap.messages)):
@@ -263,6 +270,13 @@ def replay(
                 bar.update(len(msg.get_msgbuf()) + 8, decoder.vehicle_time_s)
             for item in decoder.decode(msg):
                 try:
+                    if isinstance(item, TimelineRestart):
+                        if started:
+                            rec.record()
+                        pipe.restart()  # a reboot or a long gap in the log: as the live monitor does
+                        rec.restarted()
+                        restarts.append(item.reason)
+                        continue
                     if isinstance(item, Sample):
                         if started and item.t_s > pipe.t_s + _TICK_EPS_S:
                             rec.record()  # the pipeline is about to leave this tick: every sample of it is in
@@ -324,6 +338,7 @@ def replay(
         wall_clock_span_s=0.0 if math.isnan(first_stamp) else last_stamp - first_stamp,
         wall_time_s=wall,
         size_bytes=size,
+        restarts=tuple(restarts),
     )
 
 
@@ -352,6 +367,8 @@ def _summary(result: ReplayResult, out: Path, figures: list[Path]) -> str:
         f"replay {result.path.name}: {s.records} records, {result.duration_s:.2f} s of vehicle time "
         f"({result.ticks} ticks) in {result.wall_time_s:.2f} s ({speed:.0f}x real time)",
     ]
+    for reason in result.restarts:
+        lines.append(f"  restarted the filter: {reason}")
     for e in trace.events:
         lines.append(f"  t={e.t_s:7.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.3f}")
     if not trace.events:

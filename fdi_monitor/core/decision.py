@@ -67,7 +67,8 @@ class BankDecision:
         self._switch_since = 0.0
         self._clear_since: float | None = None
 
-    def _mass(self, mu: NDArray[np.float64], index: int) -> float:
+    def group_mass(self, mu: NDArray[np.float64], index: int) -> float:
+        """The posterior mass of every failure mode of hypothesis ``index``'s target."""
         return float(mu[self._group[index]].sum())
 
     def evaluate(self, t_s: float, mu: NDArray[np.float64]) -> list[Event]:
@@ -84,13 +85,13 @@ class BankDecision:
         same_target = declared is not None and hyps[best].target == hyps[declared].target
         if declared is None or not same_target:
             # a (new) target
-            if self._mass(mu, best) >= cfg.declare_probability:
+            if self.group_mass(mu, best) >= cfg.declare_probability:
                 if self._candidate is None or hyps[self._candidate].target != hyps[best].target:
                     self._candidate, self._candidate_since = best, t_s
                 if t_s - self._candidate_since >= cfg.declare_confirm_s - eps:
                     if declared is not None:
-                        events.append(self._event(t_s, "cleared", declared, self._mass(mu, declared)))
-                    events.append(self._event(t_s, "declared", best, self._mass(mu, best)))
+                        events.append(self._event(t_s, "cleared", declared, self.group_mass(mu, declared)))
+                    events.append(self._event(t_s, "declared", best, self.group_mass(mu, best)))
                     self.declared, self._candidate, self._switch, self._clear_since = best, None, None, None
                     return events
             else:
@@ -109,7 +110,7 @@ class BankDecision:
             else:
                 self._switch = None
         if self.declared is not None:
-            mass = self._mass(mu, self.declared)
+            mass = self.group_mass(mu, self.declared)
             if mass < cfg.clear_probability:
                 if self._clear_since is None:
                     self._clear_since = t_s

@@ -54,6 +54,12 @@ class FdiPipeline:
     def __init__(self, model: VehicleModel, config: MonitorConfig) -> None:
         self.model = model
         self.config = config
+        self.events: list[Event] = []
+        self.restarts = 0
+        self._fresh()
+
+    def _fresh(self) -> None:
+        model, config = self.model, self.config
         self.imm = CoupledImm(model, config.fdi)
         self.imm.learning = config.fdi.warmup_s <= 0.0
         self.decisions = [BankDecision(b, config.decision) for b in self.imm.banks]
@@ -65,7 +71,24 @@ class FdiPipeline:
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
         self._u_held = np.zeros(model.n_actuators)  # latest command in force at the current tick
         self._pending: deque[ActuatorCommand] = deque()  # commands stamped after the current tick
-        self.events: list[Event] = []
+
+    def restart(self) -> list[Event]:
+        """Start afresh (the vehicle rebooted, or the link was down too long to predict across): every
+        current declaration and stale sensor is cleared at the current time (with its current
+        probability), then the filter, decisions and clock are as new and the warm-up applies again.
+        The event history is kept."""
+        t = self.t_s
+        out: list[Event] = []
+        for bank_index, d in enumerate(self.decisions):
+            if d.declared is not None:
+                h = d.bank.hypotheses[d.declared]
+                mass = d.group_mass(self.imm.probabilities(bank_index), d.declared)
+                out.append(Event(t, "cleared", h.target, h.label, mass))
+        out.extend(Event(t, "cleared", f"sensor:{tr.name}", "stale", 0.0) for tr in self._tracks.values() if tr.stale)
+        self.events.extend(out)
+        self.restarts += 1
+        self._fresh()
+        return out
 
     # ------------------------------------------------------------------ time
     @property

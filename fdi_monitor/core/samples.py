@@ -51,3 +51,18 @@ class ActuatorCommand:
         if d.ndim != 1 or not np.isfinite(d).all():
             raise InputError(f"actuator command at t={self.t_s}: expected a finite 1-D vector, got {d.tolist()}")
         object.__setattr__(self, "delta_rad", d)
+
+
+@dataclass(frozen=True)
+class TimelineRestart:
+    """Vehicle time restarted (a reboot: it went back) or jumped ahead (a long link gap): the filter
+    must start afresh. ``previous_s`` is the old timeline's latest time, ``t_s`` the new one's first."""
+
+    previous_s: float
+    t_s: float
+
+    @property
+    def reason(self) -> str:
+        if self.t_s < self.previous_s:
+            return f"vehicle time restarted ({self.previous_s:.2f} s -> {self.t_s:.2f} s)"
+        return f"vehicle time jumped {self.t_s - self.previous_s:.2f} s ahead (link gap)"

@@ -46,7 +46,8 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.core.errors import ConfigError, InputError
-from fdi_monitor.core.samples import ActuatorCommand, Sample
+from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
+from fdi_monitor.core.timeline import Timeline, TimelinePolicy
 from fdi_monitor.core.vehicle import VehicleModel
 
 __all__ = [
@@ -566,7 +567,13 @@ class MavlinkDecoder:
     """
 
     def __init__(
-        self, model: VehicleModel, sensor_map: SensorMap, *, vehicle_sysid: int = 1, vehicle_compid: int = 1
+        self,
+        model: VehicleModel,
+        sensor_map: SensorMap,
+        *,
+        vehicle_sysid: int = 1,
+        vehicle_compid: int = 1,
+        timeline: TimelinePolicy | None = None,
     ) -> None:
         self.model = model
         self.sensor_map = sensor_map
@@ -578,6 +585,7 @@ class MavlinkDecoder:
         self.foreign: Counter[tuple[int, int, str]] = Counter()
         #: the latest vehicle time seen from the vehicle (s); stamps messages without a time field
         self.vehicle_time_s: float | None = None
+        self.timeline = Timeline(timeline)
         self._last_t: dict[str, float] = {}
         self._routes: dict[str, _Route] = {}
         for b in sensor_map.sensors:
@@ -602,7 +610,7 @@ class MavlinkDecoder:
             self._routes[message] = _Route(t.field, t.per_s, [])
         return self._routes[message]
 
-    def decode(self, msg: Any) -> list[Sample | ActuatorCommand]:
+    def decode(self, msg: Any) -> list[Sample | ActuatorCommand | TimelineRestart]:
         """The samples and command ``msg`` carries (often none). Never raises."""
         try:
             return self._decode(msg)
@@ -610,7 +618,7 @@ class MavlinkDecoder:
             self.counters["malformed"] += 1
             return []
 
-    def _decode(self, msg: Any) -> list[Sample | ActuatorCommand]:
+    def _decode(self, msg: Any) -> list[Sample | ActuatorCommand | TimelineRestart]:
         mtype = msg.get_type()
         if mtype == "BAD_DATA":
             self.counters["bad_data"] += 1
@@ -626,12 +634,23 @@ class MavlinkDecoder:
             self.counters["ignored_unmapped"] += 1
             return []
         self.seen[mtype] += 1
+        restart: TimelineRestart | None = None
         if route.time_field is not None:
             raw_t = getattr(msg, route.time_field)
             t_s = float(raw_t) / route.time_per_s
             if not math.isfinite(t_s):
                 self.counters[f"bad_time:{mtype}"] += 1
                 return []
+            verdict = self.timeline.check(t_s)
+            if verdict == "held":
+                self.counters[f"time_jump:{mtype}"] += 1
+                return []
+            if verdict == "switched":
+                self.counters["timeline_restart"] += 1
+                previous = self.timeline.switched_from
+                self._last_t.clear()
+                self.vehicle_time_s = None
+                restart = TimelineRestart(previous if previous is not None else t_s, t_s)
             if self.vehicle_time_s is None or t_s > self.vehicle_time_s:
                 self.vehicle_time_s = t_s
         elif self.vehicle_time_s is None:
@@ -640,7 +659,7 @@ class MavlinkDecoder:
             return []
         else:
             t_s = self.vehicle_time_s
-        out: list[Sample | ActuatorCommand] = []
+        out: list[Sample | ActuatorCommand | TimelineRestart] = [] if restart is None else [restart]
         for s in route.sensors:
             sample = self._sample(msg, s, t_s)
             if sample is not None:
