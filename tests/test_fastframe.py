@@ -42,7 +42,8 @@ def _assert_matches_pymavlink(frame: bytes) -> FastMessage:
     theirs = mavlink2.MAVLink(None).decode(bytearray(frame))
     assert isinstance(ours, FastMessage)
     assert ours.get_type() == theirs.get_type()
-    assert (ours.get_srcSystem(), ours.get_srcComponent()) == (theirs.get_srcSystem(), theirs.get_srcComponent())
+    assert (ours.get_srcSystem(), ours.get_srcComponent(), ours.get_seq()) == (
+        theirs.get_srcSystem(), theirs.get_srcComponent(), theirs.get_seq())
     assert ours.get_msgbuf() == bytes(theirs.get_msgbuf())
     for name in theirs.get_fieldnames():
         assert _same(getattr(ours, name), getattr(theirs, name)), name

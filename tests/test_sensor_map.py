@@ -331,8 +331,19 @@ def test_vfr_hud_takes_the_latest_vehicle_time(model: VehicleModel, smap: Sensor
     (air,) = [s for s in items if isinstance(s, Sample) and s.sensor == "air_data"]
     assert air.t_s == 0.34                                        # the latest, not the last, time stamp
     np.testing.assert_allclose(air.z, [100.5, 0.1, 0.3], rtol=1e-7)
-    assert decode_all(decoder, wire(codec, hud)) == []            # no newer vehicle time: a repeat
+    assert decode_all(decoder, wire(codec, hud)) == []            # the same packet again: a duplicate
+    assert decoder.counters["duplicate:VFR_HUD"] == 1
+    codec.seq = 7                                                 # a new packet, but no newer vehicle time
+    assert decode_all(decoder, wire(codec, hud)) == []
     assert decoder.counters["repeated_time:air_data"] == 1
+    # an untimed sample more often than twice its rate is refused (a spoofed or repeated reading)
+    codec.seq = 8
+    items = decode_all(decoder, wire(codec, imu(codec, 440_000), hud))
+    assert [s.sensor for s in items if isinstance(s, Sample)] == ["gyro", "accel"]
+    assert decoder.counters["too_soon:air_data"] == 1
+    codec.seq = 9
+    items = decode_all(decoder, wire(codec, imu(codec, 520_000), hud))
+    assert [s.sensor for s in items if isinstance(s, Sample)] == ["gyro", "accel", "air_data"]
 
 
 def test_non_finite_values_are_dropped_and_counted(model: VehicleModel, smap: SensorMap) -> None:
@@ -405,3 +416,21 @@ def test_garbage_and_malformed_objects_never_raise(model: VehicleModel, smap: Se
     assert decoder.decode(Broken()) == []
     assert decoder.counters["malformed"] == 1
     assert decoder.counters["bad_data"] == sum(1 for m in junk if m.get_type() == "BAD_DATA")
+
+
+def test_implausible_readings_and_actuators_out_of_range_are_refused(model: VehicleModel, smap: SensorMap) -> None:
+    codec = vehicle_codec()
+    decoder = MavlinkDecoder(model, smap)
+    items = decode_all(decoder, wire(
+        codec,
+        imu(codec, 10_000, gyro=(100.0, 0.0, 0.0)),                            # 100 rad/s: beyond 1e4 sigma
+        codec.attitude_encode(10, 3.0e38, 0.0, 0.7, 0.0, 0.0, 0.0),           # finite, absurd, and would wrap
+        codec.actuator_output_status_encode(10_000, 127, [1.2, *[0.0] * 31]),
+    ))
+    assert [s.sensor for s in items if isinstance(s, Sample)] == ["accel"]
+    assert not [i for i in items if isinstance(i, ActuatorCommand)]
+    assert decoder.counters == {"implausible:gyro": 1, "implausible:ahrs": 1, "out_of_range:actuators": 1}
+    # within the tolerance a command is clipped to the actuator's range
+    (cmd,) = decode_all(decoder, wire(codec, codec.actuator_output_status_encode(20_000, 127, [1.03, *[0.0] * 31])))
+    assert isinstance(cmd, ActuatorCommand)
+    np.testing.assert_allclose(cmd.delta_rad[0], model.actuators.denormalise(np.ones(7))[0])

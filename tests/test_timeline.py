@@ -55,10 +55,26 @@ def test_a_stray_stamp_is_held_and_does_not_move_the_timeline() -> None:
 
 
 def test_a_confirmed_restart_switches_once() -> None:
-    tl = Timeline(TimelinePolicy(gap_s=1.0, back_s=0.5, confirm=3))
+    tl = Timeline(TimelinePolicy(gap_s=1.0, back_s=0.5, confirm=3, min_span_s=0.02))
     tl.check(42.0)
     assert [tl.check(t) for t in (0.00, 0.01, 0.02, 0.03)] == ["held", "held", "switched", "ok"]
     assert tl.switched_from == 42.0 and tl.latest == 0.03
+
+
+def test_a_burst_of_one_frozen_stamp_never_switches() -> None:
+    tl = Timeline(TimelinePolicy(confirm=3))
+    tl.check(42.0)
+    assert {tl.check(0.0) for _ in range(50)} == {"held"}
+    assert tl.latest == 42.0
+
+
+def test_random_earlier_stamps_never_switch() -> None:
+    """Stamps scattered over an earlier half second (reordered or garbage packets) do not run like a
+    clock, so they never confirm a restart however many arrive in a row."""
+    rng = np.random.default_rng(7)
+    tl = Timeline()
+    tl.check(3.0)
+    assert {tl.check(float(t)) for t in rng.uniform(0.0, 0.5, 5000)} == {"held"}
 
 
 def test_interleaving_a_stranger_never_switches() -> None:
@@ -97,7 +113,7 @@ def test_policy_rejects_nonsense() -> None:
 
 def test_decoder_reports_a_reboot_once_and_counts_what_it_held(model: VehicleModel) -> None:
     decoder = MavlinkDecoder(model, parse_sensor_map(None, source="<defaults>", model=model),
-                             timeline=TimelinePolicy(confirm=3))
+                             timeline=TimelinePolicy(confirm=3, min_span_s=0.05))
     codec = mavlink2.MAVLink(None, 1, 1)
 
     def attitude(t_s: float) -> list[object]:

@@ -45,15 +45,19 @@ class FastMessage:
 
     _timestamp: float  # set by the tlog reader, as pymavlink's readers do
 
-    def __init__(self, mtype: str, sysid: int, compid: int, msgbuf: bytes, fields: dict[str, Any]) -> None:
+    def __init__(self, mtype: str, seq: int, sysid: int, compid: int, msgbuf: bytes, fields: dict[str, Any]) -> None:
         self.__dict__.update(fields)
         self._type = mtype
+        self._seq = seq
         self._sysid = sysid
         self._compid = compid
         self._msgbuf = msgbuf
 
     def get_type(self) -> str:
         return self._type
+
+    def get_seq(self) -> int:
+        return self._seq
 
     def get_srcSystem(self) -> int:
         return self._sysid
@@ -106,12 +110,12 @@ class FrameDecoder:
             header_len = 10
             msg_id = frame[7] | (frame[8] << 8) | (frame[9] << 16)
             signature_len = _SIGNATURE_LEN if frame[2] & _IFLAG_SIGNED else 0
-            sysid, compid = frame[5], frame[6]
+            seq, sysid, compid = frame[4], frame[5], frame[6]
         elif frame[0] == _MARKER_V1:
             header_len = 6
             msg_id = frame[5]
             signature_len = 0
-            sysid, compid = frame[3], frame[4]
+            seq, sysid, compid = frame[2], frame[3], frame[4]
         else:
             return None
         layout = self._layouts.get(msg_id)
@@ -137,4 +141,4 @@ class FrameDecoder:
                 fields[name] = v.rstrip(b"\x00")
             else:
                 fields[name] = v
-        return FastMessage(layout.name, sysid, compid, bytes(frame), fields)
+        return FastMessage(layout.name, seq, sysid, compid, bytes(frame), fields)

@@ -63,6 +63,13 @@ __all__ = [
 
 _TWO_PI: Final = 2.0 * math.pi
 _TIME_EPS_S: Final = 1e-9
+#: commanded actuators arrive normalised to [-1, 1]; beyond this they are refused as garbage (within it
+#: they are clipped to the range: rounding in a vehicle's own scaling)
+_ACTUATOR_RANGE_TOLERANCE: Final = 1.05
+#: a reading further than this many noise sigmas from the sensor's trim value is not a measurement of
+#: this vehicle (30 rad/s for the gyro, 3 km of altitude): refused and counted, it never reaches the
+#: filter (whose own 30-sigma gate handles outliers that are merely wrong)
+PLAUSIBLE_SIGMAS: Final = 1e4
 
 
 def default_sensor_map_table() -> dict[str, Any]:
@@ -543,6 +550,9 @@ class _SensorRoute:
     scale: tuple[float, ...]
     offset: tuple[float, ...]
     wrap_c0: tuple[float | None, ...]   # c0 of each wrapped channel, None if not wrapped
+    c0: tuple[float, ...]
+    limit: tuple[float, ...]            # largest plausible |z - c0| per channel
+    min_interval_s: float               # untimed messages: samples closer than this (vehicle time) are refused
     fresh_field: str | None
     fresh_bits: int
 
@@ -587,6 +597,7 @@ class MavlinkDecoder:
         self.vehicle_time_s: float | None = None
         self.timeline = Timeline(timeline)
         self._last_t: dict[str, float] = {}
+        self._last_untimed: dict[str, tuple[object, ...]] = {}
         self._routes: dict[str, _Route] = {}
         for b in sensor_map.sensors:
             sensor = model.sensor(b.sensor)
@@ -598,6 +609,9 @@ class MavlinkDecoder:
                     tuple(c.scale for c in b.channels),
                     tuple(c.offset for c in b.channels),
                     tuple(float(sensor.c0[i]) if c.wrap else None for i, c in enumerate(b.channels)),
+                    tuple(float(sensor.c0[i]) for i in range(len(b.channels))),
+                    tuple(PLAUSIBLE_SIGMAS * float(sensor.sigma[i]) for i in range(len(b.channels))),
+                    0.5 * sensor.period_s if sensor_map.times[b.message].field is None else 0.0,
                     b.fresh_field,
                     b.fresh_bits,
                 )
@@ -658,6 +672,14 @@ class MavlinkDecoder:
                 self.counters[f"no_vehicle_time:{s.name}"] += 1
             return []
         else:
+            # no time field, so a repeated packet would pass as a new sample: the same sequence number
+            # and the same readings as the last one is a duplicate (either alone is not: senders that
+            # never advance seq exist, and a stuck sensor repeats its readings)
+            key = (msg.get_seq(), *(getattr(msg, f) for s in route.sensors for f in s.fields))
+            if self._last_untimed.get(mtype) == key:
+                self.counters[f"duplicate:{mtype}"] += 1
+                return []
+            self._last_untimed[mtype] = key
             t_s = self.vehicle_time_s
         out: list[Sample | ActuatorCommand | TimelineRestart] = [] if restart is None else [restart]
         for s in route.sensors:
@@ -670,7 +692,7 @@ class MavlinkDecoder:
                 out.append(command)
         return out
 
-    def _accept_time(self, key: str, t_s: float, *, allow_equal: bool) -> bool:
+    def _accept_time(self, key: str, t_s: float, *, allow_equal: bool, min_interval_s: float = 0.0) -> bool:
         last = self._last_t.get(key)
         if last is not None:
             if t_s < last - _TIME_EPS_S:
@@ -678,6 +700,9 @@ class MavlinkDecoder:
                 return False
             if not allow_equal and t_s <= last + _TIME_EPS_S:
                 self.counters[f"repeated_time:{key}"] += 1
+                return False
+            if t_s < last + min_interval_s - _TIME_EPS_S:
+                self.counters[f"too_soon:{key}"] += 1  # an untimed sample at twice its rate or more
                 return False
         self._last_t[key] = t_s
         return True
@@ -694,14 +719,18 @@ class MavlinkDecoder:
             self.counters[f"non_finite:{s.name}"] += 1
             return None
         values = []
-        for v, offset, scale, c0 in zip(raw, s.offset, s.scale, s.wrap_c0, strict=True):
+        for v, offset, scale, wrap_c0, c0, limit in zip(raw, s.offset, s.scale, s.wrap_c0, s.c0, s.limit,
+                                                        strict=True):
             value = (float(v) - offset) / scale
             if not math.isfinite(value):  # a huge float32 over a tiny scale
                 self.counters[f"non_finite:{s.name}"] += 1
                 return None
-            values.append(value if c0 is None else c0 + math.remainder(value - c0, _TWO_PI))
+            if abs(value - c0) > limit:
+                self.counters[f"implausible:{s.name}"] += 1
+                return None
+            values.append(value if wrap_c0 is None else wrap_c0 + math.remainder(value - wrap_c0, _TWO_PI))
         z = np.array(values)
-        if not self._accept_time(s.name, t_s, allow_equal=False):
+        if not self._accept_time(s.name, t_s, allow_equal=False, min_interval_s=s.min_interval_s):
             return None
         try:
             sample = Sample(t_s, s.name, z)
@@ -730,10 +759,14 @@ class MavlinkDecoder:
             self.counters["non_finite:actuators"] += 1
             return None
         normalised = (np.array(raw, dtype=np.float64) - a.offset) / a.scale
-        delta = self.model.actuators.denormalise(normalised)
-        if not np.isfinite(delta).all():  # a non-finite input, or a huge one over a tiny scale
+        if not np.isfinite(normalised).all():
             self.counters["non_finite:actuators"] += 1
             return None
+        if not np.all(np.abs(normalised) <= _ACTUATOR_RANGE_TOLERANCE):
+            self.counters["out_of_range:actuators"] += 1
+            return None
+        normalised = np.clip(normalised, -1.0, 1.0)  # an actuator cannot go beyond its range
+        delta = self.model.actuators.denormalise(normalised)
         if not self._accept_time("actuators", t_s, allow_equal=True):
             return None
         self.decoded["actuators"] += 1
