@@ -4,13 +4,20 @@ The SITL (``eagle-eye-sitl``) flies the paper's combined scenario on loopback UD
 monitor's ``udpin`` port); the monitor detects and identifies the failures, flies the vehicle through
 them with the MM-FTC across the link, shows a live console view, and when the SITL's scenario ends
 writes a report directory (paper-style figures, result.json, indicators.csv) and prints its path.
-Ctrl-C stops both processes (the SITL by its PID).
+
+Ctrl-C (SIGINT, to the demo alone or to its whole process group as a terminal sends it) or SIGTERM
+stops both processes within a few seconds: the monitor at once, the SITL by its PID (SIGTERM, then
+SIGKILL after 2 s). What was flown so far is kept as a partial report (result.json with
+``metrics.live.interrupted = true`` and indicators.csv, no figures, so the stop stays quick), a line
+says so, and the command exits 130, as an interrupted command does in a shell. The SITL's own output
+goes to ``sitl.log`` in the report directory.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import shutil
 import socket
 import subprocess
@@ -21,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from fdi_monitor.core.decision import Event
+from fdi_monitor.core.errors import LinkError
 from fdi_monitor.core.lqr import climb_rate_command
 from fdi_monitor.core.monitor_config import MonitorConfig
 from fdi_monitor.core.samples import Sample
@@ -79,12 +87,36 @@ class ConsoleView:
             print(f"  t={self.service.pipeline.t_s:6.2f} s  declared: {active}", flush=True)
 
 
+SITL_STOP_S = 2.0  # after SIGTERM, time the SITL gets to exit before SIGKILL
+SITL_GRACE_S = 0.5  # after a Ctrl-C, time the SITL gets to exit by itself (a terminal signals it too)
+
+
 async def _watch(proc: subprocess.Popen[bytes], service: MonitorService, view: ConsoleView) -> None:
-    while proc.poll() is None:
+    """Refresh the view until the SITL ends (then stop the monitor) or the monitor is stopped (Ctrl-C)."""
+    while proc.poll() is None and not service.stopping:
         view.refresh()
         await asyncio.sleep(0.05)
-    await asyncio.sleep(0.3)  # let the last datagrams in
-    service.stop()
+    if not service.stopping:
+        await asyncio.sleep(0.3)  # let the last datagrams in
+        service.stop()
+
+
+def _stop_sitl(proc: subprocess.Popen[bytes], *, grace_s: float = 0.0) -> None:
+    """Stop the SITL we started, by its PID: SIGTERM, then SIGKILL after :data:`SITL_STOP_S`.
+
+    ``grace_s`` first lets it end by itself: after a terminal's Ctrl-C it is already stopping, and a
+    SIGTERM landing after it has put its own handlers away would kill it mid-exit.
+    """
+    if grace_s > 0:
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=grace_s)
+    if proc.poll() is None:
+        proc.terminate()
+    try:
+        proc.wait(timeout=SITL_STOP_S)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
 
 
 async def run_demo_async(
@@ -102,19 +134,16 @@ async def run_demo_async(
     service.on_event = view.event
     service.on_tick = ticks.append
     service.on_sample = samples.append
-    print(f"demo: SITL flying {scenario.name!r} at {speedup:g}x real time -> monitor on udpin:127.0.0.1:{port} "
-          "with MM-FTC", flush=True)
-    proc = subprocess.Popen(sitl_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    # The SITL's stdout and stderr go to a file: a pipe nobody reads would block it once full, and its
+    # messages (a traceback, its counters at exit) are worth keeping with the report.
+    with open(out / "sitl.log", "wb") as sitl_log:
+        proc = subprocess.Popen(sitl_cmd, stdin=subprocess.DEVNULL, stdout=sitl_log, stderr=subprocess.STDOUT)
+    print(f"demo: SITL (pid {proc.pid}) flying {scenario.name!r} at {speedup:g}x real time -> monitor on "
+          f"udpin:127.0.0.1:{port} with MM-FTC", flush=True)
     try:
         await asyncio.gather(service.run(), _watch(proc, service, view))
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=2.0)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+        _stop_sitl(proc, grace_s=SITL_GRACE_S if service.stop_signal is not None else 0.0)
     t = np.array([r.t_s for r in ticks])
     ramp = model.spec.controller.climb_ramp_s
     m = scenario.manoeuvre
@@ -129,8 +158,13 @@ async def run_demo_async(
         climb_rate_cmd_mps=np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp) for x in t]),
         controller="mm-ftc (live)",
     )
-    info = {"sitl_returncode": proc.returncode, "monitor_counters": dict(service.counters),
-            "decoder_counters": dict(service.decoder.counters), "control_sent": service.counters["control_sent"]}
+    info: dict[str, object] = {
+        "sitl_pid": proc.pid, "sitl_returncode": proc.returncode, "monitor_counters": dict(service.counters),
+        "decoder_counters": dict(service.decoder.counters), "control_sent": service.counters["control_sent"],
+        "interrupted": service.stop_signal is not None,
+    }
+    if service.stop_signal is not None:
+        info["signal"] = service.stop_signal.name
     return trace, info
 
 
@@ -146,16 +180,28 @@ def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, 
         trace, info = asyncio.run(run_demo_async(model, config, sensor_map, scenario_path, scenario,
                                                  speedup=speedup, out=out, tlog=out / "monitor.tlog"))
     except KeyboardInterrupt:
-        print("demo: interrupted; both processes stopped", flush=True)
+        # Ctrl-C before the monitor took over the signals (start-up) or after it let them go
+        print("demo: interrupted; the monitor and the SITL are stopped", flush=True)
         raise
+    interrupted = bool(info["interrupted"])
     if len(trace.t_s) == 0:
-        raise RuntimeError("demo: the monitor received no data from the SITL")
+        if interrupted:
+            print(f"demo: interrupted ({info['signal']}) before any data arrived; the monitor and the SITL "
+                  f"(pid {info['sitl_pid']}) are stopped; no report", flush=True)
+            raise KeyboardInterrupt
+        raise LinkError(f"demo: the monitor received no data from the SITL (exit code {info['sitl_returncode']}; "
+                        f"see {out / 'sitl.log'})")
+    duration_s = scenario.duration_s
+    if interrupted:
+        # a partial report: the flight so far, and only the faults whose onset was flown
+        duration_s = round(float(trace.t_s[-1]), 6)
+        trace = dataclasses.replace(trace, faults=tuple(f for f in trace.faults if f.start_s <= duration_s))
     m = metrics(model, trace)
     m["live"] = info
-    report.write_result(out, scenario=scenario.name, seed=scenario.seed, duration_s=scenario.duration_s,
+    report.write_result(out, scenario=scenario.name, seed=scenario.seed, duration_s=duration_s,
                         trace=trace, metrics=m)
     report.write_indicators(out, trace)
-    if plots:
+    if plots and not interrupted:
         report.write_figures(out, model, trace, f"{scenario.name} (live demo, MM-FTC)")
     with contextlib.suppress(Exception):
         for row in m["faults"]:  # type: ignore[attr-defined]
@@ -164,5 +210,10 @@ def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, 
             print(f"demo: {row['target']} {row['mode']}: {delay}{clear}")
         print(f"demo: false declarations: {len(m['false_declarations'])}; "  # type: ignore[arg-type]
               f"MM-FTC commands sent: {info['control_sent']}")
+    if interrupted:
+        print(f"demo: interrupted ({info['signal']}) at vehicle t={duration_s:.2f} s of {scenario.duration_s:g} s; "
+              f"the monitor and the SITL (pid {info['sitl_pid']}) are stopped; partial report (no figures) "
+              f"written to {out.resolve()}", flush=True)
+        raise KeyboardInterrupt  # the CLI's exit code for an interrupted command: 130
     print(f"demo: report written to {out.resolve()}")
     return out

@@ -24,12 +24,18 @@ Robustness rules, all visible in :attr:`MavLink.counters`:
   ``create_server``, ``create_connection``): no threads, and no reader task per TCP client.
 * Output is never queued without bound: while a transport's write buffer is above its high-water mark
   (asyncio ``pause_writing``), packets for it are dropped and counted.
+* Signing (:meth:`MavLink.setup_signing`): a packet's signature is verified *before* its timestamp is
+  allowed to move its stream's replay window (pymavlink does it the other way round, see
+  :class:`_VerifyingDecoder`), and outgoing timestamps follow the wall clock rather than only counting
+  packets, so a receiver that starts later still accepts us as a new stream.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import hashlib
+import hmac
 import logging
 import random
 import socket
@@ -169,8 +175,44 @@ def _as_peer(addr: Any) -> Peer:
     return (str(addr[0]), int(addr[1]))
 
 
+_REPLAY_WINDOW: Final = 6_000_000  # a new stream may start at most one minute (10 us units) behind our clock
+
+
+class _VerifyingDecoder(MAVLink):  # type: ignore[misc]  # pymavlink is untyped here
+    """pymavlink's decoder with the MAVLink 2 signature check done in the right order.
+
+    pymavlink 2.4's ``check_signature`` records a packet's timestamp as the newest of its stream
+    ``(link id, system, component)`` *before* it compares the signature. One packet signed with a
+    wrong key, carrying the vehicle's ids and a timestamp ahead of the vehicle's, then moves that
+    stream's replay window forward, and every genuine packet after it fails as replayed: anyone who
+    can reach the socket blinds a signing receiver without knowing the key (and can fill the stream
+    table with made-up ids). Here the signature is checked first; only a verified packet is subject to
+    the timestamp rules (newer than the stream's last one; a new stream at most one minute behind our
+    own clock) and moves the window, as the MAVLink signing specification asks.
+    """
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        signing = self.signing
+        if signing.secret_key is None:
+            return False
+        digest = hashlib.sha256(bytes(signing.secret_key) + bytes(msgbuf[:-6])).digest()[:6]
+        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
+            return False
+        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
+        stream = (msgbuf[-13], srcSystem, srcComponent)
+        last = signing.stream_timestamps.get(stream)
+        if last is not None:
+            if timestamp <= last:
+                return False  # replayed (or reordered) packet
+        elif timestamp + _REPLAY_WINDOW < signing.timestamp:
+            return False  # a "new" stream from the past: a replay of an old session
+        signing.stream_timestamps[stream] = timestamp
+        signing.timestamp = max(signing.timestamp, timestamp)
+        return True
+
+
 def _new_decoder(signing: MAVLinkSigning) -> MAVLink:
-    decoder = MAVLink(None)
+    decoder = _VerifyingDecoder(None)
     decoder.robust_parsing = True
     # One signing state for the whole link, shared by every decoder and the encoder: replay protection
     # (per-stream timestamps) then holds across peers, as it does in pymavlink's single-codec links.
@@ -562,6 +604,17 @@ class MavLink:
         signing.allow_unsigned_callback = None if allow_unsigned is None else self._wrap_allow(allow_unsigned)
         signing.timestamp = max(signing.timestamp, _signing_now())
 
+    def _advance_signing_clock(self) -> None:
+        """Keep the outgoing signing timestamp on the wall clock (never backwards).
+
+        pymavlink only adds 1 (10 us) per signed packet, so a link sending a few hundred packets a
+        second falls behind the clock by almost a second per second; after a minute or so a receiver
+        that starts then (its own clock is the wall clock) rejects the whole stream as a replay.
+        """
+        signing = self._signing
+        if signing.sign_outgoing:
+            signing.timestamp = max(signing.timestamp, _signing_now())
+
     def disable_signing(self) -> None:
         """Stop signing and accept unsigned packets again."""
         signing = self._signing
@@ -595,6 +648,7 @@ class MavLink:
         if self._closing:
             raise LinkError(f"{self._url} is closed")
         codec = self._codec
+        self._advance_signing_clock()
         try:
             packet = bytes(msg.pack(codec))
         except Exception as exc:  # pymavlink raises struct.error, TypeError, ... for bad field values
@@ -619,6 +673,7 @@ class MavLink:
         if self._closing:
             raise LinkError(f"{self._url} is closed")
         codec = self._codec
+        self._advance_signing_clock()
         packets: list[bytes] = []
         for msg in messages:
             try:
