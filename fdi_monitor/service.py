@@ -14,7 +14,8 @@ counted by reason (:attr:`MonitorService.counters`, logged every ``status_period
 Output (system = the vehicle's sysid, component 191 MAV_COMP_ID_ONBOARD_COMPUTER, MAVLink 2):
 HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) at 1 Hz; a STATUSTEXT per event
 (declared: MAV_SEVERITY_CRITICAL, cleared: MAV_SEVERITY_NOTICE, ``FDI <target> <mode> p=<p>``);
-NAMED_VALUE_FLOAT indicators (:data:`INDICATOR_NAMES`); with ``ftc``, SET_ACTUATOR_CONTROL_TARGET
+NAMED_VALUE_FLOAT indicators (:data:`INDICATOR_NAMES`; until the first sample is processed only
+``fdi_drops``, since the posteriors are then only the prior); with ``ftc``, SET_ACTUATOR_CONTROL_TARGET
 (group 0, controls[0..6] normalised) once per vehicle tick, computed when the vehicle's
 ACTUATOR_OUTPUT_STATUS for that tick arrives (the SITL sends it after that tick's sensor messages).
 On ``udpin`` the replies go to the address the vehicle's own messages come from (pinned on its first
@@ -26,6 +27,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import logging
+import signal
 import time
 from collections import Counter, deque
 from collections.abc import Callable
@@ -42,7 +44,7 @@ from fdi_monitor.core.ftc import MultipleModelController, design_gains
 from fdi_monitor.core.lqr import climb_rate_command
 from fdi_monitor.core.monitor_config import MonitorConfig
 from fdi_monitor.core.pipeline import FdiPipeline
-from fdi_monitor.core.samples import ActuatorCommand, Sample
+from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.core.scenario import Manoeuvre
 from fdi_monitor.core.vehicle import VehicleModel
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
@@ -55,6 +57,8 @@ logger = logging.getLogger(__name__)
 
 MONITOR_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
 MQTT_DRAIN_S = 1.2  # at shutdown, time the MQTT publisher gets to deliver its buffer
+WATCHDOG_PERIOD_S = 0.1  # how often silent sensors are looked for (wall clock)
+_NOT_DROPS = frozenset({"control_sent", "mirror_input_ignored", "restarts", "stale_by_wall_clock"})
 
 #: NAMED_VALUE_FLOAT names (<= 10 characters): per sensor, the posterior that it has failed (sum over its
 #: failure modes); per actuator, the posterior that it floats; and the count of dropped inputs.
@@ -128,14 +132,26 @@ class MonitorService:
         _warm_up(self.model, self.config)
         self.started_monotonic = 0.0
         self.events: list[Event] = []
+        self._heard_wall: dict[str, float] = {}   # sensor -> monotonic time of its latest sample
+        #: The signal (SIGINT / SIGTERM) that stopped :meth:`run`, or None (not stopped, or by :meth:`stop`).
+        self.stop_signal: signal.Signals | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self) -> None:
         self._stop.set()
         self._wake.set()
 
+    @property
+    def stopping(self) -> bool:
+        """True once a stop was asked for (:meth:`stop`, SIGINT or SIGTERM)."""
+        return self._stop.is_set()
+
+    def _stopped_by(self, sig: signal.Signals) -> None:
+        if self.stop_signal is None:
+            self.stop_signal = sig
+
     async def run(self) -> None:
-        installed = install_stop_handlers(self.stop)
+        installed = install_stop_handlers(self.stop, on_signal=self._stopped_by)
         self.started_monotonic = time.monotonic()
         try:
             if self.options.tlog is not None:
@@ -155,6 +171,7 @@ class MonitorService:
                 tg.create_task(self._every(self.options.heartbeat_period_s, self._heartbeat), name="heartbeat")
                 tg.create_task(self._every(1.0 / self.options.indicator_rate_hz, self._indicators), name="indicators")
                 tg.create_task(self._every(self.options.status_period_s, self._log_status), name="status")
+                tg.create_task(self._every(WATCHDOG_PERIOD_S, self._watch_link), name="watchdog")
                 mqtt_task = None
                 if self.options.mqtt is not None:
                     from fdi_monitor.mqtt import MqttPublisher
@@ -173,6 +190,8 @@ class MonitorService:
             pass
         finally:
             remove_stop_handlers(installed)
+            with contextlib.suppress(Exception):
+                self._log_status(final=True)
             if self._link is not None:
                 await self._link.close()
             for mirror in self._mirrors:
@@ -181,13 +200,22 @@ class MonitorService:
                 self._tlog.close()
 
     async def _every(self, period_s: float, fn: Callable[[], None]) -> None:
+        """Call ``fn`` every ``period_s`` on a fixed schedule (monotonic clock), so the heartbeat stays
+        at 1 Hz instead of drifting by ``fn``'s run time and the loop's latency each period; after a
+        stall it fires once at once and keeps the period from there (no burst of missed calls)."""
+        loop = asyncio.get_running_loop()
+        next_at = loop.time()
         while True:
             try:
                 fn()
             except Exception:  # an output failure must not stop the monitor
                 self.counters["task_error"] += 1
                 logger.exception("periodic task failed")
-            await asyncio.sleep(period_s)
+            next_at += period_s
+            now = loop.time()
+            if next_at < now:
+                next_at = now
+            await asyncio.sleep(next_at - now)
 
     # ------------------------------------------------------------------ input
     def _on_message(self, msg: Any, peer: Peer) -> None:
@@ -221,7 +249,10 @@ class MonitorService:
             self._pin(peer)
         for item in self.decoder.decode(msg):
             try:
-                if isinstance(item, Sample):
+                if isinstance(item, TimelineRestart):
+                    self._restart(item)
+                elif isinstance(item, Sample):
+                    self._heard_wall[item.sensor] = time.monotonic()
                     events = self.pipeline.on_sample(item)
                     if self.on_sample is not None:
                         self.on_sample(item)
@@ -234,6 +265,31 @@ class MonitorService:
             except InputError as exc:
                 self.counters[f"input_error:{type(item).__name__}"] += 1
                 logger.debug("dropped %s: %s", type(item).__name__, exc)
+
+    def _watch_link(self) -> None:
+        """With the link down no vehicle time arrives, so the pipeline cannot find its sensors stale by
+        vehicle time: a sensor silent for its stale limit in wall-clock time is reported stale here
+        (not failed; nothing else changes), and cleared by its next sample as usual."""
+        now = time.monotonic()
+        for sensor, heard in self._heard_wall.items():
+            if now - heard > self.pipeline.stale_limit_s(sensor):
+                events = self.pipeline.mark_stale(sensor)
+                if events:
+                    self.counters["stale_by_wall_clock"] += 1
+                    self._emit(events)
+
+    def _restart(self, restart: TimelineRestart) -> None:
+        """The vehicle rebooted or the link was down too long: say so, clear what was declared, and
+        start the filter (and the MM-FTC's blend and integrator) afresh on the new timeline."""
+        self.counters["restarts"] += 1
+        logger.warning("monitor: %s: re-initialising the filter", restart.reason)
+        for m in self._texts.encode(mavlink2.MAV_SEVERITY_NOTICE, f"FDI restart: {restart.reason}"):
+            self._send(m)
+        self._emit(self.pipeline.restart())
+        self._heard_wall.clear()  # the new timeline's sensors are watched from their first sample on
+        if self.ftc is not None:
+            self.ftc = MultipleModelController(self.model, self.ftc.gains,
+                                               blend_rate_per_s=self.config.ftc.blend_rate_per_s)
 
     def _pin(self, peer: Peer) -> None:
         link = self._link
@@ -321,17 +377,20 @@ class MonitorService:
         return out
 
     def _indicators(self) -> None:
-        if self.pipeline.k == 0:
-            return
         t_ms = max(0, round(self.pipeline.t_s * 1e3))
         values = self.indicator_values()
+        if self.pipeline.k == 0:
+            # No sample processed yet: the posteriors are only the prior and would read "healthy", so
+            # only the drop counter goes out (a link that rejects everything, e.g. unsigned input to
+            # a signing monitor, must still show that it is dropping it).
+            values = {DROPS_INDICATOR: values[DROPS_INDICATOR]}
         for name, value in values.items():
             self._send(self._codec.named_value_float_encode(t_ms, name.encode(), value))
         if self._mqtt is not None:
             self._mqtt.set_indicators(self.pipeline.t_s, values)
 
     def total_drops(self) -> int:
-        dropped = sum(v for k, v in self.counters.items() if k not in ("control_sent", "mirror_input_ignored"))
+        dropped = sum(v for k, v in self.counters.items() if k not in _NOT_DROPS)
         dropped += sum(v for k, v in self.decoder.counters.items() if not k.startswith("ignored"))
         if self._link is not None:
             c = self._link.counters
@@ -339,14 +398,16 @@ class MonitorService:
                                                  "truncated", "decode_error"))
         return dropped
 
-    def _log_status(self) -> None:
-        if time.monotonic() - self.started_monotonic < 1e-3:
+    def _log_status(self, *, final: bool = False) -> None:
+        if not final and time.monotonic() - self.started_monotonic < 1e-3:
             return
         link = dict(self._link.counters) if self._link is not None else {}
         logger.info(
-            "monitor: t=%.2f s, events %d, drops %d (service %s, decoder %s, link bad_data %d unsigned %d)",
-            self.pipeline.t_s, len(self.events), self.total_drops(), dict(self.counters),
-            dict(self.decoder.counters), link.get("bad_data", 0), link.get("unsigned_rejected", 0),
+            "monitor%s: t=%.2f s, events %d, drops %d (service %s, decoder %s, link bad_data %d unsigned %d "
+            "bad_signature %d)",
+            " stopped" if final else "", self.pipeline.t_s, len(self.events), self.total_drops(),
+            dict(self.counters), dict(self.decoder.counters), link.get("bad_data", 0),
+            link.get("unsigned_rejected", 0), link.get("bad_signature", 0),
         )
 
 

@@ -6,8 +6,11 @@ Every process here is started by the test and stopped by its PID; every loop is 
 from __future__ import annotations
 
 import collections
+import contextlib
+import itertools
 import json
 import math
+import os
 import re
 import select
 import shutil
@@ -22,6 +25,7 @@ from pymavlink import mavutil
 
 from fdi_monitor.cli import main as fdi_main
 from tests.conftest import ROOT, free_udp_port
+from tests.procs import MavlinkRecorder, Output, children_of, cmdline
 
 pytestmark = pytest.mark.network
 
@@ -85,6 +89,19 @@ def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: fl
     return out, err, time.monotonic() - started
 
 
+def _stop_watched(proc: subprocess.Popen[str], *, within_s: float = 5.0) -> float:
+    """SIGINT a process we started (its output read by :class:`Output`); return how long it took to exit."""
+    started = time.monotonic()
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+    try:
+        proc.wait(timeout=within_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    return time.monotonic() - started
+
+
 def _events(stdout: str) -> list[tuple[float, str, str, str]]:
     return [(float(m[1]), m[2], m[3], m[4]) for m in EVENT.finditer(stdout)]
 
@@ -141,7 +158,8 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     declared = [e for e in events if e[1:] == ("declared", "sensor:ahrs", "no_signal")]
     assert declared, mon_out
     assert INJECT_AT_S <= declared[0][0] <= INJECT_AT_S + 0.3
-    assert not [e for e in events if e[1] == "declared" and e[2] != "sensor:ahrs"], events
+    # (once the SITL stops sending, its sensors are reported stale: silence is not failure)
+    assert not [e for e in events if e[1] == "declared" and e[2] != "sensor:ahrs" and e[3] != "stale"], events
     texts = [m.text for m in heard["STATUSTEXT"] if m.get_srcComponent() == 191]
     assert any(t.startswith("FDI sensor:ahrs no_signal") for t in texts), texts
     crit = [m for m in heard["STATUSTEXT"] if m.text.startswith("FDI sensor:ahrs no_signal")]
@@ -196,7 +214,7 @@ def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
                 p.wait()
         gcs.close()
     assert injected, sitl_err
-    live = [e for e in _events(mon_out) if e[1] == "declared"]
+    live = [e for e in _events(mon_out) if e[1] == "declared" and e[3] != "stale"]  # stale: the SITL's end
     assert [e[2:] for e in live] == [("sensor:ahrs", "no_signal")], (mon_out, mon_err)
 
     log = mavutil.mavlink_connection(str(state / "mav.tlog"))
@@ -327,3 +345,251 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
     assert math.degrees(worst) < 10.0  # upright (the issue's bar is 30 deg)
     late = [c for t, c in climb if t >= 8.0]
     assert late and abs(sum(late) / len(late) - 2.5) < 0.5  # still climbing as commanded
+
+
+@pytest.mark.parametrize("to", ["process group", "demo only"])
+def test_ctrl_c_during_the_demo_stops_both_processes_and_keeps_a_partial_report(tmp_path: Path, to: str) -> None:
+    """SIGINT mid-flight, to the demo's whole process group (a terminal's Ctrl-C) or to the demo alone:
+    the demo exits 130 within 5 s without a traceback, the SITL it started is gone, and it says it was
+    interrupted and keeps what was flown as a partial report (result.json, indicators.csv, no figures)."""
+    out_dir = tmp_path / "demo-report"
+    demo = subprocess.Popen(
+        [sys.executable, "-m", "fdi_monitor.cli", "demo", "--speedup", "2", "--out", str(out_dir)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, text=True,
+        start_new_session=True,
+    )
+    stdout, stderr = Output(demo.stdout, "demo-stdout"), Output(demo.stderr, "demo-stderr")
+    sitl_pid = None
+    try:
+        started = stdout.wait_for(r"demo: SITL \(pid (\d+)\) flying", 30.0)
+        assert started is not None, (stdout.text(), stderr.text())
+        sitl_pid = int(started[1][1])
+        # the live view is running once it shows the vehicle's clock moving (SITL -> monitor)
+        live = stdout.wait_for(r"t=\s*(?!0\.00)[0-9.]+ s\s+declared:", 20.0)
+        assert live is not None, (stdout.text(), stderr.text())
+        children = children_of(demo.pid)
+        assert children == [sitl_pid], children
+        assert "sim_bridge.cli" in cmdline(sitl_pid)
+        signalled = time.monotonic()
+        if to == "process group":
+            os.killpg(demo.pid, signal.SIGINT)  # the demo leads its own session: pgid == its pid
+        else:
+            os.kill(demo.pid, signal.SIGINT)
+        returncode = demo.wait(timeout=10.0)
+        exit_s = time.monotonic() - signalled
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait()
+        if sitl_pid is not None and "sim_bridge.cli" in cmdline(sitl_pid):
+            os.kill(sitl_pid, signal.SIGKILL)  # the SITL outlived the demo: the test fails below
+    out, err = stdout.close(), stderr.close()
+    print(f"demo ({to}): exited {returncode} {exit_s:.2f} s after SIGINT")
+    assert exit_s < 5.0, (out, err)
+    assert returncode == 130, (out, err)
+    assert "Traceback" not in err, err
+    assert not cmdline(sitl_pid) and not Path(f"/proc/{sitl_pid}").exists(), "the SITL is still there"
+    sitl_log = (out_dir / "sitl.log").read_text()
+    assert "Traceback" not in sitl_log and "eagle-eye-sitl: stopped at" in sitl_log, sitl_log  # its own clean stop
+
+    said = re.search(r"demo: interrupted \(SIGINT\) at vehicle t=([0-9.]+) s of 20 s; the monitor and the SITL "
+                     rf"\(pid {sitl_pid}\) are stopped; partial report \(no figures\) written to (\S+)", out)
+    assert said is not None, out
+    flown_s = float(said[1])
+    assert Path(said[2]) == out_dir.resolve()
+    assert float(live[1][0].split("t=")[1].split()[0]) <= flown_s < 20.0
+    result = json.loads((out_dir / "result.json").read_text())
+    assert result["duration_s"] == pytest.approx(flown_s, abs=0.006)
+    assert result["metrics"]["live"]["interrupted"] is True and result["metrics"]["live"]["signal"] == "SIGINT"
+    assert all(f["start_s"] <= flown_s for f in result["faults"])  # only the faults whose onset was flown
+    printed = [(m[2], m[3], m[4]) for m in re.finditer(r"\[(!!|ok)\] t=\s*([0-9.]+) s\s+(\S+)\s+(\S+) (\S+) p=", out)]
+    assert [(f"{e['t_s']:.2f}", e["action"], e["target"]) for e in result["events"]] == printed
+    rows = (out_dir / "indicators.csv").read_text().splitlines()
+    assert rows[0].startswith("t_s,") and float(rows[-1].split(",")[0]) == pytest.approx(flown_s, abs=0.006)
+    assert not list(out_dir.glob("*.png"))
+    assert (out_dir / "sitl.tlog").stat().st_size > 0 and (out_dir / "monitor.tlog").stat().st_size > 0
+
+
+RESTART_SCENARIO = """
+name = "broker-restart"
+duration_s = 12.0
+seed = 6
+[manoeuvre]
+climb_start_s = 2.0
+climb_rate_mps = 2.5
+[[faults]]
+target = "sensor:ahrs"
+mode = "no_signal"
+start_s = 5.0
+end_s = 6.0
+"""
+BROKER_DOWN_AT_S = 4.0  # vehicle time; the fault (5-6 s) is declared and cleared while the broker is down
+BROKER_DOWN_FOR_S = 3.0  # wall time (6 s of vehicle time at --speedup 2)
+
+
+def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
+    """SITL + `fdi-monitor run --mqtt` + a real mosquitto that is stopped (by its PID) for 3 s while a
+    fault is declared and cleared, then started again on the same port. The monitor's MAVLink output
+    never pauses (heartbeat gaps <= 1.1 s; both STATUSTEXTs arrive during the outage, on time); it is back
+    on the broker within 5 s of the restart; the two outage events reach the events topic afterwards,
+    once each and in order; the retained status ends "online" while it runs and "offline" after it stops.
+
+    The broker keeps its state across the restart (persistence on) and the subscriber has a persistent
+    session (fixed client id, clean_session=False, QoS 1), so what the monitor publishes right after
+    the restart is queued for the subscriber even if the monitor reconnects first (tests/test_mqtt.py)."""
+    import paho.mqtt.client as paho
+
+    from tests.mqtt_broker import MosquittoBroker, find_mosquitto
+
+    exe = find_mosquitto()
+    if exe is None:
+        pytest.skip("mosquitto is not installed (apt-get install -y mosquitto)")
+    broker = MosquittoBroker(exe, tmp_path / "broker", persistence=True)
+    received: list[tuple[float, str, bytes, bool]] = []
+
+    def on_connect(client: paho.Client, _u: object, flags: paho.ConnectFlags, _rc: object, _p: object) -> None:
+        if not flags.session_present:
+            client.subscribe("fdi/1/#", qos=1)
+
+    sub = paho.Client(paho.CallbackAPIVersion.VERSION2, client_id="test-live-restart", clean_session=False)
+    sub.on_connect = on_connect
+    sub.on_message = lambda _c, _u, m: received.append((time.monotonic(), m.topic, m.payload, bool(m.retain)))
+    sub.reconnect_delay_set(0.05, 0.1)  # the subscriber is back at once: the time measured is the monitor's
+    p_mon, p_gcs, p_listen = free_udp_port(), free_udp_port(), free_udp_port()
+    (tmp_path / "restart.toml").write_text(RESTART_SCENARIO)
+    gcs = MavlinkRecorder(p_gcs, keep=frozenset({"HIGHRES_IMU"}))
+    listener = MavlinkRecorder(p_listen, keep=frozenset({"HEARTBEAT", "STATUSTEXT"}))
+    monitor = sitl = None
+    broker.start()
+    try:
+        sub.connect(broker.host, broker.port)
+        sub.loop_start()
+        monitor = subprocess.Popen(
+            [sys.executable, "-m", "fdi_monitor.cli", "run", "--link", f"udpin:127.0.0.1:{p_mon}", "--mqtt",
+             f"{broker.host}:{broker.port}", "--out", f"udpout:127.0.0.1:{p_listen}", "-v"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        )
+        mon_out, mon_err = Output(monitor.stdout, "monitor-stdout"), Output(monitor.stderr, "monitor-stderr")
+        assert mon_out.wait_for("watching", 30.0) is not None, mon_err.text()
+        time.sleep(0.3)  # the socket is bound just after the line is printed
+        sitl = subprocess.Popen(
+            [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(tmp_path / "restart.toml"), "--speedup", "2",
+             "--out", f"udpout:127.0.0.1:{p_mon}", "--out", f"udpout:127.0.0.1:{p_gcs}"],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        )
+
+        def vehicle_t() -> float:
+            imu = gcs.of("HIGHRES_IMU")
+            return imu[-1][1].time_usec * 1e-6 if imu else 0.0
+
+        deadline = time.monotonic() + 30.0
+        while vehicle_t() < BROKER_DOWN_AT_S and time.monotonic() < deadline and sitl.poll() is None:
+            time.sleep(0.01)
+        assert vehicle_t() >= BROKER_DOWN_AT_S, "the SITL did not fly"
+        broker_pid = broker.pid
+        down_at = time.monotonic()
+        broker.stop()  # SIGTERM to the PID we started, bounded wait
+        assert broker_pid is not None and not Path(f"/proc/{broker_pid}").exists()
+        time.sleep(max(0.0, down_at + BROKER_DOWN_FOR_S - time.monotonic()))
+        up_at = time.monotonic()
+        broker.start()
+        _, sitl_err = sitl.communicate(timeout=20.0)
+        # wait (bounded) until the subscriber has every event the monitor printed (the two of the outage,
+        # and the sensors reported stale once the SITL stopped sending), then stop the monitor
+        deadline = time.monotonic() + 8.0
+        while time.monotonic() < deadline and (
+                len(_events(mon_out.text())) < 2
+                or sum(t == "fdi/1/events" for _, t, _, _ in received) < len(_events(mon_out.text()))):
+            time.sleep(0.05)
+        time.sleep(0.5)  # let anything duplicated arrive too
+        stop_at = time.monotonic()
+        status_before_stop = [p for at, t, p, _ in received if t == "fdi/1/status" and at < stop_at]
+        stop_s = _stop_watched(monitor)
+        out, err = mon_out.close(), mon_err.close()
+        deadline = time.monotonic() + 3.0
+        while time.monotonic() < deadline and not any(
+                t == "fdi/1/status" and p == b"offline" and at > stop_at for at, t, p, _ in received):
+            time.sleep(0.05)
+        retained = _retained(broker.host, broker.port)
+    finally:
+        for p in (sitl, monitor):
+            if p is not None and p.poll() is None:
+                p.kill()
+                p.wait()
+        sub.loop_stop()
+        with contextlib.suppress(Exception):
+            sub.disconnect()
+        gcs.close()
+        listener.close()
+        broker.stop()
+    assert sitl.returncode == 0, sitl_err
+    assert monitor.returncode == 0 and stop_s < 2.0, err
+    assert "Traceback" not in err, err
+
+    # MAVLink never paused: heartbeats all along, STATUSTEXTs during the outage, on time
+    beats = [at for at, m in listener.of("HEARTBEAT") if m.get_srcComponent() == 191]
+    assert beats[0] < down_at and beats[-1] > up_at  # heartbeats all through the outage
+    gaps = [b - a for a, b in itertools.pairwise(beats)]
+    onset_wall = next(at for at, m in gcs.of("HIGHRES_IMU") if m.time_usec >= 5.0e6)
+    texts = [(at, m.text) for at, m in listener.of("STATUSTEXT") if m.get_srcComponent() == 191]
+    declared_at = next(at for at, text in texts if text.startswith("FDI sensor:ahrs no_signal p="))
+    cleared_at = next(at for at, text in texts if text.startswith("FDI sensor:ahrs no_signal cleared"))
+    print(f"broker restart: heartbeat max gap {max(gaps):.3f} s; STATUSTEXT {declared_at - onset_wall:.3f} s "
+          f"after the onset")
+    assert max(gaps) <= 1.1, gaps
+    assert down_at < onset_wall < declared_at < cleared_at < up_at
+    assert declared_at - onset_wall < 0.5
+
+    # back on the broker within 5 s of the restart: the first message of its new session ("online", the
+    # first thing it publishes on every connect). A retained replay, or the "offline" Will the broker
+    # itself sends when it shuts down (and queues for the persistent subscriber), does not count.
+    after = [(at, t, p) for at, t, p, was_retained in received
+             if at > up_at and not was_retained and (t, p) != ("fdi/1/status", b"offline")]
+    assert after and after[0][1:] == ("fdi/1/status", b"online"), after[:3]
+    reconnect_s = after[0][0] - up_at
+    print(f"broker restart: the monitor's first message {reconnect_s:.2f} s after the broker came back")
+    assert reconnect_s <= 5.0  # the publisher's backoff is at most 5 s (jittered 0.5..5 s, README)
+    assert "MQTT: connection to" in err and "lost" in err
+
+    # every event, the two of the outage first: on the events topic after the restart, exactly once, in
+    # order, as the monitor printed them (the rest: sensors stale once the SITL stopped, at its end)
+    printed = [(f"{t:.2f}", action, target, mode) for t, action, target, mode in _events(out)]
+    assert [e[1:] for e in printed[:2]] == [("declared", "sensor:ahrs", "no_signal"),
+                                            ("cleared", "sensor:ahrs", "no_signal")], printed
+    assert all(mode == "stale" and float(t) >= 12.0 - 0.05 for t, _, _, mode in printed[2:]), printed
+    events = [(at, json.loads(p)) for at, t, p, _ in received if t == "fdi/1/events"]
+    assert [(f"{e['t_s']:.2f}", e["action"], e["target"], e["mode"]) for _, e in events] == printed
+    assert all(at > up_at for at, _ in events)
+    assert 5.0 <= events[0][1]["t_s"] <= 5.3
+    # the retained fault set is republished on reconnect as it is then (the outage's fault: cleared)
+    faults = [(at, json.loads(p)) for at, t, p, _ in received if t == "fdi/1/faults" and at > up_at]
+    cleared_t = events[1][1]["t_s"]
+    assert faults and faults[0][1]["t_s"] is not None and faults[0][1]["t_s"] >= cleared_t, faults
+    if faults[0][1]["t_s"] == cleared_t:
+        assert faults[0][1]["active"] == []
+    active: set[tuple[str, str]] = set()
+    for _, action, target, mode in printed:
+        (active.add if action == "declared" else active.discard)((target, mode))
+    assert {(f["target"], f["mode"]) for f in faults[-1][1]["active"]} == active, (faults[-1], printed)
+    assert status_before_stop[-1] == b"online"
+    statuses = [p for at, t, p, _ in received if t == "fdi/1/status"]
+    assert statuses[-1] == b"offline"
+    assert retained.get("fdi/1/status") == b"offline"
+
+
+def _retained(host: str, port: int, wait_s: float = 1.0) -> dict[str, bytes]:
+    """The retained messages under fdi/1/ as a new subscriber sees them."""
+    import paho.mqtt.client as paho
+
+    got: dict[str, bytes] = {}
+    c = paho.Client(paho.CallbackAPIVersion.VERSION2, client_id="test-live-retained")
+    c.on_message = lambda _c, _u, m: got.__setitem__(m.topic, m.payload) if m.retain else None
+    c.connect(host, port)
+    c.subscribe("fdi/1/#", qos=1)
+    c.loop_start()
+    try:
+        time.sleep(wait_s)
+    finally:
+        c.loop_stop()
+        c.disconnect()
+    return got

@@ -134,6 +134,22 @@ class FdiPipeline:
         self.events.extend(out)
         return out
 
+    def mark_stale(self, sensor: str) -> list[Event]:
+        """Report ``sensor`` stale now, from outside (the live service's wall-clock watchdog: with the
+        link down no vehicle time arrives to find it stale by); nothing if it already is, or if the
+        pipeline has not started. It is cleared as usual by its next sample."""
+        track = self._tracks[sensor]
+        if track.stale or self._t0 is None:
+            return []
+        track.stale = True
+        ev = Event(self.t_s, "declared", f"sensor:{sensor}", "stale", 1.0)
+        self.events.append(ev)
+        return [ev]
+
+    def stale_limit_s(self, sensor: str) -> float:
+        """How long ``sensor`` may be silent before it is stale (s)."""
+        return self.config.stale.limit_s(self._tracks[sensor].period_s)
+
     def _evaluate(self, bank_index: int) -> list[Event]:
         if not self.imm.learning:
             if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
