@@ -129,7 +129,7 @@ class MqttOptions:
     event_buffer: int = 1000
     indicator_min_interval_s: float = 0.2
     reconnect_min_s: float = 0.5
-    reconnect_max_s: float = 5.0
+    reconnect_max_s: float = 3.0
     keepalive_s: int = 5
     timeout_s: float = 5.0
     shutdown_timeout_s: float = 2.0

@@ -424,11 +424,11 @@ start_s = 5.0
 end_s = 6.0
 """
 BROKER_DOWN_AT_S = 4.0  # vehicle time; the fault (5-6 s) is declared and cleared while the broker is down
-BROKER_DOWN_FOR_S = 3.0  # wall time (6 s of vehicle time at --speedup 2)
+BROKER_DOWN_FOR_S = 10.0  # wall time: the SITL's run ends (and its sensors go stale) during the outage too
 
 
 def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
-    """SITL + `fdi-monitor run --mqtt` + a real mosquitto that is stopped (by its PID) for 3 s while a
+    """SITL + `fdi-monitor run --mqtt` + a real mosquitto that is stopped (by its PID) for 10 s while a
     fault is declared and cleared, then started again on the same port. The monitor's MAVLink output
     never pauses (heartbeat gaps <= 1.1 s; both STATUSTEXTs arrive during the outage, on time); it is back
     on the broker within 5 s of the restart; the two outage events reach the events topic afterwards,
@@ -548,7 +548,7 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
     assert after and after[0][1:] == ("fdi/1/status", b"online"), after[:3]
     reconnect_s = after[0][0] - up_at
     print(f"broker restart: the monitor's first message {reconnect_s:.2f} s after the broker came back")
-    assert reconnect_s <= 5.0  # the publisher's backoff is at most 5 s (jittered 0.5..5 s, README)
+    assert reconnect_s <= 5.0  # the publisher's backoff is at most 3 s (jittered 0.5..3 s, README)
     assert "MQTT: connection to" in err and "lost" in err
 
     # every event, the two of the outage first: on the events topic after the restart, exactly once, in

@@ -173,13 +173,13 @@ def test_options_reject_bad_values_naming_the_field(kw: dict[str, Any], field: s
 def test_options_defaults() -> None:
     o = MqttOptions(host="broker", sysid=3)
     assert (o.port, o.event_buffer, o.indicator_min_interval_s, o.keepalive_s) == (1883, 1000, 0.2, 5)
-    assert (o.reconnect_min_s, o.reconnect_max_s) == (0.5, 5.0)
+    assert (o.reconnect_min_s, o.reconnect_max_s) == (0.5, 3.0)  # back within 3 s of a broker's return
     assert o.identifier == "fdi-monitor-3" and o.topic_prefix == "fdi/3"
 
 
 def test_backoff_is_jittered_exponential_within_bounds() -> None:
     pub = MqttPublisher(MqttOptions(host=HOST, sysid=1), rng=random.Random(1))
-    for failures, high in [(0, 1.0), (1, 2.0), (2, 4.0), (3, 5.0), (50, 5.0)]:
+    for failures, high in [(0, 1.0), (1, 2.0), (2, 3.0), (3, 3.0), (50, 3.0)]:
         delays = [pub._backoff_s(failures) for _ in range(200)]
         assert min(delays) >= 0.5 and max(delays) <= high
         assert max(delays) - min(delays) > 0.25 * (high - 0.5)  # really jittered
