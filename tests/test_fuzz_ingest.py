@@ -212,3 +212,6 @@ def test_a_hundred_thousand_hostile_datagrams_change_nothing_and_a_later_fault_i
     assert [(t, m) for t, m, _ in declared] == [("sensor:ahrs", "no_signal")], (declared, dict(dec))
     assert fault_s <= declared[0][2] <= fault_s + 0.3
     assert h.service.pipeline.restarts == 0
+    link = {k: v for k, v in h.link.counters.items() if v}
+    print(f"\nfuzz: {sent_fuzz} datagrams ({dict(mut.kinds)}); link {link}; decoder {dict(dec)}; "
+          f"drops {h.service.total_drops()}; declared {declared}")
