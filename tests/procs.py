@@ -3,13 +3,16 @@
 :class:`Output` reads a child's stdout or stderr in a thread, so a test can wait for a line while it
 does other work (and a chatty child never blocks on a full pipe); :func:`children_of` lists a
 process's children from ``/proc`` (no psutil); :class:`MavlinkRecorder` time-stamps MAVLink messages
-as they arrive on a UDP port. Nothing here signals or kills anything.
+as they arrive on a UDP port; :func:`stop_process` stops a child the test started, by its Popen handle
+(so by its own PID, never by name).
 """
 
 from __future__ import annotations
 
 import re
+import signal
 import socket
+import subprocess
 import threading
 import time
 from pathlib import Path
@@ -145,3 +148,17 @@ class MavlinkRecorder:
         self._stop.set()
         self._thread.join(2.0)
         self._sock.close()
+
+
+def stop_process(proc: subprocess.Popen[str], *, within_s: float = 5.0, sig: int = signal.SIGINT) -> float:
+    """Signal a child we started (whose output something else reads), wait up to ``within_s``, kill it
+    if it is still there; returns how long it took to exit."""
+    started = time.monotonic()
+    if proc.poll() is None:
+        proc.send_signal(sig)
+    try:
+        proc.wait(timeout=within_s)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+    return time.monotonic() - started

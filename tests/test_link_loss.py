@@ -11,7 +11,6 @@ between them that can cut the link.
 from __future__ import annotations
 
 import select
-import signal
 import socket
 import subprocess
 import sys
@@ -22,18 +21,12 @@ from pathlib import Path
 import pytest
 
 from fdi_monitor.mavlink.statustext import reassemble
-from tests.conftest import ROOT
-from tests.procs import MavlinkRecorder, Output
+from tests.conftest import ROOT, free_udp_port
+from tests.procs import MavlinkRecorder, Output, stop_process
 
 pytestmark = pytest.mark.network
 
 SENSORS = ("gyro", "accel", "ahrs", "gps", "air_data")
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Relay:
@@ -94,21 +87,11 @@ def _sitl(scenario: Path, port: int, speedup: float) -> subprocess.Popen[str]:
     )
 
 
-def _stop(proc: subprocess.Popen[str], within_s: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=within_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-
-
 class Monitor:
     """``fdi-monitor run`` on udpin, mirroring its output to a recorder; events parsed from stdout."""
 
     def __init__(self, port: int) -> None:
-        self.listener = MavlinkRecorder(_port(), keep=frozenset({"STATUSTEXT"}))
+        self.listener = MavlinkRecorder(free_udp_port(), keep=frozenset({"STATUSTEXT"}))
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "fdi_monitor.cli", "run", "--link", f"udpin:127.0.0.1:{port}",
              "--out", f"udpout:127.0.0.1:{self.listener.port}"],
@@ -130,7 +113,7 @@ class Monitor:
         return [(float(m[1]), m[2], m[3], m[4]) for m in pattern.finditer(self.out.text())]
 
     def close(self) -> None:
-        _stop(self.proc)
+        stop_process(self.proc, within_s=10.0)
         self.out.close()
         self.err.close()
         self.listener.close()
@@ -140,7 +123,7 @@ class Monitor:
 def test_a_five_second_link_loss_reports_stale_not_failed_and_a_later_fault_is_declared(tmp_path: Path) -> None:
     speedup = 2.0
     cut_from_s, cut_to_s, fault_s = 6.0, 11.0, 13.0  # vehicle time (= speedup x wall time since start)
-    monitor_port, relay_port = _port(), _port()
+    monitor_port, relay_port = free_udp_port(), free_udp_port()
     monitor = Monitor(monitor_port)
     relay = Relay(relay_port, monitor_port)
     sitl = _sitl(_scenario(tmp_path / "gap.toml", 17.0, fault_s, seed=21), relay_port, speedup)
@@ -157,7 +140,7 @@ def test_a_five_second_link_loss_reports_stale_not_failed_and_a_later_fault_is_d
         sitl.wait(timeout=60.0)
         time.sleep(1.0)
     finally:
-        _stop(sitl)
+        stop_process(sitl, within_s=10.0)
         relay.close()
         monitor.close()
     assert relay.dropped > 100
@@ -176,7 +159,7 @@ def test_a_five_second_link_loss_reports_stale_not_failed_and_a_later_fault_is_d
 
 @pytest.mark.timeout(120)
 def test_a_vehicle_reboot_reinitialises_the_monitor_which_says_so(tmp_path: Path) -> None:
-    monitor_port = _port()
+    monitor_port = free_udp_port()
     monitor = Monitor(monitor_port)
     first = _sitl(_scenario(tmp_path / "before.toml", 6.0, None, seed=22), monitor_port, 2.0)
     try:
@@ -185,10 +168,10 @@ def test_a_vehicle_reboot_reinitialises_the_monitor_which_says_so(tmp_path: Path
         try:
             assert second.wait(timeout=60.0) == 0
         finally:
-            _stop(second)
+            stop_process(second, within_s=10.0)
         time.sleep(1.0)
     finally:
-        _stop(first)
+        stop_process(first, within_s=10.0)
         monitor.close()
     texts = monitor.texts()
     restarts = [t for t in texts if t.startswith("FDI restart:")]

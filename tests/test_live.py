@@ -25,7 +25,7 @@ from pymavlink import mavutil
 
 from fdi_monitor.cli import main as fdi_main
 from tests.conftest import ROOT, free_udp_port
-from tests.procs import MavlinkRecorder, Output, children_of, cmdline
+from tests.procs import MavlinkRecorder, Output, children_of, cmdline, stop_process
 
 pytestmark = pytest.mark.network
 
@@ -87,19 +87,6 @@ def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: fl
         proc.kill()
         out, err = proc.communicate()
     return out, err, time.monotonic() - started
-
-
-def _stop_watched(proc: subprocess.Popen[str], *, within_s: float = 5.0) -> float:
-    """SIGINT a process we started (its output read by :class:`Output`); return how long it took to exit."""
-    started = time.monotonic()
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=within_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-    return time.monotonic() - started
 
 
 def _events(stdout: str) -> list[tuple[float, str, str, str]]:
@@ -504,7 +491,7 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
         time.sleep(0.5)  # let anything duplicated arrive too
         stop_at = time.monotonic()
         status_before_stop = [p for at, t, p, _ in received if t == "fdi/1/status" and at < stop_at]
-        stop_s = _stop_watched(monitor)
+        stop_s = stop_process(monitor)
         out, err = mon_out.close(), mon_err.close()
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and not any(

@@ -5,7 +5,6 @@ drops, and detects a failure injected after the flood. Real processes and socket
 from __future__ import annotations
 
 import re
-import signal
 import socket
 import subprocess
 import sys
@@ -17,19 +16,13 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from tests.conftest import ROOT
-from tests.procs import MavlinkRecorder, Output
+from tests.conftest import ROOT, free_udp_port
+from tests.procs import MavlinkRecorder, Output, stop_process
 
 pytestmark = pytest.mark.network
 
 FLOOD_RATE_HZ = 4000.0
 FLOOD_FROM_S, FLOOD_TO_S, FAULT_S, DURATION_S = 2.0, 8.0, 10.0, 12.0   # vehicle time = wall time (1x)
-
-
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 class Flooder:
@@ -102,16 +95,6 @@ class Flooder:
         self.sock.close()
 
 
-def _stop(proc: subprocess.Popen[str], within_s: float = 10.0) -> None:
-    if proc.poll() is None:
-        proc.send_signal(signal.SIGINT)
-    try:
-        proc.wait(timeout=within_s)
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait()
-
-
 @pytest.mark.timeout(120)
 def test_a_udp_flood_changes_nothing_and_a_later_fault_is_declared(tmp_path: Path) -> None:
     scenario = tmp_path / "flood.toml"
@@ -119,8 +102,8 @@ def test_a_udp_flood_changes_nothing_and_a_later_fault_is_declared(tmp_path: Pat
         f'name = "flood"\nduration_s = {DURATION_S}\nseed = 31\n[manoeuvre]\nclimb_start_s = 1.0\n'
         f'climb_rate_mps = 1.0\n[[faults]]\ntarget = "sensor:ahrs"\nmode = "no_signal"\nstart_s = {FAULT_S}\n'
     )
-    p_mon = _port()
-    listener = MavlinkRecorder(_port(), keep=frozenset({"STATUSTEXT", "NAMED_VALUE_FLOAT"}))
+    p_mon = free_udp_port()
+    listener = MavlinkRecorder(free_udp_port(), keep=frozenset({"STATUSTEXT", "NAMED_VALUE_FLOAT"}))
     monitor = subprocess.Popen(
         [sys.executable, "-m", "fdi_monitor.cli", "run", "--link", f"udpin:127.0.0.1:{p_mon}", "--ftc",
          "--scenario", str(scenario), "--out", f"udpout:127.0.0.1:{listener.port}", "-v"],
@@ -157,9 +140,9 @@ def test_a_udp_flood_changes_nothing_and_a_later_fault_is_declared(tmp_path: Pat
         time.sleep(0.5)
     finally:
         if sitl is not None:
-            _stop(sitl)
+            stop_process(sitl, within_s=10.0)
         flooder.close()
-        _stop(monitor)
+        stop_process(monitor, within_s=10.0)
         listener.close()
     out, err = mon_out.close(), mon_err.close()
     sitl_text = sitl_out.close()
