@@ -275,6 +275,19 @@ def predict_step(
 
 
 @_jit
+def _take_likelihoods(log_mu: A, loglik: A, first: int, log_floor: float) -> None:
+    """Bayes' rule for one bank (models ``first..``) in the log domain: add the models' log-likelihoods
+    (less their maximum: only differences matter, and log_mu stays small), then normalise and floor."""
+    size = log_mu.shape[0]
+    top = loglik[first]
+    for i in range(1, size):
+        top = max(top, loglik[first + i])
+    for i in range(size):
+        log_mu[i] += loglik[first + i] - top
+    log_normalise(log_mu, log_floor)
+
+
+@_jit
 def update_step(
     x: A, P: A, first: int, stop: int, act_first: int,
     C: A, c0: A, D: A, r: A, z: A, u: A, act_health: A,
@@ -294,12 +307,7 @@ def update_step(
                    False, loglik, gate)
     size = stop - first
     if learning:
-        top = loglik[first]
-        for i in range(1, size):
-            top = max(top, loglik[first + i])
-        for i in range(size):
-            log_mu[i] += loglik[first + i] - top
-        log_normalise(log_mu, log_floor)
+        _take_likelihoods(log_mu, loglik, first, log_floor)
     n_ch = channel_health.shape[1]
     for c in range(n_ch):
         h = 0.0
@@ -318,10 +326,4 @@ def update_step(
         scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u, act_health, expected_health, expected_variance,
                        True, loglik, gate)
     if learning:
-        n_a = n_models - act_first
-        top = loglik[act_first]
-        for i in range(1, n_a):
-            top = max(top, loglik[act_first + i])
-        for i in range(n_a):
-            act_log_mu[i] += loglik[act_first + i] - top
-        log_normalise(act_log_mu, log_floor)
+        _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
