@@ -8,10 +8,11 @@ import logging
 import sys
 from pathlib import Path
 
-from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_vehicle, read_signing_key
+from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_toml, load_vehicle, read_signing_key
 from fdi_monitor.core.errors import FdiError
 
 DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
+DEFAULT_SITL_CONFIG = DEFAULT_VEHICLE.parent / "sitl.toml"
 REJECT_COUNTERS = ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid", "truncated", "decode_error")
 
 
@@ -41,6 +42,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tlog", type=Path, help="record everything sent and received to this tlog")
     p.add_argument("--seed", type=_seed, help="override the scenario's seed")
     p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle model file")
+    p.add_argument("--config", type=Path, default=DEFAULT_SITL_CONFIG,
+                   help="SITL configuration: [allow] who may send external control and commands "
+                   "(default config/sitl.toml: control from 1:191, commands from 255:*)")
     p.add_argument("--external-timeout-s", type=float, default=0.25,
                    help="vehicle time without SET_ACTUATOR_CONTROL_TARGET before the built-in FCS takes back "
                    "control (default 0.25 s)")
@@ -70,7 +74,7 @@ def main(argv: list[str] | None = None) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from fdi_monitor.mavlink.transport import parse_url
-    from sim_bridge.endpoint import SitlOptions, SitlServer
+    from sim_bridge.endpoint import SitlOptions, SitlServer, parse_sitl_config
     from sim_bridge.sim import Simulation
 
     # Everything is validated before anything is started (no socket, no tlog, no plot): a bad file is a
@@ -79,6 +83,7 @@ def _run(args: argparse.Namespace) -> int:
     if not args.offline:
         for url in urls:
             parse_url(url)
+    allow = parse_sitl_config(load_toml(args.config), source=str(args.config))
     model = load_vehicle(args.vehicle)
     scenario_path = args.scenario or DEFAULT_SCENARIO
     scenario = load_scenario(scenario_path, model.sensor_channels(), model.actuators.names)
@@ -95,11 +100,12 @@ def _run(args: argparse.Namespace) -> int:
         run_to_end=args.scenario is not None,
         external_timeout_s=args.external_timeout_s,
         tlog=args.tlog,
+        allow=allow,
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key),
     )
     server = SitlServer(sim, options)
     print(f"eagle-eye-sitl: scenario {scenario.name!r}, seed {sim.seed}, speedup {args.speedup:g}, "
-          f"links {', '.join(urls)}", flush=True)
+          f"links {', '.join(urls)}; {allow}{'; signed' if options.signing_key else ''}", flush=True)
     asyncio.run(server.serve(urls))
     rejected = {k: v for k, v in server.link_counters().items() if k in REJECT_COUNTERS and v}
     print(f"eagle-eye-sitl: stopped at t={sim.t_s:.2f} s; counters {server.counters}; rejected input {rejected}",

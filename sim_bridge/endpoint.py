@@ -13,6 +13,13 @@ In:
   vehicle while its commands keep arriving; after ``external_timeout_s`` of vehicle time without one,
   the built-in FCS takes over again.
 
+Who may send what (:class:`AllowPolicy`, ``[allow]`` of ``config/sitl.toml``, :func:`parse_sitl_config`):
+by default external control only from the monitor (the vehicle's sysid, component 191) and commands
+only from ground stations (system 255, any component). Input of either kind from anyone else is
+ignored (no effect, no COMMAND_ACK), counted (``ignored_foreign_control`` / ``ignored_foreign_command``)
+and logged. The lists apply with signing too: a valid signature proves the sender holds the key, the
+lists say which role may do what (and a key holder can write any ids, so they are no authentication).
+
 Nothing a peer sends can stop the loop: every handler failure is caught and counted in ``counters``.
 """
 
@@ -22,9 +29,11 @@ import asyncio
 import contextlib
 import logging
 import math
-from collections.abc import Sequence
+import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
@@ -102,13 +111,101 @@ def fault_from_inject(sim: Simulation, unit: float, ftype: float, instance: floa
     return FaultSpec(target=target, mode=mode, start_s=sim.t_s, value=value), target
 
 
+# ---------------------------------------------------------------------- who may command the vehicle
+
+GCS_SYSID = 255  # ground stations (QGroundControl 255:190, MAVProxy 255:230)
+_ENTRY = re.compile(r"([0-9]{1,3}):([0-9]{1,3}|\*)")
+_ENTRY_FORM = '"SYS:COMP" (each 1..255), "SYS:*" (any component) or "*" (anyone)'
+
+
+@dataclass(frozen=True)
+class Senders:
+    """A set of MAVLink senders: ``anyone``, or ``(system, component)`` pairs (component None = any)."""
+
+    entries: tuple[tuple[int, int | None], ...] = ()
+    anyone: bool = False
+
+    def permits(self, system: int, component: int) -> bool:
+        return self.anyone or any(s == system and c in (None, component) for s, c in self.entries)
+
+    def __str__(self) -> str:
+        if self.anyone:
+            return "*"
+        if not self.entries:
+            return "nobody"
+        return ", ".join(f"{s}:{'*' if c is None else c}" for s, c in self.entries)
+
+
+@dataclass(frozen=True)
+class AllowPolicy:
+    """Who the SITL obeys (``[allow]`` of ``config/sitl.toml``); the defaults are that file's."""
+
+    control: Senders = Senders(((SITL_SYSID, mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER),))
+    commands: Senders = Senders(((GCS_SYSID, None),))
+
+    def __str__(self) -> str:
+        return f"control from {self.control}, commands from {self.commands}"
+
+
+#: Everyone may send everything (the SITL's behaviour before the allow-list); from the command line:
+#: a ``--config`` file with ``control = ["*"]`` and ``commands = ["*"]``.
+ALLOW_ANYONE = AllowPolicy(Senders(anyone=True), Senders(anyone=True))
+
+
+def _parse_senders(value: Any, where: str, source: str, problems: list[str]) -> Senders | None:
+    if not isinstance(value, list):
+        problems.append(f"{source}: {where}: expected a list of {_ENTRY_FORM}, got {value!r}")
+        return None
+    entries: list[tuple[int, int | None]] = []
+    anyone = False
+    for i, item in enumerate(value):
+        match = _ENTRY.fullmatch(item) if isinstance(item, str) else None
+        ids = None if match is None else (int(match[1]), None if match[2] == "*" else int(match[2]))
+        if item == "*":
+            anyone = True
+        elif ids is None or not 1 <= ids[0] <= 255 or not (ids[1] is None or 1 <= ids[1] <= 255):
+            problems.append(f"{source}: {where}[{i}]: expected {_ENTRY_FORM}, got {item!r}")
+        else:
+            entries.append(ids)
+    return Senders(tuple(entries), anyone)
+
+
+def parse_sitl_config(data: Mapping[str, Any], *, source: str) -> AllowPolicy:
+    """Validate a ``sitl.toml`` mapping. Unknown sections and keys, lists that are not lists of strings
+    and malformed entries are reported together, each naming the file and the item
+    (``allow.control[1]``); a missing key keeps the default of :class:`AllowPolicy`.
+
+    Raises :class:`~fdi_monitor.core.errors.ConfigError`.
+    """
+    problems: list[str] = []
+    for key in data:
+        if key != "allow":
+            problems.append(f"{source}: {key}: unknown key; expected allow")
+    allow = data.get("allow", {})
+    policy = AllowPolicy()
+    if not isinstance(allow, Mapping):
+        problems.append(f"{source}: allow: expected a table ([allow]), got {allow!r}")
+        allow = {}
+    parsed: dict[str, Senders] = {}
+    for key, value in allow.items():
+        if key not in ("control", "commands"):
+            problems.append(f"{source}: allow.{key}: unknown key; expected control or commands")
+            continue
+        senders = _parse_senders(value, f"allow.{key}", source, problems)
+        if senders is not None:
+            parsed[key] = senders
+    if problems:
+        raise ConfigError("\n".join(problems))
+    return AllowPolicy(control=parsed.get("control", policy.control), commands=parsed.get("commands", policy.commands))
+
+
 @dataclass
 class SitlOptions:
     speedup: float = 1.0
     run_to_end: bool = True                 # exit after the scenario's duration_s
     external_timeout_s: float = 0.25        # vehicle time without SET_ACTUATOR_CONTROL_TARGET
     tlog: Path | None = None
-    allowed_systems: frozenset[int] | None = None   # None = any system may command
+    allow: AllowPolicy = field(default_factory=AllowPolicy)  # who may send control and commands
     signing_key: bytes | None = None                # sign output, reject unsigned / wrongly signed input
 
 
@@ -137,8 +234,9 @@ class SitlServer:
         self._external: _External | None = None
         self._pending: list[mavlink2.MAVLink_message] = []
         self._stop = asyncio.Event()
+        self._logged_senders: set[tuple[str, int, int]] = set()
         for key in ("commands", "injections", "refused", "external_commands", "bad_external", "handler_errors",
-                    "ignored_foreign"):
+                    "ignored_foreign_control", "ignored_foreign_command"):
             self.counters.setdefault(key, 0)
 
     # ------------------------------------------------------------------ lifecycle
@@ -240,17 +338,28 @@ class SitlServer:
             self.counters["handler_errors"] += 1
             logger.exception("SITL: handler failed on %s from %s", msg.get_type(), peer)
 
-    def _for_us(self, msg: mavlink2.MAVLink_message, target_system: int) -> bool:
+    def _for_us(self, msg: mavlink2.MAVLink_message, target_system: int, kind: str) -> bool:
+        """Addressed to us (or broadcast) and from a sender the allow-list permits for ``kind``
+        ("control" or "command"); a foreign sender is counted and logged (loudly the first time per
+        sender and kind, for at most 64 senders, then quietly: a flood must not flood the log)."""
         if target_system not in (0, SITL_SYSID):
             return False
-        allowed = self.options.allowed_systems
-        if allowed is not None and msg.get_srcSystem() not in allowed:
-            self.counters["ignored_foreign"] += 1
-            return False
-        return True
+        allow = self.options.allow
+        system, component = msg.get_srcSystem(), msg.get_srcComponent()
+        if (allow.control if kind == "control" else allow.commands).permits(system, component):
+            return True
+        self.counters[f"ignored_foreign_{kind}"] += 1
+        sender = (kind, system, component)
+        first = sender not in self._logged_senders and len(self._logged_senders) < 64
+        if first:
+            self._logged_senders.add(sender)
+        logger.log(logging.WARNING if first else logging.DEBUG,
+                   "SITL: ignored %s from %d:%d (not in the allow-list: %s)%s", msg.get_type(), system, component,
+                   allow, "; further ones from it are only counted" if first else "")
+        return False
 
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
-        if not self._for_us(msg, msg.target_system):
+        if not self._for_us(msg, msg.target_system, "command"):
             return
         self.counters["commands"] += 1
         result = mavlink2.MAV_RESULT_ACCEPTED
@@ -265,13 +374,18 @@ class SitlServer:
                 self.counters["refused"] += 1
                 self._status(mavlink2.MAV_SEVERITY_WARNING, f"SITL: inject refused: {refused}")
             else:
-                self.counters["injections"] += 1
-                if fault is None:
-                    self.sim.recover(target)
-                    self._status(mavlink2.MAV_SEVERITY_NOTICE, f"SITL: {target} recovered")
-                else:
-                    self.sim.inject(fault)
-                    self._status(mavlink2.MAV_SEVERITY_WARNING, f"SITL: injected {target} {fault.label}")
+                try:
+                    if fault is None:
+                        self.sim.recover(target)
+                        self._status(mavlink2.MAV_SEVERITY_NOTICE, f"SITL: {target} recovered")
+                    else:
+                        self.sim.inject(fault)
+                        self._status(mavlink2.MAV_SEVERITY_WARNING, f"SITL: injected {target} {fault.label}")
+                    self.counters["injections"] += 1
+                except Exception:  # a bug must not leave the sender without an answer
+                    result = mavlink2.MAV_RESULT_FAILED
+                    self.counters["handler_errors"] += 1
+                    logger.exception("SITL: inject failed")
         self._pending.append(
             self._codec.command_ack_encode(
                 msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
@@ -279,7 +393,7 @@ class SitlServer:
         )
 
     def _on_actuator_target(self, msg: mavlink2.MAVLink_message) -> None:
-        if not self._for_us(msg, msg.target_system) or msg.group_mlx != 0:
+        if not self._for_us(msg, msg.target_system, "control") or msg.group_mlx != 0:
             return
         n = self.sim.model.n_actuators
         controls = np.asarray(msg.controls[:n], dtype=float)

@@ -100,13 +100,19 @@ class Simulation:
         self._faults.append(replace(fault, start_s=self.t_s))
 
     def recover(self, target: str) -> bool:
-        """End every active fault on ``target`` now. Returns whether one was active."""
+        """End every active fault on ``target`` now (one that started this very tick never took effect
+        and is dropped). Returns whether one was active."""
         now = self.t_s
         found = False
-        for i, f in enumerate(self._faults):
+        kept = []
+        for f in self._faults:
             if f.target == target and f.active_at(now):
-                self._faults[i] = replace(f, end_s=now)
                 found = True
+                if f.start_s >= now:
+                    continue
+                f = replace(f, end_s=now)
+            kept.append(f)
+        self._faults = kept
         return found
 
     # ---------------------------------------------------------------- stepping

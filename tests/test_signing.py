@@ -36,8 +36,8 @@ climb_rate_mps = 1.0
 """
 
 
-def _client(port: int, key: bytes | None, sysid: int) -> mavutil.mavfile:
-    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=190)
+def _client(port: int, key: bytes | None, sysid: int, compid: int = 190) -> mavutil.mavfile:
+    c = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=sysid, source_component=compid)
     if key is not None:
         c.setup_signing(key, sign_outgoing=True)
     return c
@@ -59,10 +59,12 @@ def test_signed_sitl_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None
          "--out", f"udpin:127.0.0.1:{port}", "--signing-key", str(key_file)],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    signed = _client(port, key, 250)
-    unsigned = _client(port, None, 251)
-    wrong = _client(port, os.urandom(32), 252)
-    acks: dict[int, list[object]] = {250: [], 251: [], 252: []}
+    # all three are ground stations (system 255, which config/sitl.toml lets command), told apart by
+    # their component ids: only the signature decides here
+    signed = _client(port, key, 255, 190)
+    unsigned = _client(port, None, 255, 191)
+    wrong = _client(port, os.urandom(32), 255, 192)
+    acks: dict[int, list[object]] = {190: [], 191: [], 192: []}
     external_seen_unsigned = False
     try:
         deadline = time.monotonic() + 25.0
@@ -88,10 +90,10 @@ def test_signed_sitl_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None
             if phase == 1 and elapsed > 0.8:
                 _inject(signed, mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG)
                 phase = 2
-            for sysid, c in ((250, signed), (251, unsigned), (252, wrong)):
+            for compid, c in ((190, signed), (191, unsigned), (192, wrong)):
                 while (m := c.recv_match(blocking=False)) is not None:
                     if m.get_type() == "COMMAND_ACK":
-                        acks[sysid].append(m)
+                        acks[compid].append(m)
                     if m.get_type() == "STATUSTEXT" and "external controller" in m.text:
                         external_seen_unsigned = True
             time.sleep(0.05)
@@ -103,12 +105,12 @@ def test_signed_sitl_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None
         for c in (signed, unsigned, wrong):
             c.close()
     assert sitl.returncode == 0, err
-    # the signed command was accepted (the ACK goes to every live peer; it answers system 250)
-    answered = [m for m in acks[250] if m.target_system == 250]
+    # the signed command was accepted (the ACK goes to every live peer; it answers 255:190)
+    answered = [m for m in acks[190] if (m.target_system, m.target_component) == (255, 190)]
     assert [(m.command, m.result) for m in answered] == [(420, mavutil.mavlink.MAV_RESULT_ACCEPTED)]
     # nothing answered the unsigned or wrongly signed senders, and no external control took over
     for ms in acks.values():
-        assert not [m for m in ms if m.target_system in (251, 252)]
+        assert not [m for m in ms if m.target_component in (191, 192)]
     assert not external_seen_unsigned
     assert "injected sensor:ahrs" not in err
     # and the SITL counted the rejections: 20 commands + 20 controls + heartbeats from each bad sender

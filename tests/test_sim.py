@@ -173,6 +173,20 @@ def test_runtime_injection_and_recovery(model: VehicleModel) -> None:
     assert sim.faults()[0].end_s == pytest.approx(1.5)
 
 
+def test_injections_and_a_recovery_within_one_tick(model: VehicleModel) -> None:
+    """Two injections on one target in the same tick: the second replaces the first, which never took
+    effect; an injection recovered in its own tick leaves nothing behind."""
+    sim = Simulation(model, scenario(5.0))
+    for _ in range(10):
+        sim.tick()
+    sim.inject(FaultSpec("sensor:gps", "no_signal", 0.0))
+    sim.inject(FaultSpec("sensor:gps", "noisy", 0.0, scale=10.0))
+    assert [(f.target, f.mode) for f in sim.active_faults()] == [("sensor:gps", "noisy")]
+    assert sim.recover("sensor:gps") is True
+    assert sim.active_faults() == () and sim.faults() == ()
+    sim.tick()
+
+
 def test_scatter_makes_the_plant_differ_from_the_model(model: VehicleModel) -> None:
     sim = Simulation(model, scenario(1.0, scatter=0.05))
     assert not np.allclose(sim.plant.A, model.A)
