@@ -27,7 +27,7 @@ if TYPE_CHECKING:
     from fdi_monitor.mavlink.sensor_map import SensorMap
 
 
-def _seed(text: str) -> int:
+def seed_arg(text: str) -> int:
     """argparse type of ``--seed``: an integer >= 0 (numpy's seeds)."""
     try:
         value = int(text)
@@ -63,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim = sub.add_parser("simulate", help="plant + FDI in-process, deterministic, faster than real time")
     sim.add_argument("--scenario", type=Path, required=True, help="scenario file (config/scenarios/*.toml)")
     sim.add_argument("--out", type=Path, required=True, help="report directory (created)")
-    sim.add_argument("--seed", type=_seed, help="override the scenario's seed")
+    sim.add_argument("--seed", type=seed_arg, help="override the scenario's seed")
     sim.add_argument("--no-plots", action="store_true", help="write result.json and indicators.csv only")
     sim.add_argument("--controller", choices=("mm-ftc", "nominal", "oracle", "fcs"), default="mm-ftc",
                      help="who flies: mm-ftc (posterior-blended LQRs on the FDI estimate, default), nominal "

@@ -8,23 +8,13 @@ import logging
 import sys
 from pathlib import Path
 
+from fdi_monitor.cli import seed_arg
 from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_toml, load_vehicle, read_signing_key
 from fdi_monitor.core.errors import FdiError
 
 DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
 DEFAULT_SITL_CONFIG = DEFAULT_VEHICLE.parent / "sitl.toml"
 REJECT_COUNTERS = ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid", "truncated", "decode_error")
-
-
-def _seed(text: str) -> int:
-    """argparse type of ``--seed``: an integer >= 0 (numpy's seeds)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -40,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(default udpout:127.0.0.1:14550)")
     p.add_argument("--speedup", type=float, default=1.0, help="run K times faster than real time (default 1)")
     p.add_argument("--tlog", type=Path, help="record everything sent and received to this tlog")
-    p.add_argument("--seed", type=_seed, help="override the scenario's seed")
+    p.add_argument("--seed", type=seed_arg, help="override the scenario's seed")
     p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle model file")
     p.add_argument("--config", type=Path, default=DEFAULT_SITL_CONFIG,
                    help="SITL configuration: [allow] who may send external control and commands "
