@@ -133,6 +133,8 @@ class MonitorService:
         self.started_monotonic = 0.0
         self.events: list[Event] = []
         self._heard_wall: dict[str, float] = {}   # sensor -> monotonic time of its latest sample
+        self._link_heard = 0.0                    # monotonic time the vehicle was last heard on the link
+        self._vehicle_ids = (self.options.vehicle_sysid, self.options.vehicle_compid)
         #: The signal (SIGINT / SIGTERM) that stopped :meth:`run`, or None (not stopped, or by :meth:`stop`).
         self.stop_signal: signal.Signals | None = None
 
@@ -226,6 +228,9 @@ class MonitorService:
             self._queue.popleft()
             self.counters["queue_dropped"] += 1
         self._queue.append((msg, peer))
+        with contextlib.suppress(Exception):
+            if (msg.get_srcSystem(), msg.get_srcComponent()) == self._vehicle_ids:
+                self._link_heard = time.monotonic()
         self._wake.set()
 
     async def _ingest(self) -> None:
@@ -269,10 +274,16 @@ class MonitorService:
     def _watch_link(self) -> None:
         """With the link down no vehicle time arrives, so the pipeline cannot find its sensors stale by
         vehicle time: a sensor silent for its stale limit in wall-clock time is reported stale here
-        (not failed; nothing else changes), and cleared by its next sample as usual."""
+        (not failed; nothing else changes), and cleared by its next sample as usual. Only while nothing
+        arrives from the vehicle and nothing waits in the queue: a link that is alive but slow to be processed
+        (a busy machine) is not a silent one, and per-sensor silence on a live link is the pipeline's
+        to find by vehicle time."""
         now = time.monotonic()
+        if self._queue:
+            return
         for sensor, heard in self._heard_wall.items():
-            if now - heard > self.pipeline.stale_limit_s(sensor):
+            limit = self.pipeline.stale_limit_s(sensor)
+            if now - heard > limit and now - self._link_heard > limit:
                 events = self.pipeline.mark_stale(sensor)
                 if events:
                     self.counters["stale_by_wall_clock"] += 1
