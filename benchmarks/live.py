@@ -48,10 +48,24 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
 
 
+def reference_loop_s() -> float:
+    """The machine's speed right now: the best of 3 runs of a fixed pure-Python loop (this 2-core VM's
+    speed varies by 2x over a day; the figures scale with it)."""
+    best = float("inf")
+    for _ in range(3):
+        started = time.perf_counter()
+        total = 0
+        for i in range(2_000_000):
+            total += i
+        best = min(best, time.perf_counter() - started)
+    return best
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--duration-s", type=float, default=20.0)
     args = p.parse_args(argv)
+    ref_before = reference_loop_s()
     work = Path(tempfile.mkdtemp(prefix="fdi-live-"))
     scenario = work / "live.toml"
     scenario.write_text(
@@ -118,7 +132,8 @@ def main(argv: list[str] | None = None) -> int:
                  f"{args.duration_s / inner:.1f}x real time ({inner:.2f} s for {args.duration_s:g} s)", ">= 50x"))
     rows.append(("  the whole `fdi-monitor replay` command, interpreter start and imports included",
                  f"{args.duration_s / replay_wall:.1f}x ({replay_wall:.2f} s)", ""))
-    print(f"Live measurements on 127.0.0.1 ({args.duration_s:g} s at real time; AHRS no_signal at {ONSET_S:g} s)\n")
+    print(f"Live measurements on 127.0.0.1 ({args.duration_s:g} s at real time; AHRS no_signal at {ONSET_S:g} s; "
+          f"reference loop {ref_before:.3f} s before, {reference_loop_s():.3f} s after)\n")
     print("| quantity | measured | target |\n|---|---|---|")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")

@@ -262,7 +262,7 @@ def replay(
     restarts: list[str] = []
     t_start = time.perf_counter()
     try:
-        for stamp_s, msg in read_tlog(p, stats, fast=FrameDecoder(smap.messages)):
+        for stamp_s, msg in read_tlog(p, stats, fast=FrameDecoder(smap.messages, headers_only_for_others=True)):
             if math.isnan(first_stamp):
                 first_stamp = stamp_s
             last_stamp = stamp_s

@@ -138,3 +138,16 @@ def test_read_tlog_yields_the_same_records_with_and_without_the_fast_decoder(
         (t, m.get_type(), bytes(m.get_msgbuf())) for t, m in fast
     ]
     assert all(isinstance(m, FastMessage) for _, m in fast if m.get_type() != "HEARTBEAT")
+
+
+def test_other_types_can_come_back_checked_but_without_fields() -> None:
+    codec = _codec(3, 191)
+    decoder = FrameDecoder(MAPPED, headers_only_for_others=True)
+    frame = bytearray(codec.named_value_float_encode(5, b"gps_fail", 0.25).pack(codec))
+    m = decoder.decode(frame)
+    assert isinstance(m, FastMessage) and m.get_type() == "NAMED_VALUE_FLOAT"
+    assert (m.get_srcSystem(), m.get_srcComponent()) == (3, 191) and not hasattr(m, "value")
+    frame[-1] ^= 0x20
+    assert decoder.decode(frame) is None        # still CRC-checked
+    assert FrameDecoder(MAPPED).decode(bytes(codec.named_value_float_encode(5, b"x", 0.0).pack(codec))) is False
+    assert isinstance(decoder.decode(bytes(codec.attitude_encode(1, 0.1, 0, 0, 0, 0, 0).pack(codec))).roll, float)

@@ -75,6 +75,7 @@ class _Layout:
     crc_extra: bytes
     unpacker: struct.Struct
     fields: tuple[tuple[str, int, int], ...]   # (name, first index in the unpacked tuple, count)
+    headers_only: bool = False                  # checked, but returned without its fields
 
 
 def _layout(cls: Any) -> _Layout:
@@ -89,9 +90,14 @@ def _layout(cls: Any) -> _Layout:
 
 
 class FrameDecoder:
-    """Decodes frames of the message types ``names`` (pymavlink names, e.g. ``"ATTITUDE"``)."""
+    """Decodes frames of the message types ``names`` (pymavlink names, e.g. ``"ATTITUDE"``).
 
-    def __init__(self, names: Iterable[str]) -> None:
+    With ``headers_only_for_others``, frames of every other known type are checked the same way but
+    come back without their fields (type, source and bytes only): for a reader that ignores them, as
+    replay does with everything but the mapped messages (a live session's log is half the monitor's
+    and the ground station's traffic)."""
+
+    def __init__(self, names: Iterable[str], *, headers_only_for_others: bool = False) -> None:
         self._layouts: dict[int, _Layout] = {}
         by_name = {cls.msgname: (msg_id, cls) for msg_id, cls in mavlink2.mavlink_map.items()}
         for name in names:
@@ -99,6 +105,11 @@ class FrameDecoder:
                 raise ValueError(f"unknown MAVLink message {name!r}")
             msg_id, cls = by_name[name]
             self._layouts[msg_id] = _layout(cls)
+        self._headers: dict[int, _Layout] = {}
+        if headers_only_for_others:
+            for msg_id, cls in mavlink2.mavlink_map.items():
+                if msg_id not in self._layouts:
+                    self._headers[msg_id] = _Layout(cls.msgname, bytes((cls.crc_extra,)), cls.unpacker, (), True)
 
     def decode(self, frame: bytes | bytearray) -> FastMessage | Literal[False] | None:
         """The message of ``frame`` (one whole MAVLink 1 or 2 frame); None if it is not a valid frame
@@ -120,13 +131,17 @@ class FrameDecoder:
             return None
         layout = self._layouts.get(msg_id)
         if layout is None:
-            return False
+            layout = self._headers.get(msg_id)
+            if layout is None:
+                return False
         end = len(frame) - 2 - signature_len
         if frame[1] != end - header_len:
             return None
         (crc,) = _CRC.unpack_from(frame, end)
         if crc != _crc(bytes(frame[1:end]) + layout.crc_extra):
             return None
+        if layout.headers_only:
+            return FastMessage(layout.name, seq, sysid, compid, bytes(frame), {})
         payload = bytes(frame[header_len:end])
         size = layout.unpacker.size
         if len(payload) < size:
