@@ -342,6 +342,25 @@ class MonitorService:
                 except Exception:
                     self.counters["mirror_send_error"] += 1
 
+    def _send_all(self, msgs: list[Any]) -> None:
+        """Several messages at once, packed into as few datagrams as fit (one syscall instead of one
+        per message: on loopback the sender pays for the delivery), to the link and the mirrors."""
+        if self._link is None or not msgs:
+            return
+        try:
+            packets = self._link.send_batch(msgs)
+        except Exception:
+            self.counters["send_error"] += 1
+            return
+        if self._tlog is not None:
+            for packet in packets:
+                self._tlog.write(packet)
+        for link in self._mirrors:
+            try:
+                link.send_batch(msgs)
+            except Exception:
+                self.counters["mirror_send_error"] += 1
+
     def _emit(self, events: list[Event]) -> None:
         for e in events:
             self.events.append(e)
@@ -395,8 +414,8 @@ class MonitorService:
             # only the drop counter goes out (a link that rejects everything, e.g. unsigned input to
             # a signing monitor, must still show that it is dropping it).
             values = {DROPS_INDICATOR: values[DROPS_INDICATOR]}
-        for name, value in values.items():
-            self._send(self._codec.named_value_float_encode(t_ms, name.encode(), value))
+        self._send_all([self._codec.named_value_float_encode(t_ms, name.encode(), value)
+                        for name, value in values.items()])
         if self._mqtt is not None:
             self._mqtt.set_indicators(self.pipeline.t_s, values)
 

@@ -78,9 +78,22 @@ class Bank:
         return self.first + self.size
 
     def transition(self, dt_s: float) -> FloatArray:
-        """Markov transition matrix ``Pi[i, j] = P(mode j at t + dt | mode i at t)``."""
-        out: FloatArray = scipy.linalg.expm(self.generator * dt_s)
+        """Markov transition matrix ``Pi[i, j] = P(mode j at t + dt | mode i at t)``, shared by every bank
+        with the same generator, per microsecond of ``dt_s`` (callers must not write to it)."""
+        key = (self.generator.tobytes(), self.generator.shape[0], round(dt_s * 1e6))
+        out = _TRANSITIONS.get(key)
+        if out is None:
+            out = scipy.linalg.expm(self.generator * dt_s)
+            if len(_TRANSITIONS) >= _MAX_TRANSITIONS:
+                _TRANSITIONS.clear()
+            _TRANSITIONS[key] = out
         return out
+
+
+#: expm is ~1 ms a call, and every new pipeline (a replay, a restart) needs the same dozen matrices:
+#: computed once per process
+_TRANSITIONS: dict[tuple[bytes, int, int], FloatArray] = {}
+_MAX_TRANSITIONS = 512
 
 
 def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: float) -> FloatArray:
