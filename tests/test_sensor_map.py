@@ -423,7 +423,7 @@ def test_implausible_readings_and_actuators_out_of_range_are_refused(model: Vehi
     decoder = MavlinkDecoder(model, smap)
     items = decode_all(decoder, wire(
         codec,
-        imu(codec, 10_000, gyro=(100.0, 0.0, 0.0)),                            # 100 rad/s: beyond 1e4 sigma
+        imu(codec, 10_000, gyro=(1.0e5, 0.0, 0.0)),                            # beyond 1e6 sigma
         codec.attitude_encode(10, 3.0e38, 0.0, 0.7, 0.0, 0.0, 0.0),           # finite, absurd, and would wrap
         codec.actuator_output_status_encode(10_000, 127, [1.2, *[0.0] * 31]),
     ))

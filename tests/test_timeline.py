@@ -200,3 +200,27 @@ def test_replay_of_a_log_with_a_five_second_gap_declares_nothing_across_it_and_d
     declared = [(e.target, e.mode, e.t_s) for e in result.trace.events if e.action == "declared"]
     assert [(t, m) for t, m, _ in declared] == [("sensor:ahrs", "no_signal")]
     assert 11.0 <= declared[0][2] <= 11.3
+
+
+def test_a_filter_started_far_from_trim_converges_in_its_warm_up(model: VehicleModel, config: MonitorConfig) -> None:
+    """A monitor attached (or restarted) 120 s into a 2.5 m/s climb sees the vehicle 295 m above the trim
+    altitude its filter starts from; without a validation gate in the warm-up the states converge, and
+    nothing is declared afterwards."""
+    scenario = parse_scenario({"name": "climb", "duration_s": 130.0, "seed": 6,
+                               "manoeuvre": {"climb_start_s": 2.0, "climb_rate_mps": 2.5}},
+                              source="<test>", sensors=model.sensor_channels(), actuators=model.actuators.names)
+    sim = Simulation(model, scenario)
+    pipe = FdiPipeline(model, config)
+    air = model.sensor("air_data")
+    h_true = h_est = 0.0
+    for _ in range(round(130.0 * model.spec.base_rate_hz)):
+        out = sim.tick()
+        if out.t_s < 120.0:
+            continue
+        pipe.on_samples(out.samples)
+        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
+        h_true = float(air.C[0] @ out.x_true)
+        h_est = float(air.C[0] @ pipe.estimate())
+    assert h_true > 280.0
+    assert abs(h_est - h_true) < 2.0
+    assert [e for e in pipe.events if e.action == "declared"] == []

@@ -86,7 +86,9 @@ class CoupledImm:
         self._C = [s.C for s in model.sensors]
         self._D = [s.D for s in model.sensors]
         self._r = [np.square(s.sigma) * config.variance_scale(s.name) for s in model.sensors]
-        self.learning = True  # False: mode probabilities frozen (warm-up), states still filtered
+        # False: mode probabilities frozen (warm-up) and no validation gate, so the states converge to the
+        # measurements however far from trim the vehicle is when the filter (re)starts
+        self.learning = True
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
         # each sensor's expected model, written in place by every update of its bank: the kernel
@@ -161,5 +163,5 @@ class CoupledImm:
             np.asarray(z, dtype=np.float64), np.asarray(u, dtype=np.float64), self.actuator_health,
             health, variance, self.log_mu[sensor], self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
-            self._log_floor, self._gate, exp_health, exp_variance, self._loglik,
+            self._log_floor, self._gate if self.learning else math.inf, exp_health, exp_variance, self._loglik,
         )

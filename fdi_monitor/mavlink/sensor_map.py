@@ -67,9 +67,10 @@ _TIME_EPS_S: Final = 1e-9
 #: they are clipped to the range: rounding in a vehicle's own scaling)
 _ACTUATOR_RANGE_TOLERANCE: Final = 1.05
 #: a reading further than this many noise sigmas from the sensor's trim value is not a measurement of
-#: this vehicle (30 rad/s for the gyro, 3 km of altitude): refused and counted, it never reaches the
-#: filter (whose own 30-sigma gate handles outliers that are merely wrong)
-PLAUSIBLE_SIGMAS: Final = 1e4
+#: any aircraft (3,000 rad/s for the gyro, 300 km of altitude): refused and counted, it never reaches
+#: the filter (whose own 30-sigma gate handles outliers that are merely wrong). Not tighter: altitude
+#: and speeds legitimately go far from the hover trim.
+PLAUSIBLE_SIGMAS: Final = 1e6
 
 
 def default_sensor_map_table() -> dict[str, Any]:
