@@ -209,6 +209,7 @@ def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, 
             clear = f", cleared {row['clear_delay_s']:+.2f} s after recovery" if "clear_delay_s" in row else ""
             print(f"demo: {row['target']} {row['mode']}: {delay}{clear}")
         print(f"demo: false declarations: {len(m['false_declarations'])}; "  # type: ignore[arg-type]
+              f"sensors reported stale (silent link): {len(m['stale_reports'])}; "  # type: ignore[arg-type]
               f"MM-FTC commands sent: {info['control_sent']}")
     if interrupted:
         print(f"demo: interrupted ({info['signal']}) at vehicle t={duration_s:.2f} s of {scenario.duration_s:g} s; "

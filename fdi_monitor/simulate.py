@@ -201,8 +201,12 @@ def metrics(model: VehicleModel, trace: RunTrace, *, clear_within_s: float = 1.5
                     row["clear_delay_s"] = round(trace.events[cleared].t_s - f.end_s, 6)
         detections.append(row)
     out["faults"] = detections
-    false = [e.as_dict() for i, e in enumerate(trace.events) if e.action == "declared" and i not in explained]
+    # a sensor reported stale fell silent (the link, or the end of a live run): silence is not a failure,
+    # so it is listed on its own, not as a false declaration
+    false = [e.as_dict() for i, e in enumerate(trace.events)
+             if e.action == "declared" and i not in explained and e.mode != "stale"]
     out["false_declarations"] = false
+    out["stale_reports"] = [e.as_dict() for e in trace.events if e.action == "declared" and e.mode == "stale"]
     out["all_faults_identified"] = all(bool(d["detected"]) for d in detections)
     out["clear_within_s"] = clear_within_s
     return out
