@@ -57,7 +57,7 @@ class ConsoleView:
 
     def event(self, e: Event) -> None:
         self._clear()
-        mark = "!!" if e.action == "declared" else "ok"
+        mark = "--" if e.mode == "stale" else ("!!" if e.action == "declared" else "ok")  # silence is not failure
         print(f"[{mark}] t={e.t_s:6.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}", flush=True)
         self._lines = 0
 
