@@ -43,7 +43,7 @@ from fdi_monitor.core.errors import InputError
 from fdi_monitor.core.ftc import MultipleModelController, design_gains
 from fdi_monitor.core.lqr import climb_rate_command
 from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
+from fdi_monitor.core.pipeline import FdiPipeline, warm_up
 from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.core.scenario import Manoeuvre
 from fdi_monitor.core.vehicle import VehicleModel
@@ -129,7 +129,7 @@ class MonitorService:
             self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
                                                blend_rate_per_s=self.config.ftc.blend_rate_per_s)
         self._bank_of = {b.name: i for i, b in enumerate(self.pipeline.imm.banks)}
-        _warm_up(self.model, self.config)
+        warm_up(self.model, self.config)
         self.started_monotonic = 0.0
         self.events: list[Event] = []
         self._heard_wall: dict[str, float] = {}   # sensor -> monotonic time of its latest sample
@@ -439,17 +439,6 @@ class MonitorService:
             dict(self.counters), dict(self.decoder.counters), link.get("bad_data", 0),
             link.get("unsigned_rejected", 0), link.get("bad_signature", 0),
         )
-
-
-def _warm_up(model: VehicleModel, config: MonitorConfig) -> None:
-    """Run every compiled kernel once on a scratch pipeline, so loading the machine code (about a
-    second) happens at start-up rather than on the vehicle's first samples."""
-    scratch = FdiPipeline(model, config)
-    for k in range(2):
-        for s in model.sensors:
-            scratch.on_sample(Sample(k * 0.01, s.name, s.c0.copy()))
-        scratch.on_command(ActuatorCommand(k * 0.01, np.zeros(model.n_actuators)))
-    scratch.estimate()
 
 
 class _Stopped(Exception):
