@@ -22,7 +22,7 @@ import pytest
 
 from fdi_monitor.mavlink.statustext import reassemble
 from tests.conftest import ROOT, free_udp_port
-from tests.procs import MavlinkRecorder, Output, stop_process
+from tests.procs import MavlinkRecorder, Output, monitor_events, stop_process
 
 pytestmark = pytest.mark.network
 
@@ -107,10 +107,7 @@ class Monitor:
         return list(reassemble(m for _, m in self.listener.of("STATUSTEXT")))
 
     def events(self) -> list[tuple[float, str, str, str]]:
-        import re
-
-        pattern = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=")
-        return [(float(m[1]), m[2], m[3], m[4]) for m in pattern.finditer(self.out.text())]
+        return monitor_events(self.out.text())
 
     def close(self) -> None:
         stop_process(self.proc, within_s=10.0)

@@ -25,7 +25,7 @@ from pymavlink import mavutil
 
 from fdi_monitor.cli import main as fdi_main
 from tests.conftest import ROOT, free_udp_port
-from tests.procs import MavlinkRecorder, Output, children_of, cmdline, stop_process
+from tests.procs import MavlinkRecorder, Output, children_of, cmdline, monitor_events, stop_process
 
 pytestmark = pytest.mark.network
 
@@ -37,7 +37,6 @@ seed = 5
 climb_start_s = 2.0
 climb_rate_mps = 2.5
 """
-EVENT = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=")
 INJECT_AT_S = 5.0
 
 
@@ -89,10 +88,6 @@ def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: fl
     return out, err, time.monotonic() - started
 
 
-def _events(stdout: str) -> list[tuple[float, str, str, str]]:
-    return [(float(m[1]), m[2], m[3], m[4]) for m in EVENT.finditer(stdout)]
-
-
 def _inject_mag_off(conn: mavutil.mavfile) -> None:
     conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0,
                                mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_OFF,
@@ -141,7 +136,7 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     assert injected_at_wall is not None, sitl_err
     assert monitor.returncode == 0, mon_err
     assert stop_s < 2.0
-    events = _events(mon_out)
+    events = monitor_events(mon_out)
     declared = [e for e in events if e[1:] == ("declared", "sensor:ahrs", "no_signal")]
     assert declared, mon_out
     assert INJECT_AT_S <= declared[0][0] <= INJECT_AT_S + 0.3
@@ -201,7 +196,7 @@ def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
                 p.wait()
         gcs.close()
     assert injected, sitl_err
-    live = [e for e in _events(mon_out) if e[1] == "declared" and e[3] != "stale"]  # stale: the SITL's end
+    live = [e for e in monitor_events(mon_out) if e[1] == "declared" and e[3] != "stale"]  # stale: the SITL's end
     assert [e[2:] for e in live] == [("sensor:ahrs", "no_signal")], (mon_out, mon_err)
 
     log = mavutil.mavlink_connection(str(state / "mav.tlog"))
@@ -325,7 +320,7 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
     assert external is not None and int(external[1]) > 0.9 * 12.0 * 100, sitl_out
     assert not any("timed out" in t for t in texts), texts
     assert any("injected actuator:lon_L floating" in t for t in texts)
-    declared = [e for e in _events(mon_out) if e[1] == "declared"]
+    declared = [e for e in monitor_events(mon_out) if e[1] == "declared"]
     assert ("sensor:ahrs", "no_signal") not in [e[2:] for e in declared]
     assert ("actuator:lon_L", "floating") in [e[2:] for e in declared], (mon_out, mon_err)
     worst = max(max(abs(r), abs(p)) for _, r, p in attitude)
@@ -485,8 +480,8 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
         # and the sensors reported stale once the SITL stopped sending), then stop the monitor
         deadline = time.monotonic() + 8.0
         while time.monotonic() < deadline and (
-                len(_events(mon_out.text())) < 2
-                or sum(t == "fdi/1/events" for _, t, _, _ in received) < len(_events(mon_out.text()))):
+                len(monitor_events(mon_out.text())) < 2
+                or sum(t == "fdi/1/events" for _, t, _, _ in received) < len(monitor_events(mon_out.text()))):
             time.sleep(0.05)
         time.sleep(0.5)  # let anything duplicated arrive too
         stop_at = time.monotonic()
@@ -540,7 +535,7 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
 
     # every event, the two of the outage first: on the events topic after the restart, exactly once, in
     # order, as the monitor printed them (the rest: sensors stale once the SITL stopped, at its end)
-    printed = [(f"{t:.2f}", action, target, mode) for t, action, target, mode in _events(out)]
+    printed = [(f"{t:.2f}", action, target, mode) for t, action, target, mode in monitor_events(out)]
     assert [e[1:] for e in printed[:2]] == [("declared", "sensor:ahrs", "no_signal"),
                                             ("cleared", "sensor:ahrs", "no_signal")], printed
     assert all(mode == "stale" and float(t) >= 12.0 - 0.05 for t, _, _, mode in printed[2:]), printed

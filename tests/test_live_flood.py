@@ -17,7 +17,7 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from tests.conftest import ROOT, free_udp_port
-from tests.procs import MavlinkRecorder, Output, stop_process
+from tests.procs import MavlinkRecorder, Output, monitor_events, stop_process
 
 pytestmark = pytest.mark.network
 
@@ -153,8 +153,8 @@ def test_a_udp_flood_changes_nothing_and_a_later_fault_is_declared(tmp_path: Pat
     m = re.search(r"'external_commands': (\d+)", sitl_text)
     assert m is not None, sitl_text
     assert int(m[1]) >= 0.98 * DURATION_S * 100, sitl_text  # one command per 10 ms tick, flood or not
-    events = re.findall(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=", out)
-    failures = [(float(t), target, mode) for t, action, target, mode in events
+    events = monitor_events(out)
+    failures = [(t, target, mode) for t, action, target, mode in events
                 if action == "declared" and mode != "stale"]
     assert failures and failures[0][1] == "sensor:ahrs" and FAULT_S <= failures[0][0] <= FAULT_S + 0.4, events
     assert {target for _, target, _ in failures} == {"sensor:ahrs"}, events

@@ -8,7 +8,6 @@ from __future__ import annotations
 import ast
 import asyncio
 import os
-import re
 import signal
 import socket
 import subprocess
@@ -22,6 +21,9 @@ from pymavlink import mavutil
 
 from fdi_monitor.mavlink.transport import MavLink
 from tests.conftest import ROOT, free_udp_port
+from tests.procs import MONITOR_EVENT as EVENT
+from tests.procs import MONITOR_FINAL_STATUS as FINAL_STATUS
+from tests.procs import MONITOR_STOPPED as STOPPED
 from tests.procs import Output
 
 pytestmark = pytest.mark.network
@@ -135,10 +137,6 @@ mode = "no_signal"
 start_s = 4.0
 """
 FAULT_AT_S = 4.0
-EVENT = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=")
-STOPPED = re.compile(r"fdi-monitor: stopped at vehicle t=([0-9.]+) s; (\d+) events, (\d+) inputs dropped")
-FINAL_STATUS = re.compile(r"monitor stopped: t=[0-9.]+ s, events \d+, drops (\d+) .*link bad_data (\d+) "
-                          r"unsigned (\d+) bad_signature (\d+)\)")
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps: 10 us units since 2015-01-01
 
 

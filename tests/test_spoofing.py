@@ -29,6 +29,9 @@ from fdi_monitor.core.errors import ConfigError
 from fdi_monitor.mavlink.statustext import reassemble
 from sim_bridge.endpoint import ALLOW_ANYONE, AllowPolicy, Senders, parse_sitl_config
 from tests.conftest import ROOT, free_udp_port
+from tests.procs import MONITOR_EVENT as EVENT
+from tests.procs import MONITOR_FINAL_STATUS as FINAL_STATUS
+from tests.procs import MONITOR_STOPPED as STOPPED
 from tests.procs import MavlinkRecorder, Output
 
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps: 10 us units since 2015-01-01
@@ -234,10 +237,6 @@ target = "sensor:ahrs"
 mode = "no_signal"
 start_s = 4.0
 """
-EVENT = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=")
-STOPPED = re.compile(r"fdi-monitor: stopped at vehicle t=([0-9.]+) s; (\d+) events, (\d+) inputs dropped")
-FINAL_STATUS = re.compile(r"monitor stopped: t=[0-9.]+ s, events \d+, drops (\d+) .*link bad_data (\d+) "
-                          r"unsigned (\d+) bad_signature (\d+)\)")
 
 
 def test_signed_monitor_rejects_1000_spoofed_messages_and_still_detects(tmp_path: Path) -> None:
