@@ -7,6 +7,8 @@ from collections.abc import Iterable
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from numpy.typing import NDArray
 
 from fdi_monitor.core.decision import BankDecision, Event
@@ -259,3 +261,26 @@ def test_as_dict_rounds_to_microseconds_and_millionths() -> None:
         "mode": "channel:ve",
         "probability": 0.123457,
     }
+
+
+# ============================================================================== evaluate_log (the pipeline's)
+
+
+@settings(max_examples=100, deadline=None)
+@given(st.lists(st.tuples(st.integers(0, 5), st.floats(-1e-6, 1e-6)), min_size=1, max_size=120))
+def test_evaluate_log_decides_exactly_as_evaluate(banks: dict[str, Bank], steps: list[tuple[int, float]]) -> None:
+    """The log-domain shortcut gives the same events and the same state as :meth:`evaluate` on the
+    exponentials, including posteriors within a hair of the declare threshold (where the shortcut
+    must not decide anything evaluate would not)."""
+    bank = banks["sensor:ahrs"]
+    a, b = BankDecision(bank, CONFIG), BankDecision(bank, CONFIG)
+    for i, (mode, hair) in enumerate(steps):
+        failed = min(max(CONFIG.declare_probability + hair, 0.0), 1.0) if mode else 0.0
+        mu = np.full(bank.size, 1e-9)
+        mu[mode] += failed
+        mu[0] += 1.0 - mu.sum()
+        log_mu = np.log(mu)
+        t = round(i * DT, 9)
+        assert a.evaluate(t, np.exp(log_mu)) == b.evaluate_log(t, log_mu)
+        assert (a.declared, a._candidate, a._switch, a._clear_since) == (b.declared, b._candidate, b._switch,
+                                                                          b._clear_since)

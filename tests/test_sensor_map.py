@@ -10,6 +10,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.config import load_scenario
@@ -434,3 +436,19 @@ def test_implausible_readings_and_actuators_out_of_range_are_refused(model: Vehi
     (cmd,) = decode_all(decoder, wire(codec, codec.actuator_output_status_encode(20_000, 127, [1.03, *[0.0] * 31])))
     assert isinstance(cmd, ActuatorCommand)
     np.testing.assert_allclose(cmd.delta_rad[0], model.actuators.denormalise(np.ones(7))[0])
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1.0499999523162842, 1.0499999523162842, width=32), min_size=7, max_size=7))
+def test_decoded_commands_equal_the_array_denormalisation_bit_for_bit(
+    model: VehicleModel, smap: SensorMap, command: list[float]
+) -> None:
+    """The decoder computes per actuator in Python floats; it must give exactly the numbers that
+    ``ActuatorRanges.denormalise`` gives on the clipped array."""
+    codec = vehicle_codec()
+    decoder = MavlinkDecoder(model, smap)
+    (cmd,) = decode_all(decoder, wire(codec, codec.actuator_output_status_encode(10_000, 127, [*command, *[0.0] * 25])))
+    assert isinstance(cmd, ActuatorCommand)
+    expected = model.actuators.denormalise(np.clip(np.array(command, dtype=np.float64), -1.0, 1.0))
+    assert cmd.delta_rad.dtype == np.float64 and cmd.delta_rad.shape == (7,)
+    assert np.array_equal(cmd.delta_rad, expected)

@@ -7,6 +7,7 @@ confirmation times (vehicle time, from the first evaluation past the threshold) 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -17,6 +18,7 @@ from fdi_monitor.core.hypotheses import Bank
 from fdi_monitor.core.monitor_config import DecisionConfig
 
 Action = Literal["declared", "cleared"]
+_EPS = 1e-9  # times and probabilities within this of a threshold count as reaching it
 
 
 @dataclass(frozen=True)
@@ -66,14 +68,24 @@ class BankDecision:
         self._switch: int | None = None         # a mode of the declared target being confirmed
         self._switch_since = 0.0
         self._clear_since: float | None = None
+        # evaluate's common case ("no target can reach the threshold"), as a bound on log mu[0]; the
+        # margin (far above exp's rounding) makes it imply evaluate's own test, so the result is the same
+        self._log_quiet = math.log(1.0 - (config.declare_probability - _EPS)) + 1e-12
 
     def group_mass(self, mu: NDArray[np.float64], index: int) -> float:
         """The posterior mass of every failure mode of hypothesis ``index``'s target."""
         return float(mu[self._group[index]].sum())
 
+    def evaluate_log(self, t_s: float, log_mu: NDArray[np.float64]) -> list[Event]:
+        """:meth:`evaluate` on log-probabilities, without the exponentials in the common case."""
+        if self.declared is None and log_mu[0] > self._log_quiet:
+            self._candidate = None
+            return []
+        return self.evaluate(t_s, np.exp(log_mu))
+
     def evaluate(self, t_s: float, mu: NDArray[np.float64]) -> list[Event]:
         cfg = self.config
-        eps = 1e-9
+        eps = _EPS
         if self.declared is None and 1.0 - float(mu[0]) < cfg.declare_probability - eps:
             # the common case, exactly: no target's mass (at most 1 - mu[0]) can reach the threshold
             self._candidate = None

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from fdi_monitor.core import kernels
 from fdi_monitor.core.lqr import LqrGain, design_lqr
 from fdi_monitor.core.vehicle import ControllerSpec, VehicleModel
 
@@ -67,6 +68,7 @@ class MultipleModelController:
         self.gains = gains
         self.K = np.stack([g.K for g in gains])             # (hypotheses, actuators, states + 1)
         self.state_index = list(gains[0].state_index)
+        self._state_index = np.array(self.state_index, dtype=np.int64)
         self.w_position = gains[0].w_position
         self.dt_s = model.dt_s
         self.max_step = blend_rate_per_s * model.dt_s
@@ -74,7 +76,7 @@ class MultipleModelController:
         self.high = model.actuators.high
         first = np.zeros(len(gains))
         first[0] = 1.0
-        self.state = BlendState(first)
+        self.state = BlendState(first)  # its weights are updated in place
 
     def outputs(self, x_est: FloatArray, climb_rate_cmd_mps: float, xi: float) -> FloatArray:
         """Every controller's unsaturated output ``-K_j [x_c - x_ref; xi]`` (hypotheses x actuators)."""
@@ -85,18 +87,17 @@ class MultipleModelController:
         return out
 
     def step(self, x_est: FloatArray, climb_rate_cmd_mps: float, target_weights: FloatArray) -> FloatArray:
-        """One control period: blend, saturate, update the integrator. Returns the command (rad)."""
+        """One control period: blend, saturate, update the integrator. Returns the command (rad).
+
+        The weights move toward ``target_weights`` by :func:`rate_limited`; the command is the
+        saturated ``weights @ outputs(x_est, climb_rate_cmd_mps, xi)``; ``xi`` integrates the
+        climb-rate error unless that would push a saturated actuator further out. Computed in one
+        compiled call (:func:`fdi_monitor.core.kernels.mm_ftc_step`)."""
         st = self.state
-        st.weights = rate_limited(st.weights, target_weights, self.max_step)
-        raw = st.weights @ self.outputs(x_est, climb_rate_cmd_mps, st.xi)
-        command = np.clip(raw, self.low, self.high)
-        e_w = x_est[self.state_index[self.w_position]] + climb_rate_cmd_mps
-        xi_next = st.xi - self.dt_s * e_w
-        if np.any(command != raw):
-            # d(raw)/d(xi) = -(w @ K[:, :, -1]); hold xi if the step drives a saturated channel further out
-            push = -(st.weights @ self.K[:, :, -1]) * (xi_next - st.xi)
-            if np.any(((raw > self.high) & (push > 0)) | ((raw < self.low) & (push < 0))):
-                xi_next = st.xi
-        st.xi = xi_next
-        out: FloatArray = command
-        return out
+        command = np.empty(self.K.shape[1])
+        st.xi = kernels.mm_ftc_step(
+            self.K, self._state_index, self.w_position, st.weights, np.asarray(target_weights, dtype=np.float64),
+            self.max_step, np.asarray(x_est, dtype=np.float64), float(climb_rate_cmd_mps), st.xi, self.low,
+            self.high, self.dt_s, command,
+        )
+        return command

@@ -68,11 +68,15 @@ class CoupledImm:
         self._gate = config.innovation_gate_sigma
         self.x = np.zeros((self.n_models, n))
         self.P = np.tile(np.diag(np.square(config.initial_sigma)), (self.n_models, 1, 1))
+        # every bank's log-probabilities, in bank order; ``log_mu[b]`` is bank b's view of them
+        self._log_mu_all = np.empty(self.n_models)
         self.log_mu: list[FloatArray] = []
         for bank in self.banks:
             mu = np.full(bank.size, 1e-6)
             mu[0] = 1.0 - 1e-6 * (bank.size - 1)
-            self.log_mu.append(np.log(mu))
+            view = self._log_mu_all[bank.first : bank.stop]
+            view[:] = np.log(mu)
+            self.log_mu.append(view)
         # per-model actuator health: actuator models fixed, sensor-bank models follow a_bar
         ab = self.actuator_bank
         own_health = ab.actuator_health
@@ -105,7 +109,8 @@ class CoupledImm:
 
     def all_probabilities(self) -> FloatArray:
         """Every hypothesis's posterior, in bank order (the indicators.csv columns)."""
-        return np.concatenate([np.exp(lm) for lm in self.log_mu])
+        out: FloatArray = np.exp(self._log_mu_all)
+        return out
 
     def expected_actuator_health(self) -> FloatArray:
         """``a_bar``: the actuator bank's posterior-weighted actuator health (1 = working)."""

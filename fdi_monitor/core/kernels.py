@@ -32,12 +32,32 @@ def _jit_fast(f: F) -> F:
     return cast(F, numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})(f))
 
 
+def _jit_contract(f: F) -> F:
+    """Multiply-adds fused (``fma``), nothing reordered: ``P - (a b) k`` stays exactly symmetric."""
+    return cast(F, numba.njit(cache=True, nogil=True, fastmath={"contract"})(f))
+
+
 @_jit_fast
 def predict(x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A) -> None:
     """``x_m <- Ad x_m + Bd (a_m * u)``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
-    exactly symmetric) for every model ``m``."""
+    exactly symmetric) for every model ``m``.
+
+    Only the nonzero entries of ``Ad`` enter the products (a hover model's discrete dynamics are
+    mostly decoupled: 30 of the Eagle-Eye's 100 entries are nonzero), found once per call."""
     n_models, n = x.shape
     n_act = u.shape[0]
+    # row i of Ad as (column, value) pairs
+    nz_count = np.zeros(n, dtype=np.int64)
+    nz_col = np.empty((n, n), dtype=np.int64)
+    nz_val = np.empty((n, n))
+    for i in range(n):
+        c = 0
+        for k in range(n):
+            if Ad[i, k] != 0.0:
+                nz_col[i, c] = k
+                nz_val[i, c] = Ad[i, k]
+                c += 1
+        nz_count[i] = c
     xn = np.empty(n)
     bu = np.empty(n_act)
     T = np.empty((n, n))
@@ -46,32 +66,33 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A) -> None:
             bu[j] = act_health[m, j] * u[j]
         for i in range(n):
             acc = 0.0
-            for k in range(n):
-                acc += Ad[i, k] * x[m, k]
+            for c in range(nz_count[i]):
+                acc += nz_val[i, c] * x[m, nz_col[i, c]]
             for j in range(n_act):
                 acc += Bd[i, j] * bu[j]
             xn[i] = acc
         x[m, :] = xn
-        # T = Ad P (row i of T is a combination of rows of P: contiguous inner loop)
-        T[:, :] = 0.0
+        # T = Ad P: row i of T combines the rows of P that row i of Ad picks
         for i in range(n):
-            for k in range(n):
-                a = Ad[i, k]
-                if a != 0.0:
-                    for j in range(n):
-                        T[i, j] += a * P[m, k, j]
-        # P = T Ad' + Q: element (i, j) is the dot product of rows i of T and j of Ad
+            for j in range(n):
+                T[i, j] = 0.0
+            for c in range(nz_count[i]):
+                a = nz_val[i, c]
+                k = nz_col[i, c]
+                for j in range(n):
+                    T[i, j] += a * P[m, k, j]
+        # P = T Ad' + Q: element (i, j) is row i of T dotted with row j of Ad
         for i in range(n):
             for j in range(i, n):
                 acc = 0.0
-                for k in range(n):
-                    acc += T[i, k] * Ad[j, k]
+                for c in range(nz_count[j]):
+                    acc += T[i, nz_col[j, c]] * nz_val[j, c]
                 v = acc + 0.5 * (Q[i, j] + Q[j, i])
                 P[m, i, j] = v
                 P[m, j, i] = v
 
 
-@_jit
+@_jit_contract
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u: A,
     act_health: A, health: A, variance: A, shared: bool, loglik: A, gate: float,
@@ -80,7 +101,12 @@ def scalar_updates(
 
     Model ``m`` sees channel ``c`` as ``h (c0_c + C_c x + D_c (a_m * u)) + v``, ``v ~ N(0, f r_c)``,
     with ``(h, f) = (health, variance)[row, c]`` and ``row = 0`` if ``shared`` else ``m - lo``.
-    Adds each model's log-likelihood to ``loglik[m]``. ``P - (P c)(P c)' / s`` is exactly symmetric.
+    Adds each model's log-likelihood to ``loglik[m]``.
+
+    ``P <- P - (P c)(P c)' / s`` is computed element by element as ``P_ij - (pc_i pc_j) (1 / s)``: the
+    product ``pc_i pc_j`` is the same number for ``(i, j)`` and ``(j, i)``, so a symmetric ``P`` stays
+    exactly symmetric while every row is updated whole (contiguous, vectorised). Measurement rows are
+    mostly unit vectors: only the nonzero entries of ``C`` and ``D`` enter the products.
 
     Validation gate: an innovation beyond ``gate`` standard deviations does not update that model's
     state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
@@ -89,6 +115,20 @@ def scalar_updates(
     n = x.shape[1]
     n_ch = C.shape[0]
     n_act = u.shape[0]
+    # the nonzero entries of each channel's C and D rows
+    c_count = np.zeros(n_ch, dtype=np.int64)
+    c_col = np.empty((n_ch, n), dtype=np.int64)
+    d_count = np.zeros(n_ch, dtype=np.int64)
+    d_col = np.empty((n_ch, n_act), dtype=np.int64)
+    for ch in range(n_ch):
+        for k in range(n):
+            if C[ch, k] != 0.0:
+                c_col[ch, c_count[ch]] = k
+                c_count[ch] += 1
+        for j in range(n_act):
+            if D[ch, j] != 0.0:
+                d_col[ch, d_count[ch]] = j
+                d_count[ch] += 1
     pc = np.empty(n)
     for m in range(lo, hi):
         row = 0 if shared else m - lo
@@ -96,26 +136,28 @@ def scalar_updates(
             h = health[row, ch]
             var = variance[row, ch] * r[ch]
             pred = c0[ch]
-            for k in range(n):
+            for q in range(c_count[ch]):
+                k = c_col[ch, q]
                 pred += C[ch, k] * x[m, k]
-            for j in range(n_act):
+            for q in range(d_count[ch]):
+                j = d_col[ch, q]
                 pred += D[ch, j] * act_health[m, j] * u[j]
             nu = z[ch] - h * pred
-            s = var
-            # P c from the rows of P picked by c's nonzero entries (P is exactly symmetric): measurement
-            # rows are mostly unit vectors, so this skips most of the products
-            pc[:] = 0.0
-            for k in range(n):
+            # P c from the rows of P that c picks (P is exactly symmetric)
+            for i in range(n):
+                pc[i] = 0.0
+            for q in range(c_count[ch]):
+                k = c_col[ch, q]
                 c = C[ch, k]
-                if c != 0.0:
-                    for i in range(n):
-                        pc[i] += P[m, k, i] * c
+                for i in range(n):
+                    pc[i] += P[m, k, i] * c
             for i in range(n):
                 pc[i] *= h
             cpc = 0.0
-            for i in range(n):
-                cpc += C[ch, i] * pc[i]
-            s += h * cpc
+            for q in range(c_count[ch]):
+                k = c_col[ch, q]
+                cpc += C[ch, k] * pc[k]
+            s = var + h * cpc
             nis = nu * nu / s
             if nis > gate * gate:
                 loglik[m] += -0.5 * (gate * gate + math.log(s) + _LOG_2PI)
@@ -123,12 +165,11 @@ def scalar_updates(
             g = nu / s
             for i in range(n):
                 x[m, i] += pc[i] * g
+            inv_s = 1.0 / s
             for i in range(n):
-                pi_s = pc[i] / s
-                for j in range(i, n):
-                    v = P[m, i, j] - pi_s * pc[j]
-                    P[m, i, j] = v
-                    P[m, j, i] = v
+                pci = pc[i]
+                for j in range(n):
+                    P[m, i, j] -= (pci * pc[j]) * inv_s
             loglik[m] += -0.5 * (nis + math.log(s) + _LOG_2PI)
 
 
@@ -212,13 +253,14 @@ def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
             Pm[b, a] = Pm[a, b]
 
 
-@_jit_fast
+@_jit_contract
 def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
     """IMM interaction for one bank (models ``first..first+len(mu)-1``), in place.
 
     ``w[i, j] = mu_{i|j}`` are the mixing weights. ``x0_j = sum_i w_ij x_i`` and
     ``P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)')`` (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6).
-    The upper triangle is accumulated and mirrored, so every ``P0_j`` is exactly symmetric.
+    Each term ``w_ij (P_i[a, b] + d_a d_b)`` is the same number for ``(a, b)`` and ``(b, a)``, so the
+    whole rows are accumulated (vectorised) and every ``P0_j`` is exactly symmetric.
     """
     size = mu.shape[0]
     n = x.shape[1]
@@ -237,15 +279,14 @@ def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
             for k in range(n):
                 d[k] = x[first + i, k] - x0[j, k]
             for a in range(n):
-                wda = wij * d[a]
-                for b in range(a, n):
-                    P0[j, a, b] += wij * P[first + i, a, b] + wda * d[b]
+                da = d[a]
+                for b in range(n):
+                    P0[j, a, b] += wij * (P[first + i, a, b] + da * d[b])
     for j in range(size):
         for a in range(n):
             x[first + j, a] = x0[j, a]
-            for b in range(a, n):
+            for b in range(n):
                 P[first + j, a, b] = P0[j, a, b]
-                P[first + j, b, a] = P0[j, a, b]
 
 
 # ---------------------------------------------------------------------------- fused steps
@@ -327,3 +368,48 @@ def update_step(
                        True, loglik, gate)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
+
+
+# ---------------------------------------------------------------------------- MM-FTC
+# The control step of fdi_monitor.core.ftc.MultipleModelController, once per command period: a dozen
+# numpy calls on vectors of 7 to 11 numbers cost more than the arithmetic, so it is written out here.
+
+
+@_jit
+def mm_ftc_step(
+    K: A, state_index: NDArray[np.int64], w_position: int, weights: A, target: A, max_step: float,
+    x_est: A, climb_rate_cmd: float, xi: float, low: A, high: A, dt: float, command: A,
+) -> float:
+    """One MM-FTC period (see :meth:`fdi_monitor.core.ftc.MultipleModelController.step`): move
+    ``weights`` toward ``target`` (:func:`fdi_monitor.core.ftc.rate_limited`, in place), write the
+    saturated blend ``sum_j w_j (-K_j [x_c - x_ref; xi])`` to ``command`` and return the next
+    integrator value (held when integrating would push a saturated actuator further out)."""
+    n_hyp, n_act, n_z = K.shape
+    largest = 0.0
+    for j in range(n_hyp):
+        largest = max(largest, abs(target[j] - weights[j]))
+    alpha = 1.0 if largest <= max_step else max_step / largest
+    for j in range(n_hyp):
+        weights[j] = weights[j] + alpha * (target[j] - weights[j])
+    z = np.empty(n_z)
+    for i in range(n_z - 1):
+        z[i] = x_est[state_index[i]]
+    z[w_position] += climb_rate_cmd  # w - w_ref with w_ref = -hdot_cmd
+    z[n_z - 1] = xi
+    xi_next = xi - dt * (x_est[state_index[w_position]] + climb_rate_cmd)
+    hold = False
+    for a in range(n_act):
+        raw = 0.0
+        k_xi = 0.0
+        for j in range(n_hyp):
+            out = 0.0
+            for i in range(n_z):
+                out += K[j, a, i] * z[i]
+            raw += weights[j] * -out
+            k_xi += weights[j] * K[j, a, n_z - 1]
+        command[a] = min(max(raw, low[a]), high[a])
+        # d(raw)/d(xi) = -(w @ K[:, a, -1]): does the integrator step push a saturated channel further out?
+        push = -k_xi * (xi_next - xi)
+        if (raw > high[a] and push > 0.0) or (raw < low[a] and push < 0.0):
+            hold = True
+    return xi if hold else xi_next

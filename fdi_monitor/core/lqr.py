@@ -11,7 +11,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import control
 import numpy as np
 from numpy.typing import NDArray
 
@@ -68,6 +67,10 @@ def design_lqr(
     phi, gamma = augmented_system(model, spec, B)
     Q = np.diag([*spec.state_weights, spec.integral_weight])
     R = np.diag(spec.actuator_weights)
+    # imported here: python-control brings scipy.signal and matplotlib (about a second of start-up),
+    # which replay and the monitor without --ftc never need
+    import control
+
     try:
         K, _, _ = control.dlqr(phi, gamma, Q, R)
     except (ValueError, np.linalg.LinAlgError, control.ControlArgument) as exc:

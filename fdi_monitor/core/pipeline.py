@@ -44,6 +44,7 @@ class _SensorTrack:
     name: str
     size: int
     period_s: float
+    limit_s: float              # silent for longer than this: stale
     last_t: float | None = None
     stale: bool = False
 
@@ -64,7 +65,10 @@ class FdiPipeline:
         self.imm.learning = config.fdi.warmup_s <= 0.0
         self.decisions = [BankDecision(b, config.decision) for b in self.imm.banks]
         self.columns = tuple(h.column for b in self.imm.banks for h in b.hypotheses)
-        self._tracks = {s.name: _SensorTrack(s.index, s.name, s.size, s.period_s) for s in model.sensors}
+        self._tracks = {
+            s.name: _SensorTrack(s.index, s.name, s.size, s.period_s, config.stale.limit_s(s.period_s))
+            for s in model.sensors
+        }
         self._dt = model.dt_s
         self._t0: float | None = None
         self.k = 0
@@ -123,12 +127,11 @@ class FdiPipeline:
     def _check_stale(self) -> list[Event]:
         t = self.t_s
         out = []
-        stale = self.config.stale
         for track in self._tracks.values():
             since = self._t0 if track.last_t is None else track.last_t
             if since is None or track.stale:
                 continue
-            if t - since > stale.limit_s(track.period_s) + _TICK_EPS:
+            if t - since > track.limit_s + _TICK_EPS:
                 track.stale = True
                 out.append(Event(t, "declared", f"sensor:{track.name}", "stale", 1.0))
         self.events.extend(out)
@@ -148,14 +151,14 @@ class FdiPipeline:
 
     def stale_limit_s(self, sensor: str) -> float:
         """How long ``sensor`` may be silent before it is stale (s)."""
-        return self.config.stale.limit_s(self._tracks[sensor].period_s)
+        return self._tracks[sensor].limit_s
 
     def _evaluate(self, bank_index: int) -> list[Event]:
         if not self.imm.learning:
             if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
                 return []
             self.imm.learning = True
-        events = self.decisions[bank_index].evaluate(self.t_s, self.imm.probabilities(bank_index))
+        events = self.decisions[bank_index].evaluate_log(self.t_s, self.imm.log_mu[bank_index])
         self.events.extend(events)
         return events
 

@@ -36,6 +36,17 @@ class Sample:
             raise InputError(f"sample of {self.sensor!r} at t={self.t_s}: non-finite value in {z.tolist()}")
         object.__setattr__(self, "z", z)
 
+    @classmethod
+    def prechecked(cls, t_s: float, sensor: str, z: FloatArray) -> Sample:
+        """A sample whose maker has already checked what construction checks (finite time; ``z`` a
+        fresh 1-D float64 array of finite values): the decoders' per-message path, where those checks
+        were a tenth of the cost of a sample."""
+        sample = object.__new__(cls)
+        object.__setattr__(sample, "t_s", t_s)
+        object.__setattr__(sample, "sensor", sensor)
+        object.__setattr__(sample, "z", z)
+        return sample
+
 
 @dataclass(frozen=True)
 class ActuatorCommand:
@@ -51,6 +62,15 @@ class ActuatorCommand:
         if d.ndim != 1 or not np.isfinite(d).all():
             raise InputError(f"actuator command at t={self.t_s}: expected a finite 1-D vector, got {d.tolist()}")
         object.__setattr__(self, "delta_rad", d)
+
+    @classmethod
+    def prechecked(cls, t_s: float, delta_rad: FloatArray) -> ActuatorCommand:
+        """A command whose maker has already checked what construction checks (see
+        :meth:`Sample.prechecked`)."""
+        command = object.__new__(cls)
+        object.__setattr__(command, "t_s", t_s)
+        object.__setattr__(command, "delta_rad", delta_rad)
+        return command
 
 
 @dataclass(frozen=True)

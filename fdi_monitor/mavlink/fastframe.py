@@ -76,6 +76,7 @@ class _Layout:
     unpacker: struct.Struct
     fields: tuple[tuple[str, int, int], ...]   # (name, first index in the unpacked tuple, count)
     headers_only: bool = False                  # checked, but returned without its fields
+    scalar_names: tuple[str, ...] | None = None  # every field one number: the unpacked tuple in name order
 
 
 def _layout(cls: Any) -> _Layout:
@@ -86,7 +87,9 @@ def _layout(cls: Any) -> _Layout:
         # as one bytes item (count 1)
         fields.append((name, start, count))
         start += count
-    return _Layout(cls.msgname, bytes((cls.crc_extra,)), cls.unpacker, tuple(fields))
+    scalar = all(count == 1 for count in cls.lengths) and "s" not in cls.unpacker.format
+    return _Layout(cls.msgname, bytes((cls.crc_extra,)), cls.unpacker, tuple(fields),
+                   scalar_names=tuple(cls.ordered_fieldnames) if scalar else None)
 
 
 class FrameDecoder:
@@ -140,13 +143,17 @@ class FrameDecoder:
         (crc,) = _CRC.unpack_from(frame, end)
         if crc != _crc(bytes(frame[1:end]) + layout.crc_extra):
             return None
+        msgbuf = bytes(frame)
         if layout.headers_only:
-            return FastMessage(layout.name, seq, sysid, compid, bytes(frame), {})
-        payload = bytes(frame[header_len:end])
+            return FastMessage(layout.name, seq, sysid, compid, msgbuf, {})
+        payload = msgbuf[header_len:end]
         size = layout.unpacker.size
         if len(payload) < size:
             payload += bytes(size - len(payload))
         values = layout.unpacker.unpack_from(payload)
+        if layout.scalar_names is not None:
+            scalars = dict(zip(layout.scalar_names, values, strict=True))
+            return FastMessage(layout.name, seq, sysid, compid, msgbuf, scalars)
         fields: dict[str, Any] = {}
         for name, start, count in layout.fields:
             v = values[start]
@@ -156,4 +163,4 @@ class FrameDecoder:
                 fields[name] = v.rstrip(b"\x00")
             else:
                 fields[name] = v
-        return FastMessage(layout.name, seq, sysid, compid, bytes(frame), fields)
+        return FastMessage(layout.name, seq, sysid, compid, msgbuf, fields)

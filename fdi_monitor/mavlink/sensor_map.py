@@ -45,7 +45,7 @@ from typing import Any, Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.errors import ConfigError, InputError
+from fdi_monitor.core.errors import ConfigError
 from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.core.timeline import Timeline, TimelinePolicy
 from fdi_monitor.core.vehicle import VehicleModel
@@ -618,6 +618,10 @@ class MavlinkDecoder:
                 )
             )
         self._route(sensor_map.actuators.message).actuators = sensor_map.actuators
+        ranges = model.actuators
+        self._act_min = [float(v) for v in ranges.min_rad]
+        self._act_span = [float(v) for v in ranges.max_rad - ranges.min_rad]
+        self._act_trim = [float(v) for v in ranges.trim_rad]
 
     def _route(self, message: str) -> _Route:
         if message not in self._routes:
@@ -715,31 +719,29 @@ class MavlinkDecoder:
                 if bits & s.fresh_bits:  # some channels fresh, some not: no whole sample
                     self.counters[f"partial_update:{s.name}"] += 1
                 return None  # no bits: this message simply carries no sample of the sensor
-        raw = [getattr(msg, f) for f in s.fields]
-        if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in raw):
-            self.counters[f"non_finite:{s.name}"] += 1
-            return None
         values = []
-        for v, offset, scale, wrap_c0, c0, limit in zip(raw, s.offset, s.scale, s.wrap_c0, s.c0, s.limit,
+        for f, offset, scale, wrap_c0, c0, limit in zip(s.fields, s.offset, s.scale, s.wrap_c0, s.c0, s.limit,
                                                         strict=True):
+            v = getattr(msg, f)
+            if not isinstance(v, (int, float)):
+                self.counters[f"non_finite:{s.name}"] += 1
+                return None
             value = (float(v) - offset) / scale
-            if not math.isfinite(value):  # a huge float32 over a tiny scale
+            if not math.isfinite(value):  # a non-finite reading, or a huge float32 over a tiny scale
                 self.counters[f"non_finite:{s.name}"] += 1
                 return None
             if abs(value - c0) > limit:
                 self.counters[f"implausible:{s.name}"] += 1
                 return None
             values.append(value if wrap_c0 is None else wrap_c0 + math.remainder(value - wrap_c0, _TWO_PI))
-        z = np.array(values)
         if not self._accept_time(s.name, t_s, allow_equal=False, min_interval_s=s.min_interval_s):
             return None
-        try:
-            sample = Sample(t_s, s.name, z)
-        except InputError:
+        if not math.isfinite(t_s):
             self.counters[f"invalid:{s.name}"] += 1
             return None
         self.decoded[s.name] += 1
-        return sample
+        # every value and the time checked finite above: what Sample's own checks would do
+        return Sample.prechecked(t_s, s.name, np.array(values))
 
     def _command(self, msg: Any, a: ActuatorBinding, t_s: float) -> ActuatorCommand | None:
         n = self.model.n_actuators
@@ -759,16 +761,23 @@ class MavlinkDecoder:
         if not all(isinstance(v, (int, float)) for v in raw):
             self.counters["non_finite:actuators"] += 1
             return None
-        normalised = (np.array(raw, dtype=np.float64) - a.offset) / a.scale
-        if not np.isfinite(normalised).all():
+        # per actuator, in Python floats (the same IEEE operations, in the same order, as
+        # ActuatorRanges.denormalise on arrays, without numpy's cost on seven numbers)
+        normalised = [(float(v) - a.offset) / a.scale for v in raw]
+        if not all(math.isfinite(v) for v in normalised):
             self.counters["non_finite:actuators"] += 1
             return None
-        if not np.all(np.abs(normalised) <= _ACTUATOR_RANGE_TOLERANCE):
+        if not all(abs(v) <= _ACTUATOR_RANGE_TOLERANCE for v in normalised):
             self.counters["out_of_range:actuators"] += 1
             return None
-        normalised = np.clip(normalised, -1.0, 1.0)  # an actuator cannot go beyond its range
-        delta = self.model.actuators.denormalise(normalised)
         if not self._accept_time("actuators", t_s, allow_equal=True):
             return None
+        if not math.isfinite(t_s):
+            self.counters["non_finite:actuators"] += 1
+            return None
+        delta = [
+            (lo + (min(max(v, -1.0), 1.0) + 1.0) * 0.5 * span) - trim  # an actuator cannot go beyond its range
+            for v, lo, span, trim in zip(normalised, self._act_min, self._act_span, self._act_trim, strict=True)
+        ]
         self.decoded["actuators"] += 1
-        return ActuatorCommand(t_s, delta)
+        return ActuatorCommand.prechecked(t_s, np.array(delta))
