@@ -114,11 +114,13 @@ def load_scenario(
     )
 
 
-def load_vehicle(path: str | os.PathLike[str] = DEFAULT_VEHICLE) -> VehicleModel:
+def load_vehicle(path: str | os.PathLike[str] = DEFAULT_VEHICLE, *, check_controllers: bool = True) -> VehicleModel:
     """Read a vehicle-model file (``config/eagle_eye.toml``), assemble its matrices and check that the
     model can be flown: ``(A, B)`` stabilisable, also with any one actuator floating, and a stabilising
     LQR of the file's ``[controller]`` for each of those hypotheses (what the built-in FCS and the MM-FTC
-    design at start-up), so a bad model fails here, before anything is started.
+    design at start-up), so a bad model fails here, before anything is started. A caller that never
+    controls the vehicle (tlog replay) passes ``check_controllers=False``: the design costs python-control's
+    import, about a second.
 
     Raises
     ------
@@ -129,7 +131,8 @@ def load_vehicle(path: str | os.PathLike[str] = DEFAULT_VEHICLE) -> VehicleModel
     """
     model = assemble(parse_vehicle(load_toml(path), source=str(path)))
     check_stabilisable(model)
-    _check_controllers(model)
+    if check_controllers:
+        _check_controllers(model)
     return model
 
 

@@ -407,7 +407,7 @@ def run_replay_cli(args: Any) -> int:
     try:
         vehicle_path = getattr(args, "vehicle", None) or DEFAULT_VEHICLE
         config_path = getattr(args, "config", None) or DEFAULT_MONITOR
-        model = load_vehicle(vehicle_path)
+        model = load_vehicle(vehicle_path, check_controllers=False)  # replay flies nothing
         config = load_monitor_config(config_path, n_states=model.n_states)
         section = load_toml(config_path).get("sensor_map")
         sensor_map = parse_sensor_map(section, source=str(config_path), model=model)

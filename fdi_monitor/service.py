@@ -158,8 +158,10 @@ class MonitorService:
         try:
             if self.options.tlog is not None:
                 self._tlog = TlogWriter(self.options.tlog)
+            # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input)
             self._link = await MavLink.open(self.options.link, src_system=self.options.vehicle_sysid,
-                                            src_component=MONITOR_COMPID, on_message=self._on_message)
+                                            src_component=MONITOR_COMPID, on_message=self._on_message,
+                                            fast_types=self.sensor_map.messages)
             if self.options.signing_key is not None:
                 self._link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
             for url in self.options.mirrors:

@@ -151,3 +151,20 @@ def test_other_types_can_come_back_checked_but_without_fields() -> None:
     assert decoder.decode(frame) is None        # still CRC-checked
     assert FrameDecoder(MAPPED).decode(bytes(codec.named_value_float_encode(5, b"x", 0.0).pack(codec))) is False
     assert isinstance(decoder.decode(bytes(codec.attitude_encode(1, 0.1, 0, 0, 0, 0, 0).pack(codec))).roll, float)
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.binary(max_size=300), st.integers(0, 255))
+def test_crc_chained_over_the_extra_byte_equals_pymavlinks_x25(data: bytes, extra: int) -> None:
+    """The frame check computes the CRC over the frame in place and then over the CRC-extra byte;
+    that equals pymavlink's X.25 CRC of the two joined, with fastcrc and without it."""
+    from fdi_monitor.mavlink import fastframe
+
+    expected = mavlink2.x25crc(data + bytes((extra,))).crc
+    assert fastframe._crc(memoryview(bytearray(data)), bytes((extra,))) == expected
+    saved = fastframe._MCRF4XX
+    try:
+        fastframe._MCRF4XX = None  # the pure-Python fallback
+        assert fastframe._crc(memoryview(bytearray(data)), bytes((extra,))) == expected
+    finally:
+        fastframe._MCRF4XX = saved

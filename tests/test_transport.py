@@ -520,3 +520,57 @@ async def test_setup_signing_rejects_a_short_key(links: Links) -> None:
     link = await links.open("udpin:127.0.0.1:0")
     with pytest.raises(ValueError, match="32 bytes"):
         link.setup_signing(b"short", sign_outgoing=True)
+
+
+# ---------------------------------------------------------------------------- fast decoding
+
+
+async def test_fast_types_deliver_what_pymavlink_delivers_and_fall_back_for_anything_else(links: Links) -> None:
+    """A link with ``fast_types`` and one without get the same datagrams: they deliver the same
+    messages (type, source, every field) and count the same; only the datagrams made wholly of valid
+    frames of the fast types come out as FastMessage."""
+    from fdi_monitor.mavlink.fastframe import FastMessage
+
+    fast_inbox, slow_inbox = Inbox(), Inbox()
+    fast = await links.open("udpin:127.0.0.1:0", on_message=fast_inbox,
+                            fast_types=("HIGHRES_IMU", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS"))
+    slow = await links.open("udpin:127.0.0.1:0", on_message=slow_inbox)
+    codec = mavlink2.MAVLink(None, 1, 1)
+
+    def pack(msg: Any) -> bytes:
+        return bytes(msg.pack(codec))
+
+    imu = pack(codec.highres_imu_encode(10_000, 0.1, 0.2, -9.8, 0.01, -0.02, 0.03, 0, 0, 0, 0, 0, 0, 0x3F, 0))
+    att = pack(codec.attitude_encode(10, 0.01, 0.02, 0.7, 0.0, 0.0, 0.0))
+    aos = pack(codec.actuator_output_status_encode(10_000, 127, [0.1 * i for i in range(32)]))
+    hb = raw_heartbeat(src_system=1)
+    flipped = bytearray(att)
+    flipped[14] ^= 0x10
+    datagrams = [
+        imu + att + aos,            # all fast: decoded without pymavlink
+        imu + hb,                   # a HEARTBEAT in it: pymavlink decodes the whole datagram
+        att[:-3],                   # cut short
+        bytes(flipped),             # bad CRC
+        b"\x00\x01garbage" + att,   # garbage before a frame
+        aos + b"\xfd\x05",          # a frame, then the start of another
+        att,
+    ]
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as raw:
+        for datagram in datagrams:
+            raw.sendto(datagram, ("127.0.0.1", port_of(fast)))
+            raw.sendto(datagram, ("127.0.0.1", port_of(slow)))
+            await asyncio.sleep(0)
+        await wait_until(lambda: fast.counters["rx_datagrams"] == len(datagrams)
+                         and slow.counters["rx_datagrams"] == len(datagrams))
+    assert fast_inbox.types() == slow_inbox.types()
+    assert fast_inbox.types()[:3] == ["HIGHRES_IMU", "ATTITUDE", "ACTUATOR_OUTPUT_STATUS"]
+    for (f, _), (s, _) in zip(fast_inbox.items, slow_inbox.items, strict=True):
+        assert (f.get_srcSystem(), f.get_srcComponent(), f.get_seq()) == (
+            s.get_srcSystem(), s.get_srcComponent(), s.get_seq())
+        assert bytes(f.get_msgbuf()) == bytes(s.get_msgbuf())
+        for name in s.get_fieldnames():
+            assert getattr(f, name) == getattr(s, name), name
+    fast_decoded = [type(m) is FastMessage for m, _ in fast_inbox.items]
+    assert fast_decoded == [True] * 3 + [False] * (len(fast_decoded) - 4) + [True]
+    for name in ("rx_messages", "bad_data", "truncated", "unknown_msgid", "decode_error"):
+        assert fast.counters[name] == slow.counters[name], name

@@ -32,11 +32,11 @@ _CRC = struct.Struct("<H")
 _MCRF4XX = getattr(mavlink2, "mcrf4xx", None)  # fastcrc's CRC-16/MCRF4XX, when pymavlink found it
 
 
-def _crc(data: bytes) -> int:
-    """MAVLink's X.25 CRC (CRC-16/MCRF4XX), as pymavlink computes it."""
+def _crc(data: bytes | bytearray | memoryview, extra: bytes) -> int:
+    """MAVLink's X.25 CRC (CRC-16/MCRF4XX) of ``data`` then ``extra``, as pymavlink computes it."""
     if _MCRF4XX is not None:
-        return int(_MCRF4XX(data, 0xFFFF))
-    return int(mavlink2.x25crc(data).crc)
+        return int(_MCRF4XX(extra, _MCRF4XX(data, 0xFFFF)))  # no final XOR: the CRC of a + b chains
+    return int(mavlink2.x25crc(bytes(data) + extra).crc)
 
 
 class FastMessage:
@@ -141,7 +141,7 @@ class FrameDecoder:
         if frame[1] != end - header_len:
             return None
         (crc,) = _CRC.unpack_from(frame, end)
-        if crc != _crc(bytes(frame[1:end]) + layout.crc_extra):
+        if crc != _crc(memoryview(frame)[1:end], layout.crc_extra):
             return None
         msgbuf = bytes(frame)
         if layout.headers_only:

@@ -758,26 +758,30 @@ class MavlinkDecoder:
                     return None
         else:
             raw = [getattr(msg, f) for f in a.fields]
-        if not all(isinstance(v, (int, float)) for v in raw):
-            self.counters["non_finite:actuators"] += 1
-            return None
         # per actuator, in Python floats (the same IEEE operations, in the same order, as
         # ActuatorRanges.denormalise on arrays, without numpy's cost on seven numbers)
-        normalised = [(float(v) - a.offset) / a.scale for v in raw]
-        if not all(math.isfinite(v) for v in normalised):
+        offset, scale = a.offset, a.scale
+        delta = []
+        for v, lo, span, trim in zip(raw, self._act_min, self._act_span, self._act_trim, strict=True):
+            if not isinstance(v, (int, float)):
+                break
+            c = (float(v) - offset) / scale
+            if not abs(c) <= _ACTUATOR_RANGE_TOLERANCE:  # also for NaN
+                break
+            delta.append((lo + (min(max(c, -1.0), 1.0) + 1.0) * 0.5 * span) - trim)  # clipped to the range
+        else:
+            if not self._accept_time("actuators", t_s, allow_equal=True):
+                return None
+            if not math.isfinite(t_s):
+                self.counters["non_finite:actuators"] += 1
+                return None
+            self.decoded["actuators"] += 1
+            return ActuatorCommand.prechecked(t_s, np.array(delta))
+        # refused: name the first of these that fails for the whole vector
+        if not all(isinstance(v, (int, float)) for v in raw) or not all(
+            math.isfinite((float(v) - offset) / scale) for v in raw
+        ):
             self.counters["non_finite:actuators"] += 1
-            return None
-        if not all(abs(v) <= _ACTUATOR_RANGE_TOLERANCE for v in normalised):
+        else:
             self.counters["out_of_range:actuators"] += 1
-            return None
-        if not self._accept_time("actuators", t_s, allow_equal=True):
-            return None
-        if not math.isfinite(t_s):
-            self.counters["non_finite:actuators"] += 1
-            return None
-        delta = [
-            (lo + (min(max(v, -1.0), 1.0) + 1.0) * 0.5 * span) - trim  # an actuator cannot go beyond its range
-            for v, lo, span, trim in zip(normalised, self._act_min, self._act_span, self._act_trim, strict=True)
-        ]
-        self.decoded["actuators"] += 1
-        return ActuatorCommand.prechecked(t_s, np.array(delta))
+        return None

@@ -55,6 +55,7 @@ from pymavlink.dialects.v20.common import (
 )
 
 from fdi_monitor.core.errors import ConfigError, InputError, LinkError
+from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
 
 __all__ = [
     "COUNTER_NAMES",
@@ -109,6 +110,8 @@ COUNTER_NAMES: Final[tuple[str, ...]] = (
 
 _PROTOCOL_MARKER_V2: Final = 0xFD
 _IFLAG_SIGNED: Final = 0x01
+_PROTOCOL_MARKER_V1: Final = 0xFE
+_SIGNATURE_LEN: Final = 13
 _SIGNING_EPOCH_S: Final = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01
 _SIGNING_KEY_LEN: Final = 32
 _DECODER_COMPACT_BYTES: Final = 4096
@@ -334,6 +337,7 @@ class MavLink:
         peer_filter: PeerFilter | None,
         peer_timeout_s: float,
         max_peers: int,
+        fast_types: Iterable[str] = (),
     ) -> None:
         """Use :meth:`open`; the constructor only prepares state and opens nothing."""
         if not (0 <= src_system <= 255 and 0 <= src_component <= 255):
@@ -365,6 +369,7 @@ class MavLink:
         self._closing = False
         self._closed = asyncio.Event()
         self._callback_error_logged = False
+        self._fast = FrameDecoder(fast_types) if fast_types else None
 
     # ------------------------------------------------------------------ opening
 
@@ -380,6 +385,7 @@ class MavLink:
         peer_timeout_s: float = 10.0,
         max_peers: int = 8,
         connect_timeout_s: float = 5.0,
+        fast_types: Iterable[str] = (),
     ) -> MavLink:
         """Open a link.
 
@@ -400,6 +406,13 @@ class MavLink:
             ``udpin``: live reply targets kept; ``tcpin``: clients accepted at once.
         connect_timeout_s
             ``tcp`` only: how long to keep retrying the first connection before raising.
+        fast_types
+            Message types (pymavlink names) to decode with
+            :class:`~fdi_monitor.mavlink.fastframe.FrameDecoder` instead of pymavlink's parser: on
+            UDP without signing, a datagram made only of whole, valid frames of these types is
+            decoded so (same checks, same field values, messages are
+            :class:`~fdi_monitor.mavlink.fastframe.FastMessage`); any other datagram, and every
+            datagram of a signed link, goes to pymavlink as before.
 
         Raises
         ------
@@ -416,6 +429,7 @@ class MavLink:
             peer_filter=peer_filter,
             peer_timeout_s=peer_timeout_s,
             max_peers=max_peers,
+            fast_types=fast_types,
         )
         try:
             await link._start(connect_timeout_s)
@@ -769,6 +783,33 @@ class MavLink:
             _compact_decoder(decoder)
         return good
 
+    def _decode_fast(self, data: bytes) -> list[FastMessage] | None:
+        """Every message of a datagram made only of whole valid frames of the fast types; None for any
+        other datagram (pymavlink then decodes it and counts what it finds)."""
+        fast = self._fast
+        if fast is None:
+            return None
+        out: list[FastMessage] = []
+        pos, end = 0, len(data)
+        while pos < end:
+            if end - pos < 3:
+                return None
+            marker = data[pos]
+            if marker == _PROTOCOL_MARKER_V2:
+                frame_len = 12 + data[pos + 1] + (_SIGNATURE_LEN if data[pos + 2] & _IFLAG_SIGNED else 0)
+            elif marker == _PROTOCOL_MARKER_V1:
+                frame_len = 8 + data[pos + 1]
+            else:
+                return None
+            if pos + frame_len > end:
+                return None
+            msg = fast.decode(data[pos : pos + frame_len])
+            if not isinstance(msg, FastMessage):
+                return None
+            out.append(msg)
+            pos += frame_len
+        return out
+
     def _is_good(self, msg: MAVLink_message) -> bool:
         if isinstance(msg, MAVLink_bad_data):
             if msg.reason == "Invalid signature":
@@ -804,10 +845,14 @@ class MavLink:
                 self._udp_decoders.popitem(last=False)
         else:
             self._udp_decoders.move_to_end(peer)
-        messages = self._decode(decoder, data)
-        if decoder.buf_len() > 0:
-            self._count("truncated")
-            _reset_decoder(decoder)
+        messages = self._decode_fast(data) if self._fast is not None and self._signing.secret_key is None else None
+        if messages is not None:
+            self._counters["rx_messages"] += len(messages)
+        else:
+            messages = self._decode(decoder, data)
+            if decoder.buf_len() > 0:
+                self._count("truncated")
+                _reset_decoder(decoder)
         if messages and self._url.kind == "udpin":
             self._mark_heard(peer)
         self._deliver(messages, peer)
