@@ -18,7 +18,7 @@ from fdi_monitor.config import (
     load_vehicle,
     read_signing_key,
 )
-from fdi_monitor.core.errors import FdiError
+from fdi_monitor.core.errors import ConfigError, FdiError
 
 if TYPE_CHECKING:
     from fdi_monitor.core.monitor_config import MonitorConfig
@@ -49,6 +49,15 @@ def _positive(text: str) -> float:
     return value
 
 
+def report_dir_arg(text: str) -> Path:
+    """``--out DIR``: a directory to write the report into (created if missing); an existing file there
+    is refused before anything runs."""
+    path = Path(text)
+    if path.exists() and not path.is_dir():
+        raise argparse.ArgumentTypeError(f"{text} exists and is not a directory (the report is a directory)")
+    return path
+
+
 def _broker(text: str) -> tuple[str, int]:
     """argparse type of ``--mqtt``: ``HOST[:PORT]`` (port 1..65535, default 1883)."""
     host, sep, port_text = text.rpartition(":") if ":" in text else (text, "", "")
@@ -62,7 +71,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="plant + FDI in-process, deterministic, faster than real time")
     sim.add_argument("--scenario", type=Path, required=True, help="scenario file (config/scenarios/*.toml)")
-    sim.add_argument("--out", type=Path, required=True, help="report directory (created)")
+    sim.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
     sim.add_argument("--seed", type=seed_arg, help="override the scenario's seed")
     sim.add_argument("--no-plots", action="store_true", help="write result.json and indicators.csv only")
     sim.add_argument("--controller", choices=("mm-ftc", "nominal", "oracle", "fcs"), default="mm-ftc",
@@ -73,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--config", type=Path, default=DEFAULT_MONITOR, help="monitor configuration file")
     rp = sub.add_parser("replay", help="run the FDI pipeline on a recorded .tlog and write the report files")
     rp.add_argument("tlog", type=Path, help="the log (8-byte big-endian microsecond stamp + packet per record)")
-    rp.add_argument("--out", type=Path, required=True, help="report directory (created)")
+    rp.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
     rp.add_argument("--no-plots", action="store_true")
     rp.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     rp.add_argument("--compid", type=int, default=1, help="the vehicle's component id (default 1)")
@@ -99,7 +108,9 @@ def build_parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
     demo.add_argument("--speedup", type=_positive, default=1.0, help="run K times faster than real time")
     demo.add_argument("--scenario", type=Path, default=DEFAULT_VEHICLE.parent / "scenarios" / "paper-combined.toml")
-    demo.add_argument("--out", type=Path, default=Path("demo-report"), help="report directory (default demo-report)")
+    demo.add_argument("--out", type=report_dir_arg, default=Path("demo-report"),
+                      help="report directory (default demo-report); a previous demo report there is replaced, "
+                      "any other non-empty directory is refused")
     demo.add_argument("--no-plots", action="store_true")
     return p
 
@@ -153,11 +164,14 @@ def _simulate(args: argparse.Namespace) -> int:
     model, config, _, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
     assert scenario is not None  # --scenario is required
     seed = scenario.seed if args.seed is None else args.seed
+    out: Path = args.out
+    try:
+        out.mkdir(parents=True, exist_ok=True)  # before the run: a long simulation must not fail at its end
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot create the report directory ({exc.strerror or exc})") from exc
     started = time.perf_counter()
     trace = run_simulation(model, config, scenario, seed=seed, controller=args.controller)
     wall = time.perf_counter() - started
-    out: Path = args.out
-    out.mkdir(parents=True, exist_ok=True)
     m = metrics(model, trace)
     m["control"] = control_metrics(model, trace, scenario.manoeuvre)
     m["wall_time_s"] = round(wall, 3)

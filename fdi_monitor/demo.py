@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from fdi_monitor.core.decision import Event
-from fdi_monitor.core.errors import LinkError
+from fdi_monitor.core.errors import ConfigError, LinkError
 from fdi_monitor.core.lqr import climb_rate_command
 from fdi_monitor.core.monitor_config import MonitorConfig
 from fdi_monitor.core.samples import Sample
@@ -168,14 +168,36 @@ async def run_demo_async(
     return trace, info
 
 
+#: What a demo report directory holds; only a directory holding nothing else is replaced by a new run.
+REPORT_FILES = frozenset({"result.json", "indicators.csv", "monitor.tlog", "sitl.tlog", "sitl.log"})
+
+
+def _replace_report_dir(out: Path) -> None:
+    """Empty ``out`` for a new report (created if missing). Only a previous demo report (the files of
+    :data:`REPORT_FILES` and figures) is removed: any other content, or a file at ``out``, is refused
+    (:class:`~fdi_monitor.core.errors.ConfigError`) with nothing touched, so ``--out`` pointed at the
+    wrong directory deletes nothing."""
+    if out.exists():
+        if not out.is_dir():
+            raise ConfigError(f"{out}: exists and is not a directory (the report is a directory)")
+        foreign = sorted(p.name for p in out.iterdir()
+                         if not (p.is_file() and (p.name in REPORT_FILES or p.suffix == ".png")))
+        if foreign:
+            shown = ", ".join(foreign[:5]) + (", ..." if len(foreign) > 5 else "")
+            raise ConfigError(f"{out}: not a demo report (it holds {shown}); choose another --out or empty it")
+        shutil.rmtree(out)
+    try:
+        out.mkdir(parents=True)
+    except OSError as exc:
+        raise ConfigError(f"{out}: cannot create the report directory ({exc.strerror or exc})") from exc
+
+
 def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path,
              scenario: Scenario, *, speedup: float, out: Path, plots: bool = True) -> Path:
     from fdi_monitor import report
     from fdi_monitor.simulate import metrics
 
-    if out.exists():
-        shutil.rmtree(out)
-    out.mkdir(parents=True)
+    _replace_report_dir(out)
     try:
         trace, info = asyncio.run(run_demo_async(model, config, sensor_map, scenario_path, scenario,
                                                  speedup=speedup, out=out, tlog=out / "monitor.tlog"))

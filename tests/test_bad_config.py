@@ -474,3 +474,53 @@ def test_bad_arguments_are_usage_errors(argv: list[str], capsys: pytest.CaptureF
         build_parser().parse_args(argv)
     assert info.value.code == 2
     assert "error: argument" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------ report directories
+
+
+@pytest.mark.parametrize("command", [
+    ["simulate", "--scenario", str(COMBINED), "--no-plots"],
+    ["replay", "some.tlog"],
+    ["demo"],
+])
+def test_a_file_where_the_report_directory_goes_is_refused_up_front(
+    tmp_path: Path, command: list[str], capsys: pytest.CaptureFixture[str]
+) -> None:
+    taken = tmp_path / "report"
+    taken.write_text("not a directory")
+    with pytest.raises(SystemExit) as exit_info:
+        fdi_main([*command, "--out", str(taken)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"{taken} exists and is not a directory" in err and "Traceback" not in err
+    assert taken.read_text() == "not a directory"
+
+
+def test_demo_replaces_only_its_own_previous_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """``demo --out`` empties a directory only if it holds a previous demo report: pointed at any other
+    directory it refuses, before the SITL starts, and deletes nothing."""
+    from fdi_monitor.demo import _replace_report_dir
+
+    precious = tmp_path / "thesis"
+    precious.mkdir()
+    (precious / "chapter1.tex").write_text("years of work")
+    (precious / "result.json").write_text("{}")
+    assert fdi_main(["demo", "--out", str(precious), "--speedup", "10"]) == 2
+    err = capsys.readouterr().err
+    assert f"{precious}: not a demo report (it holds chapter1.tex)" in err
+    assert sorted(p.name for p in precious.iterdir()) == ["chapter1.tex", "result.json"]
+    with_subdir = tmp_path / "with-subdir"
+    (with_subdir / "figures").mkdir(parents=True)
+    with pytest.raises(ConfigError, match="it holds figures"):
+        _replace_report_dir(with_subdir)
+    assert (with_subdir / "figures").is_dir()
+    previous = tmp_path / "demo-report"
+    previous.mkdir()
+    for name in ("result.json", "indicators.csv", "sitl.tlog", "monitor.tlog", "sitl.log", "euler.png"):
+        (previous / name).write_text("old")
+    _replace_report_dir(previous)
+    assert previous.is_dir() and not any(previous.iterdir())
+    fresh = tmp_path / "new" / "demo-report"
+    _replace_report_dir(fresh)
+    assert fresh.is_dir()
