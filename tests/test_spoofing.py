@@ -323,12 +323,14 @@ EACH = 10
 ALLOWED_CONTROLS = [0.25] * 7 + [0.0]
 
 
-def _fly_allowed_and_foreign(tmp_path: Path, *config: str) -> tuple[MavlinkRecorder, dict[str, int],
-                                                                       dict[str, int], str]:
+def _fly_allowed_and_foreign(tmp_path: Path, *config: str, acks: int = 2) -> tuple[MavlinkRecorder, dict[str, int],
+                                                                                   dict[str, int], str]:
     """An unsigned SITL (default config, or ``--config FILE``) gets, in this order: from every foreign
     commander one injection (:data:`FOREIGN_TARGETS`) and EACH - 1 arm commands, EACH controls from every
     foreign controller, one injection addressed to another system, then 20 controls from 1:191, a
-    255:190 AHRS injection and a 255:230 GPS injection. Returns the recorder (what the SITL sent), its
+    255:190 AHRS injection and a 255:230 GPS injection. The SITL is stopped once the recorder holds
+    ``acks`` COMMAND_ACKs (every ACK the SITL is expected to send: stopping earlier would lose the last
+    ones in flight) and the allowed control has flown. Returns the recorder (what the SITL sent), its
     counters, its rejection counters and its stderr."""
     p_in, p_out = free_udp_port(), free_udp_port()
     recorder = MavlinkRecorder(p_out, keep=KEEP)
@@ -354,7 +356,7 @@ def _fly_allowed_and_foreign(tmp_path: Path, *config: str) -> tuple[MavlinkRecor
         # one socket, one datagram each, in this order: the SITL reads them in order, so once both
         # injections are answered everything before them has been handled
         _send(p_in, foreign + allowed)
-        _wait(lambda: len(recorder.of("COMMAND_ACK")) >= 2, "two COMMAND_ACKs", sitl)
+        _wait(lambda: len(recorder.of("COMMAND_ACK")) >= acks, f"{acks} COMMAND_ACKs", sitl)
         _wait(lambda: any(o == ALLOWED_CONTROLS[:7] for o in _outputs(recorder)), "the allowed control flown", sitl)
         out, err = _stop(sitl)
     finally:
@@ -394,9 +396,9 @@ def test_unsigned_sitl_obeys_only_the_default_allow_list(tmp_path: Path) -> None
 def test_sitl_config_allowing_anyone(tmp_path: Path) -> None:
     config = tmp_path / "open.toml"
     config.write_text('[allow]\ncontrol = ["*"]\ncommands = ["*"]\n')
-    recorder, counters, _, err = _fly_allowed_and_foreign(tmp_path, "--config", str(config))
-    assert counters["ignored_foreign_command"] == counters["ignored_foreign_control"] == 0, counters
     n_commands = EACH * len(FOREIGN_COMMANDERS) + 2
+    recorder, counters, _, err = _fly_allowed_and_foreign(tmp_path, "--config", str(config), acks=n_commands)
+    assert counters["ignored_foreign_command"] == counters["ignored_foreign_control"] == 0, counters
     n_injections = len(FOREIGN_COMMANDERS) + 2
     assert (counters["commands"], counters["injections"], counters["handler_errors"]) == (n_commands, n_injections,
                                                                                          0), counters
