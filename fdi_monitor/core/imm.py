@@ -101,6 +101,15 @@ class CoupledImm:
         self.expected = [ExpectedSensor(h[0], f[0]) for h, f in self._expected_rows]
         self._loglik = np.zeros(self.n_models)
         self._no_mix = np.eye(1)
+        # what update_step takes for each sensor that never changes (looked up once per sample)
+        self._update_args: list[tuple[int, int, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
+                                      FloatArray, FloatArray, FloatArray, FloatArray]] = []
+        for i, bank in enumerate(self.sensor_banks):
+            if bank.channel_health is None or bank.channel_variance is None:
+                raise RuntimeError(f"sensor bank {bank.name} without channel health")  # build_banks sets them
+            self._update_args.append((bank.first, bank.stop, self._C[i], self._c0[i], self._D[i], self._r[i],
+                                      bank.channel_health, bank.channel_variance, self.log_mu[i],
+                                      *self._expected_rows[i]))
 
     # ------------------------------------------------------------------ probabilities
     def probabilities(self, bank_index: int) -> FloatArray:
@@ -154,19 +163,14 @@ class CoupledImm:
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
         """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
         command applied when it was taken."""
-        bank = self.sensor_banks[sensor]
-        health, variance = bank.channel_health, bank.channel_variance
-        if health is None or variance is None:
-            raise RuntimeError(f"sensor bank {bank.name} without channel health")
+        first, stop, C, c0, D, r, health, variance, log_mu, exp_health, exp_variance = self._update_args[sensor]
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
-        exp_health, exp_variance = self._expected_rows[sensor]
         kernels.update_step(
-            self.x, self.P, bank.first, bank.first + bank.size, self.actuator_bank.first,
-            self._C[sensor], self._c0[sensor], self._D[sensor], self._r[sensor],
+            self.x, self.P, first, stop, self.actuator_bank.first, C, c0, D, r,
             np.asarray(z, dtype=np.float64), np.asarray(u, dtype=np.float64), self.actuator_health,
-            health, variance, self.log_mu[sensor], self.log_mu[-1],
+            health, variance, log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_health, exp_variance, self._loglik,
         )
