@@ -263,6 +263,36 @@ def test_as_dict_rounds_to_microseconds_and_millionths() -> None:
     }
 
 
+# ================================================================================================ hold
+
+
+def test_a_hold_declares_nothing_and_confirmation_restarts_after_it(ahrs: Bank) -> None:
+    """``hold`` (the pipeline's, while an actuator's recovery is being confirmed): no new target is
+    declared, and one above the threshold throughout needs the whole confirmation time after the hold."""
+    d = BankDecision(ahrs, CONFIG)
+    high = probs(ahrs, no_signal=0.95)
+    for i in range(30):  # 0.00-0.29 held: would have been declared at 0.04
+        assert d.evaluate(round(i * DT, 9), high, hold=True) == []
+    assert d.declared is None
+    events = feed(d, 0.30, [high] * 5)
+    assert declared_at(events) == [0.34]
+
+
+def test_a_hold_still_clears_and_changes_modes(ahrs: Bank) -> None:
+    d = declared_decision(ahrs, no_signal=0.99)
+    low = probs(ahrs, no_signal=0.3)
+    assert not d.recovering
+    assert d.evaluate(1.0, low, hold=True) == []
+    assert d.recovering  # below the clear threshold, waiting out the clear confirmation
+    events = [e for i in range(1, 51) for e in d.evaluate(round(1.0 + i * DT, 9), low, hold=True)]
+    assert [(e.t_s, e.action) for e in events] == [(1.5, "cleared")]
+    assert not d.recovering
+    d = declared_decision(ahrs, no_signal=0.99)
+    theta = probs(ahrs, channel_theta=0.95)
+    events = [e for i in range(6) for e in d.evaluate(round(1.0 + i * DT, 9), theta, hold=True)]
+    assert [(e.action, e.mode) for e in events] == [("cleared", "no_signal"), ("declared", "channel:theta")]
+
+
 # ============================================================================== evaluate_log (the pipeline's)
 
 

@@ -4,6 +4,7 @@ driven through the pipeline is a plain Kalman filter), and staleness (silence is
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,13 +12,14 @@ import scipy.special
 import scipy.stats
 from numpy.typing import NDArray
 
-from fdi_monitor.config import load_monitor_config
+from fdi_monitor.config import load_monitor_config, load_scenario
 from fdi_monitor.core.errors import FdiError, InputError
 from fdi_monitor.core.monitor_config import FdiConfig, MonitorConfig
 from fdi_monitor.core.pipeline import FdiPipeline
 from fdi_monitor.core.samples import ActuatorCommand, Sample
 from fdi_monitor.core.scenario import Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.simulate import run_simulation
 from sim_bridge.sim import Simulation, TickOutput
 
 Array = NDArray[np.float64]
@@ -363,3 +365,42 @@ def test_the_first_sample_after_a_silence_mixes_over_one_base_period(
     got = pipe.imm.probabilities(gps.index)
     np.testing.assert_allclose(got, one_period, rtol=1e-7, atol=1e-15)
     assert np.max(np.abs(got[1:] / whole_gap[1:] - 1.0)) > 0.5
+
+
+# ============================================================================= actuator recovery
+
+
+def _recovery_scenario(tmp_path: Path, model: VehicleModel, actuator: str, seed: int, extra: str = "") -> Scenario:
+    path = tmp_path / f"recovery-{actuator}-{seed}.toml"
+    path.write_text(
+        f'name = "recovery"\nduration_s = 20.0\nseed = {seed}\n[manoeuvre]\nclimb_start_s = 2.0\n'
+        f'climb_rate_mps = 0.5\n[plant]\nderivative_scatter = 0.05\n[[faults]]\ntarget = "actuator:{actuator}"\n'
+        f'mode = "floating"\nstart_s = 5.0\nend_s = 15.0\n{extra}'
+    )
+    return load_scenario(path, model.sensor_channels(), model.actuators.names)
+
+
+@pytest.mark.parametrize(("actuator", "seed"), [("coll_R", 1), ("coll_L", 2)])
+def test_no_sensor_is_blamed_when_a_floating_collective_recovers(
+    tmp_path: Path, model: VehicleModel, config: MonitorConfig, actuator: str, seed: int
+) -> None:
+    """When a floating collective comes back, the sensor banks (which predicted with it failed until
+    then) see its sudden authority in the rates; without the hold the gyro was declared failed 0.05 s
+    after the recovery in these runs (the soak found it 4 times in 4). With it: the collective's failure
+    is declared and cleared, nothing else."""
+    trace = run_simulation(model, config, _recovery_scenario(tmp_path, model, actuator, seed), controller="fcs")
+    assert [(e.action, e.target) for e in trace.events] == [("declared", f"actuator:{actuator}"),
+                                                            ("cleared", f"actuator:{actuator}")]
+
+
+def test_a_sensor_failing_right_after_a_recovery_is_declared_once_the_recovery_is_confirmed(
+    tmp_path: Path, model: VehicleModel, config: MonitorConfig
+) -> None:
+    """The hold's price: a gyro dying 0.1 s after the collective recovers waits for the recovery's clear
+    confirmation (0.5 s) instead of being declared within 0.04 s."""
+    gyro = '[[faults]]\ntarget = "sensor:gyro"\nmode = "no_signal"\nstart_s = 15.1\n'
+    trace = run_simulation(model, config, _recovery_scenario(tmp_path, model, "coll_R", 1, gyro), controller="fcs")
+    cleared = next(e.t_s for e in trace.events if e.action == "cleared" and e.target == "actuator:coll_R")
+    declared = [e.t_s for e in trace.events if e.action == "declared" and e.target == "sensor:gyro"]
+    assert declared and cleared <= declared[0] <= cleared + 2 * config.decision.declare_confirm_s + 1e-9
+    assert declared[0] - 15.1 < 0.5 + config.decision.clear_confirm_s

@@ -76,14 +76,22 @@ class BankDecision:
         """The posterior mass of every failure mode of hypothesis ``index``'s target."""
         return float(mu[self._group[index]].sum())
 
-    def evaluate_log(self, t_s: float, log_mu: NDArray[np.float64]) -> list[Event]:
+    @property
+    def recovering(self) -> bool:
+        """A declared target whose mass is below the clear threshold, waiting out the clear
+        confirmation: the bank already believes the failure has ended."""
+        return self.declared is not None and self._clear_since is not None
+
+    def evaluate_log(self, t_s: float, log_mu: NDArray[np.float64], *, hold: bool = False) -> list[Event]:
         """:meth:`evaluate` on log-probabilities, without the exponentials in the common case."""
         if self.declared is None and log_mu[0] > self._log_quiet:
             self._candidate = None
             return []
-        return self.evaluate(t_s, np.exp(log_mu))
+        return self.evaluate(t_s, np.exp(log_mu), hold=hold)
 
-    def evaluate(self, t_s: float, mu: NDArray[np.float64]) -> list[Event]:
+    def evaluate(self, t_s: float, mu: NDArray[np.float64], *, hold: bool = False) -> list[Event]:
+        """The events of this evaluation. With ``hold``, no new target is declared and none is being
+        confirmed (a candidate starts afresh once the hold ends); clearing and mode changes go on."""
         cfg = self.config
         eps = _EPS
         if self.declared is None and 1.0 - float(mu[0]) < cfg.declare_probability - eps:
@@ -97,7 +105,9 @@ class BankDecision:
         same_target = declared is not None and hyps[best].target == hyps[declared].target
         if declared is None or not same_target:
             # a (new) target
-            if self.group_mass(mu, best) >= cfg.declare_probability:
+            if hold:
+                self._candidate = None
+            elif self.group_mass(mu, best) >= cfg.declare_probability:
                 if self._candidate is None or hyps[self._candidate].target != hyps[best].target:
                     self._candidate, self._candidate_since = best, t_s
                 if t_s - self._candidate_since >= cfg.declare_confirm_s - eps:

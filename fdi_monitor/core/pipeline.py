@@ -158,7 +158,12 @@ class FdiPipeline:
             if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
                 return []
             self.imm.learning = True
-        events = self.decisions[bank_index].evaluate_log(self.t_s, self.imm.log_mu[bank_index])
+        # a sensor is not declared while the actuator bank confirms an actuator's recovery: the sensor
+        # banks predicted with that actuator failed until a moment ago, so the recovered actuator's
+        # effect shows in their innovations as a sensor fault (gyro, right after a floating collective
+        # comes back)
+        hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
+        events = self.decisions[bank_index].evaluate_log(self.t_s, self.imm.log_mu[bank_index], hold=hold)
         self.events.extend(events)
         return events
 
