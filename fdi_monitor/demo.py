@@ -177,6 +177,8 @@ def _replace_report_dir(out: Path) -> None:
     :data:`REPORT_FILES` and figures) is removed: any other content, or a file at ``out``, is refused
     (:class:`~fdi_monitor.core.errors.ConfigError`) with nothing touched, so ``--out`` pointed at the
     wrong directory deletes nothing."""
+    if out.is_symlink():
+        raise ConfigError(f"{out}: is a symbolic link; give the report directory itself")
     if out.exists():
         if not out.is_dir():
             raise ConfigError(f"{out}: exists and is not a directory (the report is a directory)")

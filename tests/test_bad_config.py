@@ -524,3 +524,8 @@ def test_demo_replaces_only_its_own_previous_report(tmp_path: Path, capsys: pyte
     fresh = tmp_path / "new" / "demo-report"
     _replace_report_dir(fresh)
     assert fresh.is_dir()
+    link = tmp_path / "link"
+    link.symlink_to(previous)
+    with pytest.raises(ConfigError, match="symbolic link"):
+        _replace_report_dir(link)
+    assert previous.is_dir()

@@ -478,10 +478,13 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
         _, sitl_err = sitl.communicate(timeout=20.0)
         # wait (bounded) until the subscriber has every event the monitor printed (the two of the outage,
         # and the sensors reported stale once the SITL stopped sending), then stop the monitor
+        # and until a heartbeat sent after the broker's return has arrived (the outage must be bracketed by
+        # heartbeats; with a quick reconnect the rest can be over in less than their 1 s period)
         deadline = time.monotonic() + 8.0
         while time.monotonic() < deadline and (
                 len(monitor_events(mon_out.text())) < 2
-                or sum(t == "fdi/1/events" for _, t, _, _ in received) < len(monitor_events(mon_out.text()))):
+                or sum(t == "fdi/1/events" for _, t, _, _ in received) < len(monitor_events(mon_out.text()))
+                or not any(at > up_at for at, m in listener.of("HEARTBEAT") if m.get_srcComponent() == 191)):
             time.sleep(0.05)
         time.sleep(0.5)  # let anything duplicated arrive too
         stop_at = time.monotonic()

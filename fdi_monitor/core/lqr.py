@@ -68,7 +68,7 @@ def design_lqr(
     Q = np.diag([*spec.state_weights, spec.integral_weight])
     R = np.diag(spec.actuator_weights)
     # imported here: python-control brings scipy.signal and matplotlib (about a second of start-up),
-    # which replay and the monitor without --ftc never need
+    # which replay (it designs no controller) never needs
     import control
 
     try:
