@@ -26,6 +26,23 @@ MONITOR_FINAL_STATUS = re.compile(r"monitor stopped: t=[0-9.]+ s, events \d+, dr
                                   r"unsigned (\d+) bad_signature (\d+)\)")
 
 
+#: The scenario of the monitor's signing and spoofing tests: a 7 s hover-to-climb (1 m/s from 2 s) with
+#: the AHRS dead from :data:`AHRS_FAULT_AT_S` (declared within 0.3 s when nothing interferes).
+AHRS_FAULT_AT_S = 4.0
+AHRS_FAULT_SCENARIO = f"""
+name = "ahrs-fault"
+duration_s = 7.0
+seed = 4
+[manoeuvre]
+climb_start_s = 2.0
+climb_rate_mps = 1.0
+[[faults]]
+target = "sensor:ahrs"
+mode = "no_signal"
+start_s = {AHRS_FAULT_AT_S}
+"""
+
+
 def monitor_events(text: str) -> list[tuple[float, str, str, str]]:
     """``(t_s, action, target, mode)`` of every event line the monitor printed."""
     return [(float(m[1]), m[2], m[3], m[4]) for m in MONITOR_EVENT.finditer(text)]
@@ -160,6 +177,14 @@ class MavlinkRecorder:
         self._stop.set()
         self._thread.join(2.0)
         self._sock.close()
+
+
+def kill_leftovers(*procs: subprocess.Popen[Any] | None) -> None:
+    """Teardown: kill and reap whichever of ``procs`` (ours, by their Popen) still runs."""
+    for proc in procs:
+        if proc is not None and proc.poll() is None:
+            proc.kill()
+            proc.wait()
 
 
 def stop_process(proc: subprocess.Popen[str], *, within_s: float = 5.0, sig: int = signal.SIGINT) -> float:

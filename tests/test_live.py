@@ -25,7 +25,15 @@ from pymavlink import mavutil
 
 from fdi_monitor.cli import main as fdi_main
 from tests.conftest import ROOT, free_udp_port
-from tests.procs import MavlinkRecorder, Output, children_of, cmdline, monitor_events, stop_process
+from tests.procs import (
+    MavlinkRecorder,
+    Output,
+    children_of,
+    cmdline,
+    kill_leftovers,
+    monitor_events,
+    stop_process,
+)
 
 pytestmark = pytest.mark.network
 
@@ -127,10 +135,7 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
             heard[msg.get_type()].append(msg)
         mon_out, mon_err, stop_s = _stop(monitor)
     finally:
-        for p in (sitl, monitor):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor)
         listener.close()
         gcs.close()
     assert injected_at_wall is not None, sitl_err
@@ -190,10 +195,7 @@ def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
         mon_out, mon_err, _ = _stop(monitor)
         _stop(router, sig=signal.SIGTERM)
     finally:
-        for p in (sitl, monitor, router):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor, router)
         gcs.close()
     assert injected, sitl_err
     live = [e for e in monitor_events(mon_out) if e[1] == "declared" and e[3] != "stale"]  # stale: the SITL's end
@@ -251,10 +253,7 @@ def test_live_monitor_publishes_to_a_real_broker(tmp_path: Path) -> None:
             _, mon_err, _ = _stop(monitor)
             time.sleep(0.5)
         finally:
-            for p in (sitl, monitor):
-                if p.poll() is None:
-                    p.kill()
-                    p.wait()
+            kill_leftovers(sitl, monitor)
             sub.loop_stop()
             sub.disconnect()
     assert monitor.returncode == 0, mon_err
@@ -308,10 +307,7 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
         sitl_out, _, _ = _stop(sitl, within_s=10.0)
         mon_out, mon_err, _ = _stop(monitor)
     finally:
-        for p in (sitl, monitor):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor)
         gcs.close()
     assert injected
     # the MM-FTC flew the vehicle across the link: nearly every tick's command came from it, and it
@@ -360,9 +356,7 @@ def test_ctrl_c_during_the_demo_stops_both_processes_and_keeps_a_partial_report(
         returncode = demo.wait(timeout=10.0)
         exit_s = time.monotonic() - signalled
     finally:
-        if demo.poll() is None:
-            demo.kill()
-            demo.wait()
+        kill_leftovers(demo)
         if sitl_pid is not None and "sim_bridge.cli" in cmdline(sitl_pid):
             os.kill(sitl_pid, signal.SIGKILL)  # the SITL outlived the demo: the test fails below
     out, err = stdout.close(), stderr.close()
@@ -497,10 +491,7 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
             time.sleep(0.05)
         retained = _retained(broker.host, broker.port)
     finally:
-        for p in (sitl, monitor):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor)
         sub.loop_stop()
         with contextlib.suppress(Exception):
             sub.disconnect()

@@ -21,10 +21,10 @@ from pymavlink import mavutil
 
 from fdi_monitor.mavlink.transport import MavLink
 from tests.conftest import ROOT, free_udp_port
+from tests.procs import AHRS_FAULT_AT_S, AHRS_FAULT_SCENARIO, Output, kill_leftovers
 from tests.procs import MONITOR_EVENT as EVENT
 from tests.procs import MONITOR_FINAL_STATUS as FINAL_STATUS
 from tests.procs import MONITOR_STOPPED as STOPPED
-from tests.procs import Output
 
 pytestmark = pytest.mark.network
 
@@ -101,9 +101,7 @@ def test_signed_sitl_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None
             time.sleep(0.05)
         out, err = sitl.communicate(timeout=15)
     finally:
-        if sitl.poll() is None:
-            sitl.kill()
-            sitl.wait()
+        kill_leftovers(sitl)
         for c in (signed, unsigned, wrong):
             c.close()
     assert sitl.returncode == 0, err
@@ -124,19 +122,6 @@ def test_signed_sitl_rejects_unsigned_and_accepts_signed(tmp_path: Path) -> None
 
 # ---- the monitor: `fdi-monitor run --signing-key` -------------------------------------------------
 
-MONITOR_SCENARIO = """
-name = "signed-monitor"
-duration_s = 7.0
-seed = 4
-[manoeuvre]
-climb_start_s = 2.0
-climb_rate_mps = 1.0
-[[faults]]
-target = "sensor:ahrs"
-mode = "no_signal"
-start_s = 4.0
-"""
-FAULT_AT_S = 4.0
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps: 10 us units since 2015-01-01
 
 
@@ -162,7 +147,7 @@ def _start_monitor(tmp_path: Path, port: int, key_file: Path, listen_port: int) 
 
 
 def _start_sitl(tmp_path: Path, port: int, key_file: Path | None) -> subprocess.Popen[str]:
-    (tmp_path / "m.toml").write_text(MONITOR_SCENARIO)
+    (tmp_path / "m.toml").write_text(AHRS_FAULT_SCENARIO)
     args = [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(tmp_path / "m.toml"), "--speedup", "2",
             "--out", f"udpout:127.0.0.1:{port}", "--tlog", str(tmp_path / "sitl.tlog")]
     if key_file is not None:
@@ -241,10 +226,7 @@ def test_signed_monitor_detects_a_signed_sitl_fault_and_ignores_impersonators(tm
         out, err = _stop_monitor(monitor, mon_out, mon_err)
         _drain(listener, heard)
     finally:
-        for p in (sitl, monitor):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor)
         for c in (listener, fake_unsigned, fake_wrong):
             c.close()
     assert spoofed and sitl.returncode == 0, sitl_err
@@ -253,7 +235,7 @@ def test_signed_monitor_detects_a_signed_sitl_fault_and_ignores_impersonators(tm
     events = [(float(m[1]), m[2], m[3], m[4]) for m in EVENT.finditer(out)]
     declared = [e for e in events if e[1] == "declared" and e[3] != "stale"]
     assert [e[2:] for e in declared] == [("sensor:ahrs", "no_signal")], (out, err)
-    assert FAULT_AT_S <= declared[0][0] <= FAULT_AT_S + 0.3
+    assert AHRS_FAULT_AT_S <= declared[0][0] <= AHRS_FAULT_AT_S + 0.3
     # sensors are reported stale only once the SITL has stopped sending (at the end of its scenario)
     assert all(e[0] >= 7.0 - 0.05 for e in events if e[3] == "stale"), events
     # the impersonators: rejected, each counted by its reason
@@ -310,10 +292,7 @@ def test_signed_monitor_ignores_an_unsigned_or_wrongly_signed_vehicle(tmp_path: 
         _drain(listener, heard)
         out, err = _stop_monitor(monitor, mon_out, mon_err)
     finally:
-        for p in (sitl, monitor):
-            if p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor)
         listener.close()
     assert sitl.returncode == 0, sitl_err
     assert monitor.returncode == 0, err

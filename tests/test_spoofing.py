@@ -29,10 +29,10 @@ from fdi_monitor.core.errors import ConfigError
 from fdi_monitor.mavlink.statustext import reassemble
 from sim_bridge.endpoint import ALLOW_ANYONE, AllowPolicy, Senders, parse_sitl_config
 from tests.conftest import ROOT, free_udp_port
+from tests.procs import AHRS_FAULT_AT_S, AHRS_FAULT_SCENARIO, MavlinkRecorder, Output, kill_leftovers
 from tests.procs import MONITOR_EVENT as EVENT
 from tests.procs import MONITOR_FINAL_STATUS as FINAL_STATUS
 from tests.procs import MONITOR_STOPPED as STOPPED
-from tests.procs import MavlinkRecorder, Output
 
 SIGNING_EPOCH_S = 1420070400  # MAVLink signing timestamps: 10 us units since 2015-01-01
 N_SPOOFED = 1000
@@ -200,9 +200,7 @@ def test_signed_sitl_rejects_1000_spoofed_controls_and_injections(tmp_path: Path
         _wait(lambda: any("injected" in t for t in _texts(recorder)), "the injection's STATUSTEXT", sitl)
         out, err = _stop(sitl)
     finally:
-        if sitl.poll() is None:
-            sitl.kill()
-            sitl.wait()
+        kill_leftovers(sitl)
         recorder.close()
     assert sitl.returncode == 0, err
     print(f"spoofed: {counts} in {datagrams} datagrams")
@@ -225,18 +223,6 @@ def test_signed_sitl_rejects_1000_spoofed_controls_and_injections(tmp_path: Path
 
 # ---------------------------------------------------------------------- b. the monitor, signing on
 
-MONITOR_SCENARIO = """
-name = "spoofed-monitor"
-duration_s = 7.0
-seed = 4
-[manoeuvre]
-climb_start_s = 2.0
-climb_rate_mps = 1.0
-[[faults]]
-target = "sensor:ahrs"
-mode = "no_signal"
-start_s = 4.0
-"""
 
 
 def test_signed_monitor_rejects_1000_spoofed_messages_and_still_detects(tmp_path: Path) -> None:
@@ -247,7 +233,7 @@ def test_signed_monitor_rejects_1000_spoofed_messages_and_still_detects(tmp_path
     key_file = tmp_path / "key.bin"
     key_file.write_bytes(key)
     scenario = tmp_path / "m.toml"
-    scenario.write_text(MONITOR_SCENARIO)
+    scenario.write_text(AHRS_FAULT_SCENARIO)
     p_mon, p_mirror = free_udp_port(), free_udp_port()
     mirror = MavlinkRecorder(p_mirror, keep=KEEP)
     monitor = subprocess.Popen(
@@ -279,10 +265,7 @@ def test_signed_monitor_rejects_1000_spoofed_messages_and_still_detects(tmp_path
         monitor.wait(timeout=10)
         out, err = mon_out.close(), mon_err.close()
     finally:
-        for p in (sitl, monitor):
-            if p is not None and p.poll() is None:
-                p.kill()
-                p.wait()
+        kill_leftovers(sitl, monitor)
         mirror.close()
     assert sitl is not None and sitl.returncode == 0, sitl_err
     assert monitor.returncode == 0, err
@@ -291,7 +274,7 @@ def test_signed_monitor_rejects_1000_spoofed_messages_and_still_detects(tmp_path
     events = [(float(m[1]), m[2], m[3], m[4]) for m in EVENT.finditer(out)]
     declared = [e for e in events if e[1] == "declared" and e[3] != "stale"]
     assert [e[2:] for e in declared] == [("sensor:ahrs", "no_signal")], (out, err)
-    assert 4.0 <= declared[0][0] <= 4.3, declared
+    assert AHRS_FAULT_AT_S <= declared[0][0] <= AHRS_FAULT_AT_S + 0.3, declared
     # every spoofed message was rejected at the link and counted by reason, exactly
     final = FINAL_STATUS.search(err)
     assert final is not None, err
@@ -360,9 +343,7 @@ def _fly_allowed_and_foreign(tmp_path: Path, *config: str, acks: int = 2) -> tup
         _wait(lambda: any(o == ALLOWED_CONTROLS[:7] for o in _outputs(recorder)), "the allowed control flown", sitl)
         out, err = _stop(sitl)
     finally:
-        if sitl.poll() is None:
-            sitl.kill()
-            sitl.wait()
+        kill_leftovers(sitl)
         recorder.close()
     assert sitl.returncode == 0, err
     assert "Traceback" not in err, err
