@@ -328,25 +328,12 @@ class MonitorService:
         self.counters["mirror_input_ignored"] += 1
 
     def _send(self, msg: Any, *, mirror: bool = True) -> None:
-        if self._link is None:
-            return
-        try:
-            packet = self._link.send(msg)
-        except Exception:
-            self.counters["send_error"] += 1
-            return
-        if self._tlog is not None and packet:
-            self._tlog.write(packet)
-        if mirror:
-            for link in self._mirrors:
-                try:
-                    link.send(msg)
-                except Exception:
-                    self.counters["mirror_send_error"] += 1
+        self._send_all([msg], mirror=mirror)
 
-    def _send_all(self, msgs: list[Any]) -> None:
+    def _send_all(self, msgs: list[Any], *, mirror: bool = True) -> None:
         """Several messages at once, packed into as few datagrams as fit (one syscall instead of one
-        per message: on loopback the sender pays for the delivery), to the link and the mirrors."""
+        per message: on loopback the sender pays for the delivery), to the link, its tlog and (unless
+        ``mirror`` is False) the mirrors. A failure is counted, never raised."""
         if self._link is None or not msgs:
             return
         try:
@@ -357,7 +344,7 @@ class MonitorService:
         if self._tlog is not None:
             for packet in packets:
                 self._tlog.write(packet)
-        for link in self._mirrors:
+        for link in self._mirrors if mirror else ():
             try:
                 link.send_batch(msgs)
             except Exception:
