@@ -29,7 +29,7 @@ several seconds); in the benchmark's windows that would only matter after a fals
 
 The filter runs on the same model as the IMM (``Ad``, ``Bd``, ``Q = process_noise_scale * Qd``, the
 affine sensor models ``c0, C, D, R``, the same initial covariance) and follows the same time and
-command convention as :class:`fdi_monitor.core.pipeline.FdiPipeline`: it predicts on the base-rate
+command convention as :class:`fdi_monitor.fdi.pipeline.FdiPipeline`: it predicts on the base-rate
 grid ``t_k = t0 + k dt`` with the command held over each period and applies a sample taken at ``t`` at
 the first grid time ``>= t``.
 """
@@ -46,12 +46,12 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.stats import chi2
 
-from fdi_monitor.core import kernels
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.errors import InputError
-from fdi_monitor.core.monitor_config import FdiConfig
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.errors import InputError
+from fdi_monitor.fdi import kernels
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
+from fdi_monitor.model.monitor_config import FdiConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 
@@ -214,7 +214,7 @@ class _SensorGate:
 class ChiSquareGatedKf:
     """One nominal Kalman filter with per-sensor chi-square gating and declaration (module docstring).
 
-    The interface mirrors :class:`~fdi_monitor.core.pipeline.FdiPipeline` so one loop can drive both:
+    The interface mirrors :class:`~fdi_monitor.fdi.pipeline.FdiPipeline` so one loop can drive both:
     :meth:`on_command`, :meth:`on_sample` / :meth:`on_samples` (returning the events they caused),
     :attr:`events`, :meth:`estimate`.
 

@@ -15,7 +15,7 @@ reads almost what a healthy one does. The scenarios are not tuned around that: t
 Nominal (fault-free) flight for the false-declaration rate: ``--nominal-hours`` of simulated flight in
 runs of ``--nominal-run-s`` (10 min), alternating the hover-to-climb and a pure hover.
 
-Each run feeds the *same* samples and commands to :class:`~fdi_monitor.core.pipeline.FdiPipeline` and
+Each run feeds the *same* samples and commands to :class:`~fdi_monitor.fdi.pipeline.FdiPipeline` and
 to :class:`benchmarks.baselines.ChiSquareGatedKf`.
 
 Metrics, per failure and estimator (declarations only; "cleared" events are not counted):
@@ -61,12 +61,12 @@ from numpy.typing import NDArray
 
 from benchmarks.baselines import ChiSquareGatedKf, GateConfig
 from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_vehicle
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.monitor_config import FdiConfig, MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.pipeline import FdiPipeline
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
+from fdi_monitor.model.monitor_config import FdiConfig, MonitorConfig
+from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.sim import Simulation
 
 FloatArray = NDArray[np.float64]

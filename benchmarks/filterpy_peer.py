@@ -1,7 +1,7 @@
 """Compute peer: the paper's coupled IMM bank built from filterpy's ``KalmanFilter`` and ``IMMEstimator``.
 
-The same model set as :class:`fdi_monitor.core.imm.CoupledImm` (five sensor IMMs of 5-6 models, one
-8-model actuator IMM, 10 states; hypotheses from :func:`fdi_monitor.core.hypotheses.build_banks`), the
+The same model set as :class:`fdi_monitor.fdi.imm.CoupledImm` (five sensor IMMs of 5-6 models, one
+8-model actuator IMM, 10 states; hypotheses from :func:`fdi_monitor.fdi.hypotheses.build_banks`), the
 same ``F = Ad``, ``B``, ``H``, ``R``, ``Q`` per hypothesis, and the same coupling, written the way a
 filterpy user would: one ``KalmanFilter`` object per hypothesis, one ``IMMEstimator`` per bank.
 
@@ -29,10 +29,10 @@ import numpy as np
 from filterpy.kalman import IMMEstimator, KalmanFilter
 from numpy.typing import NDArray
 
-from fdi_monitor.core.hypotheses import build_banks
-from fdi_monitor.core.monitor_config import FdiConfig
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.hypotheses import build_banks
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.model.monitor_config import FdiConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 

@@ -10,7 +10,7 @@ minutes for the hour) keeps up. The report shows lost samples, kernel drops and 
 did not keep up says so.
 
 The SITL (``python -m sim_bridge.cli``, a separate process) flies a generated scenario at ``--speedup``
-and sends to 127.0.0.1; the monitor (:class:`~fdi_monitor.service.MonitorService`, in *this* process, so
+and sends to 127.0.0.1; the monitor (:class:`~fdi_monitor.live.service.MonitorService`, in *this* process, so
 its memory and its filter can be inspected) listens there (``udpin``). The flight is the bundled
 hover-to-climb, but slower (hover, then a 0.5 m/s climb command from 2 s, ``--climb-rate-mps``), with
 the Monte-Carlo's 5 % plant derivative scatter. Slower because the monitor's decoder refuses readings
@@ -394,10 +394,10 @@ def _check_covariances(P: np.ndarray, probe: Probe) -> None:
 
 async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> RawRun:
     from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_sensor_map, load_vehicle
-    from fdi_monitor.core.decision import Event
-    from fdi_monitor.core.samples import Sample
-    from fdi_monitor.core.scenario import Manoeuvre
-    from fdi_monitor.service import MonitorService, ServiceOptions
+    from fdi_monitor.fdi.decision import Event
+    from fdi_monitor.fdi.samples import Sample
+    from fdi_monitor.live.service import MonitorService, ServiceOptions
+    from fdi_monitor.model.scenario import Manoeuvre
 
     model = load_vehicle(DEFAULT_VEHICLE)
     config = load_monitor_config(DEFAULT_MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors])

@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from fdi_monitor.argtypes import positive_float, seed_arg
 from fdi_monitor.config import (
     DEFAULT_MONITOR,
     DEFAULT_VEHICLE,
@@ -18,35 +18,13 @@ from fdi_monitor.config import (
     load_vehicle,
     read_signing_key,
 )
-from fdi_monitor.core.errors import ConfigError, FdiError
+from fdi_monitor.errors import ConfigError, FdiError
 
 if TYPE_CHECKING:
-    from fdi_monitor.core.monitor_config import MonitorConfig
-    from fdi_monitor.core.scenario import Scenario
-    from fdi_monitor.core.vehicle import VehicleModel
     from fdi_monitor.mavlink.sensor_map import SensorMap
-
-
-def seed_arg(text: str) -> int:
-    """argparse type of ``--seed``: an integer >= 0 (numpy's seeds)."""
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
-def _positive(text: str) -> float:
-    """argparse type of ``--speedup``: a finite number > 0."""
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not (value > 0 and math.isfinite(value)):
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
-    return value
+    from fdi_monitor.model.monitor_config import MonitorConfig
+    from fdi_monitor.model.scenario import Scenario
+    from fdi_monitor.model.vehicle import VehicleModel
 
 
 def report_dir_arg(text: str) -> Path:
@@ -106,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("-v", "--verbose", action="store_true")
 
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
-    demo.add_argument("--speedup", type=_positive, default=1.0, help="run K times faster than real time")
+    demo.add_argument("--speedup", type=positive_float, default=1.0, help="run K times faster than real time")
     demo.add_argument("--scenario", type=Path, default=DEFAULT_VEHICLE.parent / "scenarios" / "paper-combined.toml")
     demo.add_argument("--out", type=report_dir_arg, default=Path("demo-report"),
                       help="report directory (default demo-report); a previous demo report there is replaced, "
@@ -121,7 +99,7 @@ def _load_configuration(
     """Every configuration file a command uses, validated before anything is started (no socket,
     subprocess, output directory or tlog yet): the vehicle model (shapes, names, rates, stabilisability,
     the controller bank), the monitor configuration with its ``[sensor_map]``, and the scenario.
-    Raises :class:`~fdi_monitor.core.errors.ConfigError` naming the file and the item."""
+    Raises :class:`~fdi_monitor.errors.ConfigError` naming the file and the item."""
     model = load_vehicle(vehicle_path)
     config = load_monitor_config(config_path, n_states=model.n_states, sensors=[s.name for s in model.sensors])
     sensor_map = load_sensor_map(config_path, model)
@@ -137,7 +115,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         if args.command == "replay":
-            from fdi_monitor.replay import run_replay_cli
+            from fdi_monitor.runs.replay import run_replay_cli
 
             return run_replay_cli(args)
         if args.command == "run":
@@ -158,8 +136,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _simulate(args: argparse.Namespace) -> int:
-    from fdi_monitor import report
-    from fdi_monitor.simulate import control_metrics, metrics, run_simulation
+    from fdi_monitor.runs import report
+    from fdi_monitor.runs.simulate import control_metrics, metrics, run_simulation
 
     model, config, _, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
     assert scenario is not None  # --scenario is required
@@ -205,8 +183,8 @@ def _run(args: argparse.Namespace) -> int:
     import asyncio
     import logging
 
+    from fdi_monitor.live.service import MonitorService, ServiceOptions
     from fdi_monitor.mavlink.transport import parse_url
-    from fdi_monitor.service import MonitorService, ServiceOptions
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
@@ -216,7 +194,7 @@ def _run(args: argparse.Namespace) -> int:
     manoeuvre = None if scenario is None else scenario.manoeuvre
     mqtt = None
     if args.mqtt:
-        from fdi_monitor.mqtt import MqttOptions
+        from fdi_monitor.live.mqtt import MqttOptions
 
         host, port = args.mqtt
         mqtt = MqttOptions(host=host, port=port, sysid=args.sysid)
@@ -237,7 +215,7 @@ def _run(args: argparse.Namespace) -> int:
 
 
 def _demo(args: argparse.Namespace) -> int:
-    from fdi_monitor.demo import run_demo
+    from fdi_monitor.runs.demo import run_demo
 
     # Validated here, in the parent, before the SITL subprocess starts (it loads the same bundled vehicle
     # and the same scenario file) and before the report directory is replaced.

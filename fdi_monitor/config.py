@@ -1,6 +1,6 @@
 """Loading configuration files: the file-reading edge in front of the pure parsers in ``fdi_monitor.core``.
 
-Every failure to read or decode a file becomes a :class:`~fdi_monitor.core.errors.ConfigError` whose
+Every failure to read or decode a file becomes a :class:`~fdi_monitor.errors.ConfigError` whose
 message starts with the file's path, so a user can fix the file without reading code.
 """
 
@@ -13,10 +13,10 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.monitor_config import MonitorConfig, parse_monitor_config
-from fdi_monitor.core.scenario import Scenario, parse_scenario
-from fdi_monitor.core.vehicle import VehicleModel, assemble, check_stabilisable, parse_vehicle
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.monitor_config import MonitorConfig, parse_monitor_config
+from fdi_monitor.model.scenario import Scenario, parse_scenario
+from fdi_monitor.model.vehicle import VehicleModel, assemble, check_stabilisable, parse_vehicle
 
 if TYPE_CHECKING:
     from fdi_monitor.mavlink.sensor_map import SensorMap
@@ -138,7 +138,7 @@ def load_vehicle(path: str | os.PathLike[str] = DEFAULT_VEHICLE, *, check_contro
 
 def _check_controllers(model: VehicleModel) -> None:
     """Design the LQR bank once (nominal, each actuator floating), reporting every failing hypothesis."""
-    from fdi_monitor.core.lqr import design_lqr
+    from fdi_monitor.control.lqr import design_lqr
 
     spec = model.spec.controller
     problems: list[str] = []

@@ -8,9 +8,9 @@ import logging
 import sys
 from pathlib import Path
 
-from fdi_monitor.cli import seed_arg
+from fdi_monitor.argtypes import seed_arg
 from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_toml, load_vehicle, read_signing_key
-from fdi_monitor.core.errors import FdiError
+from fdi_monitor.errors import FdiError
 
 DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
 DEFAULT_SITL_CONFIG = DEFAULT_VEHICLE.parent / "sitl.toml"

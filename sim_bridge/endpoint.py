@@ -38,11 +38,11 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.scenario import FaultSpec
+from fdi_monitor.errors import ConfigError
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.mavlink.tlog import TlogWriter
 from fdi_monitor.mavlink.transport import MavLink, Peer
+from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 from sim_bridge.messages import MessageEncoder
 from sim_bridge.sim import Simulation
@@ -175,7 +175,7 @@ def parse_sitl_config(data: Mapping[str, Any], *, source: str) -> AllowPolicy:
     and malformed entries are reported together, each naming the file and the item
     (``allow.control[1]``); a missing key keeps the default of :class:`AllowPolicy`.
 
-    Raises :class:`~fdi_monitor.core.errors.ConfigError`.
+    Raises :class:`~fdi_monitor.errors.ConfigError`.
     """
     problems: list[str] = []
     for key in data:

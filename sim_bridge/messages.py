@@ -24,8 +24,8 @@ from collections.abc import Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.vehicle import FloatArray, VehicleModel
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.model.vehicle import FloatArray, VehicleModel
 
 # HIGHRES_IMU fields_updated bits (common.xml HIGHRES_IMU_UPDATED_FLAGS)
 HIGHRES_YACC = 1 << 1

@@ -7,10 +7,10 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_monitor.core.lqr import climb_altitude_profile
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.scenario import FaultSpec
-from fdi_monitor.core.vehicle import FloatArray
+from fdi_monitor.control.reference import climb_altitude_profile
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.model.scenario import FaultSpec
+from fdi_monitor.model.vehicle import FloatArray
 from sim_bridge.sim import Simulation
 
 

@@ -24,9 +24,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.scenario import FaultSpec
-from fdi_monitor.core.vehicle import FloatArray, SensorModel
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.model.scenario import FaultSpec
+from fdi_monitor.model.vehicle import FloatArray, SensorModel
 
 _EPS = 1e-9
 

@@ -22,11 +22,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.lqr import climb_rate_command, design_lqr, lqr_control
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.scenario import FaultSpec, Scenario
-from fdi_monitor.core.vehicle import FloatArray, VehicleModel, assemble
+from fdi_monitor.control.lqr import design_lqr, lqr_control
+from fdi_monitor.control.reference import climb_rate_command
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.model.scenario import FaultSpec, Scenario
+from fdi_monitor.model.vehicle import FloatArray, VehicleModel, assemble
 from sim_bridge.sensors import SensorSuite
 
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from fdi_monitor.config import load_vehicle
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.model.vehicle import VehicleModel
 
 ROOT = Path(__file__).resolve().parent.parent
 VEHICLE_FILE = ROOT / "config" / "eagle_eye.toml"

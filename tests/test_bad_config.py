@@ -19,8 +19,8 @@ import pytest
 from fdi_monitor.cli import build_parser
 from fdi_monitor.cli import main as fdi_main
 from fdi_monitor.config import load_monitor_config, load_scenario, load_sensor_map, load_vehicle
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.vehicle import VehicleModel
 from tests.conftest import ROOT, SCENARIOS, VEHICLE_FILE
 
 MONITOR_FILE = ROOT / "config" / "monitor.toml"
@@ -500,7 +500,7 @@ def test_a_file_where_the_report_directory_goes_is_refused_up_front(
 def test_demo_replaces_only_its_own_previous_report(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     """``demo --out`` empties a directory only if it holds a previous demo report: pointed at any other
     directory it refuses, before the SITL starts, and deletes nothing."""
-    from fdi_monitor.demo import _replace_report_dir
+    from fdi_monitor.runs.demo import _replace_report_dir
 
     precious = tmp_path / "thesis"
     precious.mkdir()

@@ -11,9 +11,9 @@ import pytest
 
 from benchmarks.baselines import BASELINE_MODE, ChiSquareGatedKf, GateConfig
 from fdi_monitor.config import load_monitor_config
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
+from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.sim import Simulation
 
 ROOT = Path(__file__).resolve().parent.parent

@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from fdi_monitor.core.decision import BankDecision, Event
-from fdi_monitor.core.hypotheses import Bank, build_banks
-from fdi_monitor.core.monitor_config import DecisionConfig, FdiConfig
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.decision import BankDecision, Event
+from fdi_monitor.fdi.hypotheses import Bank, build_banks
+from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 CONFIG = DecisionConfig(declare_probability=0.9, declare_confirm_s=0.04, clear_probability=0.5, clear_confirm_s=0.5)
 DT = 0.01

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.ftc import MultipleModelController, design_gains, rate_limited
-from fdi_monitor.core.lqr import augmented_system, design_lqr
-from fdi_monitor.core.vehicle import ACTUATORS, VehicleModel
+from fdi_monitor.control.ftc import MultipleModelController, design_gains, rate_limited
+from fdi_monitor.control.lqr import augmented_system, design_lqr
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.vehicle import ACTUATORS, VehicleModel
 
 
 @pytest.fixture(scope="module")

@@ -21,13 +21,13 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.config import load_monitor_config
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.scenario import Scenario, parse_scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.live.service import MonitorService, ServiceOptions
 from fdi_monitor.mavlink.sensor_map import parse_sensor_map
 from fdi_monitor.mavlink.transport import MavLink, parse_url
-from fdi_monitor.service import MonitorService, ServiceOptions
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.scenario import Scenario, parse_scenario
+from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.messages import MessageEncoder
 from sim_bridge.sim import Simulation
 

@@ -15,11 +15,11 @@ from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from fdi_monitor.core import kernels
-from fdi_monitor.core.imm import CoupledImm
-from fdi_monitor.core.monitor_config import FdiConfig
-from fdi_monitor.core.scenario import Manoeuvre, PlantOptions, Scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi import kernels
+from fdi_monitor.fdi.imm import CoupledImm
+from fdi_monitor.model.monitor_config import FdiConfig
+from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.sim import Simulation, TickOutput
 
 Array = NDArray[np.float64]

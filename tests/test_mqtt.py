@@ -27,9 +27,9 @@ from typing import Any
 import aiomqtt
 import pytest
 
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.mqtt import COUNTER_NAMES, MqttOptions, MqttPublisher
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.live.mqtt import COUNTER_NAMES, MqttOptions, MqttPublisher
 from tests.mqtt_broker import HOST, MosquittoBroker, find_mosquitto, free_tcp_port
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(10)]
@@ -260,7 +260,7 @@ async def test_status_online_retained_and_will_offline_when_the_process_dies(bro
     """A monitor process killed with SIGKILL sends no DISCONNECT: the broker publishes the Will."""
     code = (
         "import asyncio, sys\n"
-        "from fdi_monitor.mqtt import MqttOptions, MqttPublisher\n"
+        "from fdi_monitor.live.mqtt import MqttOptions, MqttPublisher\n"
         "o = MqttOptions(host='127.0.0.1', port=int(sys.argv[1]), sysid=int(sys.argv[2]))\n"
         "asyncio.run(MqttPublisher(o).run())\n"
     )

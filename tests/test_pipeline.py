@@ -13,13 +13,13 @@ import scipy.stats
 from numpy.typing import NDArray
 
 from fdi_monitor.config import load_monitor_config, load_scenario
-from fdi_monitor.core.errors import FdiError, InputError
-from fdi_monitor.core.monitor_config import FdiConfig, MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.scenario import Manoeuvre, PlantOptions, Scenario
-from fdi_monitor.core.vehicle import VehicleModel
-from fdi_monitor.simulate import run_simulation
+from fdi_monitor.errors import FdiError, InputError
+from fdi_monitor.fdi.pipeline import FdiPipeline
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
+from fdi_monitor.model.monitor_config import FdiConfig, MonitorConfig
+from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.simulate import run_simulation
 from sim_bridge.sim import Simulation, TickOutput
 
 Array = NDArray[np.float64]

@@ -15,16 +15,16 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor import replay as replay_module
 from fdi_monitor.config import load_monitor_config, load_scenario
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
-from fdi_monitor.core.samples import ActuatorCommand
-from fdi_monitor.core.scenario import Scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.pipeline import FdiPipeline
+from fdi_monitor.fdi.samples import ActuatorCommand
 from fdi_monitor.mavlink.tlog import TlogWriter
-from fdi_monitor.replay import ReplayError, replay, run_replay_cli
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.scenario import Scenario
+from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs import replay as replay_module
+from fdi_monitor.runs.replay import ReplayError, replay, run_replay_cli
 from sim_bridge.messages import MessageEncoder
 from sim_bridge.sim import Simulation
 from tests.conftest import SCENARIOS

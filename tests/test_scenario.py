@@ -9,13 +9,15 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from fdi_monitor.config import load_scenario, load_toml
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.scenario import (
+from fdi_monitor.control.reference import climb_altitude_profile, climb_rate_command
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.scenario import (
     ACTUATOR_MODES,
     DEFAULT_NOISE_SCALE,
     SENSOR_MODES,
@@ -582,10 +584,19 @@ def test_fault_spec_checks_itself(kwargs: dict[str, Any], field: str) -> None:
         FaultSpec(**kwargs)
 
 
-def test_manoeuvre_command() -> None:
-    manoeuvre = Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5)
-    assert manoeuvre.climb_rate_command_mps(1.99) == 0.0
-    assert manoeuvre.climb_rate_command_mps(2.0) == 2.5
+def test_climb_reference() -> None:
+    """The one climb command: hover, a linear ramp, then the climb rate; the altitude is its integral."""
+    assert climb_rate_command(1.99, 2.0, 2.5, 1.0) == 0.0
+    assert climb_rate_command(2.5, 2.0, 2.5, 1.0) == pytest.approx(1.25)
+    assert climb_rate_command(4.0, 2.0, 2.5, 1.0) == 2.5
+    assert climb_rate_command(2.0, 2.0, 2.5, 0.0) == 2.5
+    # integral of the ramp (0.5 * 2.5 * 1.0) plus 1 s at 2.5 m/s
+    assert climb_altitude_profile(4.0, 2.0, 2.5, 1.0) == pytest.approx(1.25 + 2.5)
+    t = np.linspace(0.0, 6.0, 6001)
+    rates = np.array([climb_rate_command(x, 2.0, 2.5, 1.0) for x in t])
+    numeric = np.concatenate([[0.0], np.cumsum(0.5 * (rates[1:] + rates[:-1]) * np.diff(t))])
+    exact = np.array([climb_altitude_profile(x, 2.0, 2.5, 1.0) for x in t])
+    np.testing.assert_allclose(numeric, exact, atol=1e-6)
 
 
 # --------------------------------------------------------------------------------------------------

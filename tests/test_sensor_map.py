@@ -15,10 +15,10 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.config import load_scenario
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
+from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.messages import HIGHRES_GYRO, HIGHRES_YACC, HIGHRES_ZACC, MessageEncoder
 from sim_bridge.sim import Simulation
 from tests.conftest import SCENARIOS

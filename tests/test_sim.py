@@ -7,8 +7,8 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdi_monitor.core.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
-from fdi_monitor.core.vehicle import ACTUATORS, VehicleModel
+from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.vehicle import ACTUATORS, VehicleModel
 from sim_bridge.offline import fly
 from sim_bridge.sim import Simulation
 

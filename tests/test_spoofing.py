@@ -25,7 +25,7 @@ from typing import Any
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.errors import ConfigError
 from fdi_monitor.mavlink.statustext import reassemble
 from sim_bridge.endpoint import ALLOW_ANYONE, AllowPolicy, Senders, parse_sitl_config
 from tests.conftest import ROOT, free_udp_port

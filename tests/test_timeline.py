@@ -12,14 +12,14 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.config import load_monitor_config
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
-from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
-from fdi_monitor.core.scenario import Scenario, parse_scenario
-from fdi_monitor.core.timeline import Timeline, TimelinePolicy
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi.pipeline import FdiPipeline
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
+from fdi_monitor.fdi.timeline import Timeline, TimelinePolicy
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, parse_sensor_map
-from fdi_monitor.replay import replay
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.scenario import Scenario, parse_scenario
+from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.replay import replay
 from sim_bridge.sim import Simulation
 from tests.test_replay import write_sitl_log
 

@@ -18,7 +18,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.errors import InputError
+from fdi_monitor.errors import InputError
 from fdi_monitor.mavlink.tlog import TlogStats, TlogWriter, read_tlog
 
 T0_USEC = 1_718_000_000_123_456  # a June 2024 wall-clock stamp

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.errors import LinkError
+from fdi_monitor.errors import LinkError
 from fdi_monitor.mavlink.transport import URL_FORMS, LinkUrl, MavLink, Peer, parse_url
 
 pytestmark = pytest.mark.network

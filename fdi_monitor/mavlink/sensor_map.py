@@ -30,7 +30,7 @@ zero (the "no signal" model expects exactly that).
 merges it over the defaults: a ``sensors.<name>`` table replaces that sensor's default binding, a
 ``messages.<NAME>`` table sets or replaces that message's time field, an ``actuators`` table replaces
 the actuator binding. :class:`MavlinkDecoder` turns messages into
-:class:`~fdi_monitor.core.samples.Sample` and :class:`~fdi_monitor.core.samples.ActuatorCommand`.
+:class:`~fdi_monitor.fdi.samples.Sample` and :class:`~fdi_monitor.fdi.samples.ActuatorCommand`.
 """
 
 from __future__ import annotations
@@ -45,10 +45,10 @@ from typing import Any, Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
-from fdi_monitor.core.timeline import Timeline, TimelinePolicy
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
+from fdi_monitor.fdi.timeline import Timeline, TimelinePolicy
+from fdi_monitor.model.vehicle import VehicleModel
 
 __all__ = [
     "ActuatorBinding",

@@ -24,7 +24,7 @@ from typing import BinaryIO, Final, Self, SupportsIndex
 
 from pymavlink.dialects.v20.common import MAVLink, MAVLink_message, MAVLink_unknown
 
-from fdi_monitor.core.errors import InputError
+from fdi_monitor.errors import InputError
 from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
 
 __all__ = ["TlogStats", "TlogWriter", "read_tlog"]
@@ -86,7 +86,7 @@ class TlogWriter:
         """Append one record: ``t_usec`` (wall clock, microseconds since the Unix epoch; now if None)
         and one raw MAVLink packet, e.g. what :meth:`MavLink.send` returns or ``msg.get_msgbuf()``.
 
-        Raises :class:`~fdi_monitor.core.errors.InputError` for an empty packet, one that does not
+        Raises :class:`~fdi_monitor.errors.InputError` for an empty packet, one that does not
         start with a MAVLink 1/2 marker (it would make the log unreadable) or a timestamp outside
         0..2**64-1, and :class:`ValueError` once closed.
         """

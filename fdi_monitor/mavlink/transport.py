@@ -54,7 +54,7 @@ from pymavlink.dialects.v20.common import (
     MAVLinkSigning,
 )
 
-from fdi_monitor.core.errors import ConfigError, InputError, LinkError
+from fdi_monitor.errors import ConfigError, InputError, LinkError
 from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
 
 __all__ = [
@@ -152,7 +152,7 @@ class LinkUrl:
 def parse_url(url: str) -> LinkUrl:
     """Parse ``KIND:HOST:PORT`` (IPv6 hosts in brackets, ``tcp:[::1]:5760``) into a :class:`LinkUrl`.
 
-    Raises :class:`~fdi_monitor.core.errors.LinkError` naming the string and the accepted forms.
+    Raises :class:`~fdi_monitor.errors.LinkError` naming the string and the accepted forms.
     """
     if not isinstance(url, str):
         raise _url_error(repr(url), "not a string")
@@ -656,7 +656,7 @@ class MavLink:
 
         The bytes are returned even when nobody receives them (counted as ``send_no_peer``), so a
         caller can still log what it meant to send. Raises :class:`LinkError` once the link is closed
-        and :class:`~fdi_monitor.core.errors.InputError` if the message cannot be encoded (a field out
+        and :class:`~fdi_monitor.errors.InputError` if the message cannot be encoded (a field out
         of range for its wire type).
         """
         if self._closing:

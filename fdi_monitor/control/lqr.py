@@ -14,8 +14,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.vehicle import ControllerSpec, VehicleModel
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.vehicle import ControllerSpec, VehicleModel
 
 FloatArray = NDArray[np.float64]
 
@@ -123,24 +123,3 @@ def lqr_control(
         if np.any(outward):
             xi_next = xi
     return ControlOutput(delta, xi_next, saturated)
-
-
-def climb_rate_command(t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float) -> float:
-    """Hover until ``climb_start_s``, then a linear ramp to ``climb_rate_mps`` over ``ramp_s``."""
-    if t_s < climb_start_s:
-        return 0.0
-    if ramp_s <= 0.0:
-        return climb_rate_mps
-    return climb_rate_mps * min(1.0, (t_s - climb_start_s) / ramp_s)
-
-
-def climb_altitude_profile(t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float) -> float:
-    """Commanded altitude change (integral of :func:`climb_rate_command`), metres above the hover point."""
-    if t_s < climb_start_s:
-        return 0.0
-    tau = t_s - climb_start_s
-    if ramp_s <= 0.0:
-        return climb_rate_mps * tau
-    if tau < ramp_s:
-        return 0.5 * climb_rate_mps * tau * tau / ramp_s
-    return climb_rate_mps * (0.5 * ramp_s + (tau - ramp_s))

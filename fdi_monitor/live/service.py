@@ -7,7 +7,7 @@ control), ``heartbeat`` (1 Hz), ``indicators`` (NAMED_VALUE_FLOAT at ``indicator
 Input path: the link's callback puts each decoded message on a bounded queue (``queue_size``); when
 it is full the **oldest** message is dropped and counted (``queue_dropped``): for a monitor the newest
 data matters most, and the callback never blocks the socket. Nothing a peer sends stops the service:
-decoder rejections, pipeline :class:`~fdi_monitor.core.errors.InputError` and handler failures are
+decoder rejections, pipeline :class:`~fdi_monitor.errors.InputError` and handler failures are
 counted by reason (:attr:`MonitorService.counters`, logged every ``status_period_s`` and sent as the
 ``fdi_drops`` NAMED_VALUE_FLOAT).
 
@@ -38,19 +38,19 @@ from typing import Any
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.errors import InputError
-from fdi_monitor.core.ftc import MultipleModelController, design_gains
-from fdi_monitor.core.lqr import climb_rate_command
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline, warm_up
-from fdi_monitor.core.samples import ActuatorCommand, Sample, TimelineRestart
-from fdi_monitor.core.scenario import Manoeuvre
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.control.ftc import MultipleModelController, design_gains
+from fdi_monitor.control.reference import climb_rate_command
+from fdi_monitor.errors import InputError
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.mavlink.tlog import TlogWriter
 from fdi_monitor.mavlink.transport import MavLink, Peer
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.scenario import Manoeuvre
+from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 
 logger = logging.getLogger(__name__)
@@ -84,7 +84,7 @@ class ServiceOptions:
     status_period_s: float = 10.0
     queue_size: int = 4096
     repin_after_s: float = 5.0
-    mqtt: Any = None                       # fdi_monitor.mqtt.MqttOptions, imported only when used
+    mqtt: Any = None                       # fdi_monitor.live.mqtt.MqttOptions, imported only when used
     mirrors: tuple[str, ...] = ()          # extra links (a GCS) that get a copy of events, indicators, heartbeats
 
 
@@ -178,7 +178,7 @@ class MonitorService:
                 tg.create_task(self._every(WATCHDOG_PERIOD_S, self._watch_link), name="watchdog")
                 mqtt_task = None
                 if self.options.mqtt is not None:
-                    from fdi_monitor.mqtt import MqttPublisher
+                    from fdi_monitor.live.mqtt import MqttPublisher
 
                     self._mqtt = MqttPublisher(self.options.mqtt)
                     mqtt_task = tg.create_task(self._mqtt.run(), name="mqtt")

@@ -9,7 +9,7 @@ Topics, with ``<sysid>`` the MAVLink system id of the monitored vehicle (DESIGN.
     explicitly, because a clean DISCONNECT makes the broker discard the Will.
 ``fdi/<sysid>/events``
     One JSON object per decision event, exactly the fields of
-    :meth:`fdi_monitor.core.decision.Event.as_dict` (``t_s, action, target, mode, probability``), QoS 1,
+    :meth:`fdi_monitor.fdi.decision.Event.as_dict` (``t_s, action, target, mode, probability``), QoS 1,
     in the order they were produced.
 ``fdi/<sysid>/faults``
     Retained JSON of the active fault set, ``{"t_s": 12.5, "active": [{"target": "sensor:ahrs",
@@ -62,10 +62,10 @@ from typing import TYPE_CHECKING, Final, Literal, TypeVar
 
 import aiomqtt
 
-from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.errors import ConfigError
 
 if TYPE_CHECKING:
-    from fdi_monitor.core.decision import Event
+    from fdi_monitor.fdi.decision import Event
 
 __all__ = ["COUNTER_NAMES", "MqttOptions", "MqttPublisher", "Status"]
 

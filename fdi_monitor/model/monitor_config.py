@@ -7,8 +7,8 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.vehicle import SENSOR_NAMES
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.vehicle import SENSOR_NAMES
 
 
 @dataclass(frozen=True)

@@ -33,7 +33,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Final, Literal
 
-from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.errors import ConfigError
 
 __all__ = [
     "ACTUATOR_MODES",
@@ -114,10 +114,6 @@ class Manoeuvre:
             f"a finite number with |value| <= {MAX_CLIMB_RATE_MPS:g}",
             self.climb_rate_mps,
         )
-
-    def climb_rate_command_mps(self, t_s: float) -> float:
-        """The vertical-rate command at scenario time ``t_s``, m/s."""
-        return self.climb_rate_mps if t_s >= self.climb_start_s else 0.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -33,10 +33,10 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.core import kernels
-from fdi_monitor.core.hypotheses import Bank, build_banks
-from fdi_monitor.core.monitor_config import FdiConfig
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.fdi import kernels
+from fdi_monitor.fdi.hypotheses import Bank, build_banks
+from fdi_monitor.model.monitor_config import FdiConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 _LOG_2PI = math.log(2.0 * math.pi)

@@ -1,7 +1,7 @@
 """``fdi-monitor simulate``: plant + FDI in-process, deterministic, faster than real time.
 
 The SITL's plant (:mod:`sim_bridge.sim`) produces exactly the samples and commands the live link would
-carry; they go through the same :class:`~fdi_monitor.core.pipeline.FdiPipeline` as live and replay.
+carry; they go through the same :class:`~fdi_monitor.fdi.pipeline.FdiPipeline` as live and replay.
 Until the fault tolerant controller exists the SITL's built-in FCS flies.
 """
 
@@ -13,15 +13,15 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.errors import ConfigError
-from fdi_monitor.core.ftc import MultipleModelController, design_gains
-from fdi_monitor.core.lqr import climb_altitude_profile
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.scenario import FaultSpec, Manoeuvre, Scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.control.ftc import MultipleModelController, design_gains
+from fdi_monitor.control.reference import climb_altitude_profile
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.pipeline import FdiPipeline
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, Scenario
+from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 

@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from fdi_monitor.core.errors import ConfigError
+from fdi_monitor.errors import ConfigError
 
 FloatArray = NDArray[np.float64]
 

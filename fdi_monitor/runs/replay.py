@@ -3,8 +3,8 @@
 The log is read with :func:`~fdi_monitor.mavlink.tlog.read_tlog` (damaged stretches and a truncated
 tail are skipped and counted), decoded by :class:`~fdi_monitor.mavlink.sensor_map.MavlinkDecoder`
 (only the vehicle's own messages: a ground station's, and the monitor's own compid-191 traffic that
-MAVProxy logs too, are ignored) and fed to :class:`~fdi_monitor.core.pipeline.FdiPipeline` in file
-order, on vehicle time. Items the pipeline refuses (:class:`~fdi_monitor.core.errors.InputError`) are
+MAVProxy logs too, are ignored) and fed to :class:`~fdi_monitor.fdi.pipeline.FdiPipeline` in file
+order, on vehicle time. Items the pipeline refuses (:class:`~fdi_monitor.errors.InputError`) are
 counted and skipped. The trace holds one row per processed base tick, taken when the pipeline is
 about to move past that tick, i.e. after every sample of the tick, as the offline simulation records.
 There is no truth in a log, so the trace has no true state and the metrics only what needs none.
@@ -23,15 +23,15 @@ from typing import Any, Final, TextIO
 
 import numpy as np
 
-from fdi_monitor.core.errors import FdiError, InputError
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.pipeline import FdiPipeline, warm_up
-from fdi_monitor.core.samples import Sample, TimelineRestart
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.errors import FdiError, InputError
+from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
+from fdi_monitor.fdi.samples import Sample, TimelineRestart
 from fdi_monitor.mavlink.fastframe import FrameDecoder
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
 from fdi_monitor.mavlink.tlog import TlogStats, read_tlog
-from fdi_monitor.simulate import RunTrace
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.simulate import RunTrace
 
 __all__ = ["PROGRESS_MIN_BYTES", "ReplayError", "ReplayResult", "replay", "run_replay_cli"]
 
@@ -47,7 +47,7 @@ class ReplayError(FdiError, ValueError):
 
 @dataclass
 class ReplayResult:
-    """What a replay produced: the trace (as :func:`fdi_monitor.simulate.run_simulation` returns) and
+    """What a replay produced: the trace (as :func:`fdi_monitor.runs.simulate.run_simulation` returns) and
     an account of everything read, dropped and refused."""
 
     path: Path
@@ -349,7 +349,7 @@ def replay(
 def _replay_metrics(model: VehicleModel, result: ReplayResult) -> dict[str, object]:
     """simulate.metrics without truth: no faults are known, so detection scoring does not apply (every
     declaration would count as "false"); what remains plus the replay's own account."""
-    from fdi_monitor.simulate import metrics
+    from fdi_monitor.runs.simulate import metrics
 
     m = metrics(model, result.trace)
     m.pop("false_declarations", None)
@@ -401,8 +401,8 @@ def run_replay_cli(args: Any) -> int:
     Returns 0, or 2 after printing ``fdi-monitor: <message>`` to stderr for any :class:`FdiError`
     (bad file, bad configuration) or a report directory that cannot be written.
     """
-    from fdi_monitor import report
     from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_toml, load_vehicle
+    from fdi_monitor.runs import report
 
     try:
         vehicle_path = getattr(args, "vehicle", None) or DEFAULT_VEHICLE

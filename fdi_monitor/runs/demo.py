@@ -27,16 +27,16 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_monitor.core.decision import Event
-from fdi_monitor.core.errors import ConfigError, LinkError
-from fdi_monitor.core.lqr import climb_rate_command
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.samples import Sample
-from fdi_monitor.core.scenario import Scenario
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.control.reference import climb_rate_command
+from fdi_monitor.errors import ConfigError, LinkError
+from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.samples import Sample
+from fdi_monitor.live.service import MonitorService, ServiceOptions, TickRecord
 from fdi_monitor.mavlink.sensor_map import SensorMap
-from fdi_monitor.service import MonitorService, ServiceOptions, TickRecord
-from fdi_monitor.simulate import RunTrace
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.scenario import Scenario
+from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.simulate import RunTrace
 
 
 def free_udp_port() -> int:
@@ -175,7 +175,7 @@ REPORT_FILES = frozenset({"result.json", "indicators.csv", "monitor.tlog", "sitl
 def _replace_report_dir(out: Path) -> None:
     """Empty ``out`` for a new report (created if missing). Only a previous demo report (the files of
     :data:`REPORT_FILES` and figures) is removed: any other content, or a file at ``out``, is refused
-    (:class:`~fdi_monitor.core.errors.ConfigError`) with nothing touched, so ``--out`` pointed at the
+    (:class:`~fdi_monitor.errors.ConfigError`) with nothing touched, so ``--out`` pointed at the
     wrong directory deletes nothing."""
     if out.is_symlink():
         raise ConfigError(f"{out}: is a symbolic link; give the report directory itself")
@@ -196,8 +196,8 @@ def _replace_report_dir(out: Path) -> None:
 
 def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path,
              scenario: Scenario, *, speedup: float, out: Path, plots: bool = True) -> Path:
-    from fdi_monitor import report
-    from fdi_monitor.simulate import metrics
+    from fdi_monitor.runs import report
+    from fdi_monitor.runs.simulate import metrics
 
     _replace_report_dir(out)
     try:

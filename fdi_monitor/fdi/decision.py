@@ -14,8 +14,8 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.core.hypotheses import Bank
-from fdi_monitor.core.monitor_config import DecisionConfig
+from fdi_monitor.fdi.hypotheses import Bank
+from fdi_monitor.model.monitor_config import DecisionConfig
 
 Action = Literal["declared", "cleared"]
 _EPS = 1e-9  # times and probabilities within this of a threshold count as reaching it

@@ -2,7 +2,7 @@
 
 Offline simulation, the live service and tlog replay all turn their data into these two types; the
 numerical core sees nothing else. Construction validates (finite values, known length) so bad data is
-rejected at the boundary with :class:`~fdi_monitor.core.errors.InputError` and never enters a filter.
+rejected at the boundary with :class:`~fdi_monitor.errors.InputError` and never enters a filter.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.core.errors import InputError
+from fdi_monitor.errors import InputError
 
 FloatArray = NDArray[np.float64]
 

@@ -25,8 +25,8 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
-from fdi_monitor.core.monitor_config import FdiConfig
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.model.monitor_config import FdiConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 

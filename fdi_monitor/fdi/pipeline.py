@@ -26,12 +26,12 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.core.decision import BankDecision, Event
-from fdi_monitor.core.errors import InputError
-from fdi_monitor.core.imm import CoupledImm
-from fdi_monitor.core.monitor_config import MonitorConfig
-from fdi_monitor.core.samples import ActuatorCommand, Sample
-from fdi_monitor.core.vehicle import VehicleModel
+from fdi_monitor.errors import InputError
+from fdi_monitor.fdi.decision import BankDecision, Event
+from fdi_monitor.fdi.imm import CoupledImm
+from fdi_monitor.fdi.samples import ActuatorCommand, Sample
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 _TICK_EPS = 1e-6

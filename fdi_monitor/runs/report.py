@@ -21,9 +21,9 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_monitor.core.scenario import FaultSpec
-from fdi_monitor.core.vehicle import VehicleModel
-from fdi_monitor.simulate import RunTrace
+from fdi_monitor.model.scenario import FaultSpec
+from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.simulate import RunTrace
 
 
 def fault_dicts(faults: tuple[FaultSpec, ...]) -> list[dict[str, object]]:

@@ -5,7 +5,7 @@ so numpy's per-call overhead dominates a vectorised formulation (about 1 ms per 
 These kernels run the same algebra as explicit loops over models, in place on the stacked arrays,
 compiled once (``cache=True`` keeps the machine code next to this file between runs).
 
-Every kernel is the textbook formula written out; :mod:`fdi_monitor.core.imm` documents the cycle.
+Every kernel is the textbook formula written out; :mod:`fdi_monitor.fdi.imm` documents the cycle.
 """
 
 from __future__ import annotations
@@ -337,7 +337,7 @@ def update_step(
     expected_health: A, expected_variance: A, loglik: A,
 ) -> None:
     """One sample of the sensor whose bank is models ``first..stop-1`` (see
-    :meth:`fdi_monitor.core.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``),
+    :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``),
     update it model by model, update its probabilities (if ``learning``), write its
     posterior-expected channel health and variance, update every other model with them, and give the
     actuator bank (models ``act_first..``) its likelihoods."""
@@ -371,7 +371,7 @@ def update_step(
 
 
 # ---------------------------------------------------------------------------- MM-FTC
-# The control step of fdi_monitor.core.ftc.MultipleModelController, once per command period: a dozen
+# The control step of fdi_monitor.control.ftc.MultipleModelController, once per command period: a dozen
 # numpy calls on vectors of 7 to 11 numbers cost more than the arithmetic, so it is written out here.
 
 
@@ -380,8 +380,8 @@ def mm_ftc_step(
     K: A, state_index: NDArray[np.int64], w_position: int, weights: A, target: A, max_step: float,
     x_est: A, climb_rate_cmd: float, xi: float, low: A, high: A, dt: float, command: A,
 ) -> float:
-    """One MM-FTC period (see :meth:`fdi_monitor.core.ftc.MultipleModelController.step`): move
-    ``weights`` toward ``target`` (:func:`fdi_monitor.core.ftc.rate_limited`, in place), write the
+    """One MM-FTC period (see :meth:`fdi_monitor.control.ftc.MultipleModelController.step`): move
+    ``weights`` toward ``target`` (:func:`fdi_monitor.control.ftc.rate_limited`, in place), write the
     saturated blend ``sum_j w_j (-K_j [x_c - x_ref; xi])`` to ``command`` and return the next
     integrator value (held when integrating would push a saturated actuator further out)."""
     n_hyp, n_act, n_z = K.shape

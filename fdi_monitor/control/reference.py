@@ -1,0 +1,32 @@
+"""The climb command: the one definition of the reference every controller and every score uses.
+
+The manoeuvre (``[manoeuvre]`` of a scenario file) is a hover until ``climb_start_s``, then a climb
+at ``climb_rate_mps`` reached along a linear ramp of ``ramp_s`` (the vehicle file's
+``[controller] climb_ramp_s``, so that the command is one an FCS can follow without saturating).
+The SITL's FCS, the MM-FTC (offline and live) and the control metrics all call these two functions.
+"""
+
+from __future__ import annotations
+
+__all__ = ["climb_altitude_profile", "climb_rate_command"]
+
+
+def climb_rate_command(t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float) -> float:
+    """Hover until ``climb_start_s``, then a linear ramp to ``climb_rate_mps`` over ``ramp_s``."""
+    if t_s < climb_start_s:
+        return 0.0
+    if ramp_s <= 0.0:
+        return climb_rate_mps
+    return climb_rate_mps * min(1.0, (t_s - climb_start_s) / ramp_s)
+
+
+def climb_altitude_profile(t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float) -> float:
+    """Commanded altitude change (integral of :func:`climb_rate_command`), metres above the hover point."""
+    if t_s < climb_start_s:
+        return 0.0
+    tau = t_s - climb_start_s
+    if ramp_s <= 0.0:
+        return climb_rate_mps * tau
+    if tau < ramp_s:
+        return 0.5 * climb_rate_mps * tau * tau / ramp_s
+    return climb_rate_mps * (0.5 * ramp_s + (tau - ramp_s))
