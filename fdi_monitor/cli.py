@@ -90,6 +90,14 @@ def build_parser() -> argparse.ArgumentParser:
                       help="report directory (default demo-report); a previous demo report there is replaced, "
                       "any other non-empty directory is refused")
     demo.add_argument("--no-plots", action="store_true")
+
+    mdl = sub.add_parser("model", help="generate a vehicle file: model jsbsim AIRCRAFT (trim + linearise)")
+    mdl.add_argument("source", choices=("jsbsim",), help="where the model comes from")
+    mdl.add_argument("aircraft", help="a JSBSim aircraft shipped with the jsbsim wheel (c172x, J3Cub, ...)")
+    mdl.add_argument("--speed-kt", type=positive_float, default=100.0, help="calibrated airspeed (default 100)")
+    mdl.add_argument("--altitude-ft", type=float, default=3000.0, help="altitude above sea level (default 3000)")
+    mdl.add_argument("--out", type=Path, required=True, help="vehicle file to write (replaced only on success)")
+    mdl.add_argument("--timeout-s", type=positive_float, default=60.0, help="bound on the trim (default 60)")
     return p
 
 
@@ -122,6 +130,12 @@ def main(argv: list[str] | None = None) -> int:
             return _run(args)
         if args.command == "demo":
             return _demo(args)
+        if args.command == "model":
+            from fdi_monitor.jsbsim.generate import generate
+
+            out = generate(args.aircraft, args.speed_kt, args.altitude_ft, args.out, timeout_s=args.timeout_s)
+            print(f"wrote {out}")
+            return 0
     except FdiError as exc:
         print(f"fdi-monitor: {exc}", file=sys.stderr)
         return 2

@@ -8,6 +8,13 @@ measurement model ``z = c0 + C x + D u + v``.
 
 The state is fixed by the physics the code adds (kinematics and gravity of a hover trim with zero
 attitude): ``u v w p q r phi theta psi h``. Everything the aircraft contributes comes from the file.
+
+A second form of the file carries the model as explicit matrices (a ``[model]`` table with ``A`` and
+``B``, and ``c0``, ``C``, ``D`` per sensor instead of ``quantities``), for a model that was generated
+rather than written by hand (``fdi-monitor model jsbsim``: a cruise trim, whose kinematics are not the
+hover's). Its actuators are the file's own (``[actuators] names``); its states are the same ten names.
+Both forms are read by :func:`parse_vehicle` and assembled by :func:`assemble`; the derivative form's
+code path is unchanged.
 """
 
 from __future__ import annotations
@@ -56,6 +63,16 @@ class SensorSpec:
     channels: tuple[str, ...]
     quantities: tuple[str, ...]
     sigma: tuple[float, ...]
+    #: explicit affine model ``(c0, C, D)`` (matrix form of the file); ``None``: built from ``quantities``
+    rows: tuple[tuple[float, ...], tuple[tuple[float, ...], ...], tuple[tuple[float, ...], ...]] | None = None
+
+
+@dataclass(frozen=True)
+class MatrixModel:
+    """The ``[model]`` table of the matrix form: continuous ``A`` (n x n) and ``B`` (n x m), as given."""
+
+    A: tuple[tuple[float, ...], ...]
+    B: tuple[tuple[float, ...], ...]
 
 
 @dataclass(frozen=True)
@@ -90,6 +107,11 @@ class VehicleSpec:
     rate_psd: tuple[float, float, float]
     sensors: tuple[SensorSpec, ...]
     controller: ControllerSpec
+    actuator_names: tuple[str, ...] = ACTUATORS
+    #: the matrix form's ``A`` and ``B`` (``None``: the derivative form)
+    matrices: MatrixModel | None = None
+    #: where a generated file came from (``[origin]``: generator, aircraft, trim condition, versions)
+    origin: Mapping[str, str | float] = field(default_factory=dict)
 
     def scattered(self, rng: np.random.Generator, relative_sigma: float) -> VehicleSpec:
         """A copy whose stability and control derivatives are each multiplied by ``1 + s N(0, 1)``.
@@ -99,6 +121,17 @@ class VehicleSpec:
         """
         if relative_sigma == 0.0:
             return self
+        if self.matrices is not None:
+            # the dynamic rows (u..r) of A and every entry of B; kinematics rows are physics
+            dynamic = {_IX[s] for s in _DYNAMIC_COLUMNS}
+            A = tuple(
+                tuple(v * (1.0 + relative_sigma * float(rng.standard_normal())) if i in dynamic else v for v in row)
+                for i, row in enumerate(self.matrices.A)
+            )
+            B = tuple(
+                tuple(v * (1.0 + relative_sigma * float(rng.standard_normal())) for v in row) for row in self.matrices.B
+            )
+            return replace(self, matrices=MatrixModel(A, B))
 
         def scatter(values: Mapping[str, float]) -> dict[str, float]:
             return {k: v * (1.0 + relative_sigma * float(rng.standard_normal())) for k, v in values.items()}
@@ -394,6 +427,8 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     Raises :class:`ConfigError` listing every problem, each naming ``source``, the key and what was
     expected (shape, sign, name).
     """
+    if "model" in data:
+        return _parse_matrix_form(data, source=source)
     p = _Problems(source)
     _unknown_keys(data, "", _TOP_KEYS, p)
     n_act = len(ACTUATORS)
@@ -519,7 +554,146 @@ def _parse_sensors(table: Mapping[str, object], base_rate_hz: float, p: _Problem
     return tuple(out)
 
 
-def _parse_controller(table: Mapping[str, object], p: _Problems) -> ControllerSpec:
+_MATRIX_TOP_KEYS: Final = (
+    "airframe",
+    "origin",
+    "constants",
+    "timing",
+    "trim",
+    "model",
+    "actuators",
+    "process_noise",
+    "sensors",
+    "controller",
+)
+
+
+def _matrix(
+    table: Mapping[str, object], prefix: str, key: str, rows: int, columns: int, what: str, p: _Problems
+) -> tuple[tuple[float, ...], ...]:
+    """A list of ``rows`` lists of ``columns`` finite numbers."""
+    path = f"{prefix}.{key}"
+    expected = f"expected {rows} rows of {columns} finite numbers ({what})"
+    value = table.get(key)
+    if not isinstance(value, list) or len(value) != rows:
+        got = "nothing" if value is None else (f"{len(value)} rows" if isinstance(value, list) else repr(value))
+        p.add(path, f"{expected}, got {got}")
+        return ()
+    out = []
+    for i, row in enumerate(value):
+        if not isinstance(row, list) or len(row) != columns or not all(_is_number(v) for v in row):
+            p.add(f"{path}[{i}]", f"{expected}, got {row!r}")
+            return ()
+        out.append(tuple(float(v) for v in row))
+    return tuple(out)
+
+
+def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpec:
+    """The matrix form of a vehicle file (a ``[model]`` table): explicit ``A``, ``B`` and per-sensor
+    ``c0``, ``C``, ``D``, the file's own actuator names, and an optional ``[origin]`` record."""
+    p = _Problems(source)
+    _unknown_keys(data, "", _MATRIX_TOP_KEYS, p)
+    constants = _table(data, "constants", p)
+    g = _number(constants, "constants", "g_mps2", p, positive=True)
+    timing = _table(data, "timing", p)
+    base_rate = _number(timing, "timing", "base_rate_hz", p, positive=True)
+    trim = _table(data, "trim", p)
+    _unknown_keys(trim, "trim", ("altitude_m", "heading_rad", "airspeed_mps"), p)
+    alt = _number(trim, "trim", "altitude_m", p)
+    heading = _number(trim, "trim", "heading_rad", p)
+    airspeed = _number(trim, "trim", "airspeed_mps", p, nonnegative=True)
+
+    origin: dict[str, str | float] = {}
+    raw_origin = data.get("origin", {})
+    if not isinstance(raw_origin, Mapping):
+        p.add("origin", f"expected a table, got {type(raw_origin).__name__}")
+    else:
+        for key, value in raw_origin.items():
+            if isinstance(value, str) or _is_number(value):
+                origin[str(key)] = value if isinstance(value, str) else float(value)
+            else:
+                p.add(f"origin.{key}", f"expected a string or a finite number, got {value!r}")
+
+    act = _table(data, "actuators", p)
+    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad"), p)
+    names = _names(act, "actuators", "names", p)
+    n_act = len(names)
+    trim_rad = _vector(act, "actuators", "trim_rad", n_act, "one per actuator", p)
+    min_rad = _vector(act, "actuators", "min_rad", n_act, "one per actuator", p)
+    max_rad = _vector(act, "actuators", "max_rad", n_act, "one per actuator", p)
+    for i, name in enumerate(names):
+        lo, mid, hi = min_rad[i], trim_rad[i], max_rad[i]
+        if all(math.isfinite(v) for v in (lo, mid, hi)) and not lo < mid < hi:
+            p.add(f"actuators.{name}", f"expected min_rad < trim_rad < max_rad, got {lo} / {mid} / {hi}")
+
+    model = _table(data, "model", p)
+    _unknown_keys(model, "model", ("states", "A", "B"), p)
+    _names(model, "model", "states", p, expected=STATES)
+    n = len(STATES)
+    A = _matrix(model, "model", "A", n, n, "d(state)/d(state), one row per state", p)
+    B = _matrix(model, "model", "B", n, n_act, "d(state)/d(actuator), one row per state", p)
+
+    noise = _table(data, "process_noise", p)
+    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd"), p)
+    vel = _vector(noise, "process_noise", "velocity_psd", 3, "u', v', w'", p, nonnegative=True)
+    rate = _vector(noise, "process_noise", "rate_psd", 3, "p', q', r'", p, nonnegative=True)
+
+    sensors = _parse_matrix_sensors(_table(data, "sensors", p), base_rate, n_act, p)
+    controller = _parse_controller(_table(data, "controller", p), p, names)
+    p.raise_if_any()
+    return VehicleSpec(
+        source=source,
+        g_mps2=g,
+        base_rate_hz=base_rate,
+        trim_altitude_m=alt,
+        trim_heading_rad=heading,
+        trim_airspeed_mps=airspeed,
+        derivatives={},
+        control_derivatives={},
+        actuator_trim_rad=trim_rad,
+        actuator_min_rad=min_rad,
+        actuator_max_rad=max_rad,
+        primary=names,
+        mixing=tuple(tuple(1.0 if i == j else 0.0 for j in range(n_act)) for i in range(n_act)),
+        velocity_psd=(vel[0], vel[1], vel[2]),
+        rate_psd=(rate[0], rate[1], rate[2]),
+        sensors=sensors,
+        controller=controller,
+        actuator_names=names,
+        matrices=MatrixModel(A, B),
+        origin=origin,
+    )
+
+
+def _parse_matrix_sensors(
+    table: Mapping[str, object], base_rate_hz: float, n_act: int, p: _Problems
+) -> tuple[SensorSpec, ...]:
+    _unknown_keys(table, "sensors", SENSOR_NAMES, p)
+    out: list[SensorSpec] = []
+    n = len(STATES)
+    for name in SENSOR_NAMES:
+        prefix = f"sensors.{name}"
+        entry = table.get(name)
+        if not isinstance(entry, Mapping):
+            p.add(prefix, "expected a table for this sensor, it is missing")
+            continue
+        _unknown_keys(entry, prefix, ("rate_hz", "channels", "sigma", "c0", "C", "D"), p)
+        rate = _number(entry, prefix, "rate_hz", p, positive=True)
+        if math.isfinite(rate) and math.isfinite(base_rate_hz) and rate > base_rate_hz:
+            p.add(f"{prefix}.rate_hz", f"expected a rate <= the base rate {base_rate_hz:g} Hz, got {rate:g}")
+        channels = _names(entry, prefix, "channels", p)
+        k = len(channels)
+        sigma = _vector(entry, prefix, "sigma", k, "noise sigma per channel", p, positive=True)
+        c0 = _vector(entry, prefix, "c0", k, "trim reading per channel", p)
+        C = _matrix(entry, prefix, "C", k, n, "one row per channel, one column per state", p)
+        D = _matrix(entry, prefix, "D", k, n_act, "one row per channel, one column per actuator", p)
+        out.append(SensorSpec(name, rate, channels, (), sigma, rows=(c0, C, D)))
+    return tuple(out)
+
+
+def _parse_controller(
+    table: Mapping[str, object], p: _Problems, actuators: Sequence[str] = ACTUATORS
+) -> ControllerSpec:
     prefix = "controller"
     _unknown_keys(
         table, prefix, ("states", "state_weights", "integral_weight", "actuator_weights", "climb_ramp_s"), p
@@ -534,7 +708,7 @@ def _parse_controller(table: Mapping[str, object], p: _Problems) -> ControllerSp
         p.add(f"{prefix}.states", f"expected 'w' among the controller states (climb-rate control), got {list(states)}")
     q = _vector(table, prefix, "state_weights", len(states), "one per controller state", p, positive=True)
     qi = _number(table, prefix, "integral_weight", p, positive=True)
-    r = _vector(table, prefix, "actuator_weights", len(ACTUATORS), "one per actuator", p, positive=True)
+    r = _vector(table, prefix, "actuator_weights", len(actuators), "one per actuator", p, positive=True)
     ramp = _number(table, prefix, "climb_ramp_s", p, nonnegative=True)
     return ControllerSpec(states, q, qi, r, ramp)
 
@@ -626,6 +800,8 @@ def discretise(A: FloatArray, B: FloatArray, Qc: FloatArray, dt_s: float) -> tup
 
 def assemble(spec: VehicleSpec) -> VehicleModel:
     """Build the :class:`VehicleModel` (matrices, discretisation, sensors) from a validated spec."""
+    if spec.matrices is not None:
+        return _assemble_matrix_form(spec, spec.matrices)
     A, B = continuous_matrices(spec)
     n = len(STATES)
     dt_s = 1.0 / spec.base_rate_hz
@@ -652,6 +828,58 @@ def assemble(spec: VehicleSpec) -> VehicleModel:
         )
     actuators = ActuatorRanges(
         names=ACTUATORS,
+        trim_rad=np.array(spec.actuator_trim_rad),
+        min_rad=np.array(spec.actuator_min_rad),
+        max_rad=np.array(spec.actuator_max_rad),
+    )
+    return VehicleModel(
+        spec=spec,
+        states=STATES,
+        actuators=actuators,
+        A=A,
+        B=B,
+        dt_s=dt_s,
+        Ad=Ad,
+        Bd=Bd,
+        Qc=Qc,
+        Qd=Qd,
+        sensors=tuple(sensors),
+        mixing=np.array(spec.mixing),
+        _by_name={s.name: s for s in sensors},
+    )
+
+
+def _assemble_matrix_form(spec: VehicleSpec, matrices: MatrixModel) -> VehicleModel:
+    """:func:`assemble` for the matrix form: the file's ``A``, ``B`` and sensor rows as given."""
+    A = np.array(matrices.A, dtype=float)
+    B = np.array(matrices.B, dtype=float).reshape(len(STATES), len(spec.actuator_names))
+    n = len(STATES)
+    Qc = np.zeros((n, n))
+    for i, s in enumerate(("u", "v", "w")):
+        Qc[_IX[s], _IX[s]] = spec.velocity_psd[i]
+    for i, s in enumerate(("p", "q", "r")):
+        Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
+    dt_s = 1.0 / spec.base_rate_hz
+    Ad, Bd, Qd = discretise(A, B, Qc, dt_s)
+    sensors = []
+    for index, sensor in enumerate(spec.sensors):
+        if sensor.rows is None:
+            raise ConfigError(f"{spec.source}: sensors.{sensor.name}: expected c0, C and D (matrix form)")
+        c0, C, D = sensor.rows
+        sensors.append(
+            SensorModel(
+                name=sensor.name,
+                index=index,
+                rate_hz=sensor.rate_hz,
+                channels=sensor.channels,
+                c0=np.array(c0, dtype=float),
+                C=np.array(C, dtype=float).reshape(len(sensor.channels), n),
+                D=np.array(D, dtype=float).reshape(len(sensor.channels), len(spec.actuator_names)),
+                sigma=np.array(sensor.sigma),
+            )
+        )
+    actuators = ActuatorRanges(
+        names=spec.actuator_names,
         trim_rad=np.array(spec.actuator_trim_rad),
         min_rad=np.array(spec.actuator_min_rad),
         max_rad=np.array(spec.actuator_max_rad),
@@ -729,10 +957,11 @@ def check_stabilisable(model: VehicleModel) -> None:
     actuator reaches; a nominal model that fails is reported once, not once per actuator.
     """
     problems = _Problems(model.source)
+    item = "model.B" if model.spec.matrices is not None else "control_derivatives"
     nominal = uncontrollable_unstable_modes(model.A, model.B)
     if nominal:
         problems.add(
-            "control_derivatives",
+            item,
             "(A, B) is not stabilisable: no actuator reaches the unstable or marginal mode(s) "
             f"{_describe_modes(model.A, model.B, nominal)}",
         )
@@ -743,7 +972,7 @@ def check_stabilisable(model: VehicleModel) -> None:
             modes = uncontrollable_unstable_modes(model.A, B)
             if modes:
                 problems.add(
-                    "control_derivatives",
+                    item,
                     f"(A, B) with actuator {name!r} floating (its column of B zeroed) is not stabilisable: "
                     f"the other actuators do not reach the unstable or marginal mode(s) "
                     f"{_describe_modes(model.A, B, modes)}; the MM-FTC needs a stabilising controller for "

@@ -1,0 +1,120 @@
+"""``fdi-monitor model jsbsim``: trim + linearisation -> a vehicle file read by the one loader."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from fdi_monitor import cli
+from fdi_monitor.config import load_toml, load_vehicle
+from fdi_monitor.errors import ConfigError
+from fdi_monitor.jsbsim import generate as gen
+
+ROOT = Path(__file__).resolve().parent.parent
+C172X = ROOT / "config" / "vehicles" / "c172x.toml"
+
+#: Regeneration tolerance: JSBSim is deterministic here (the file regenerates byte for byte on this
+#: machine); the tolerance allows for another JSBSim build's last-digit differences.
+RTOL, ATOL = 1e-6, 1e-9
+
+
+def _numbers(doc: dict) -> dict[str, np.ndarray]:
+    out = {"A": np.array(doc["model"]["A"]), "B": np.array(doc["model"]["B"]),
+           "trim": np.array(doc["actuators"]["trim_rad"])}
+    for name, s in doc["sensors"].items():
+        for key in ("c0", "C", "D", "sigma"):
+            out[f"{name}.{key}"] = np.array(s[key])
+    return out
+
+
+def test_regenerating_the_bundled_c172x_gives_the_same_numbers(tmp_path: Path) -> None:
+    out = tmp_path / "c172x.toml"
+    assert cli.main(["model", "jsbsim", "c172x", "--speed-kt", "100", "--altitude-ft", "3000", "--out", str(out)]) == 0
+    new, bundled = _numbers(load_toml(out)), _numbers(load_toml(C172X))
+    assert new.keys() == bundled.keys()
+    for key in new:
+        np.testing.assert_allclose(new[key], bundled[key], rtol=RTOL, atol=ATOL, err_msg=key)
+    assert load_toml(out)["origin"] == load_toml(C172X)["origin"]
+
+
+def test_bundled_c172x_loads_through_the_common_loader() -> None:
+    model = load_vehicle(C172X)
+    assert model.actuators.names == ("throttle", "aileron", "elevator", "rudder")
+    assert [s.name for s in model.sensors] == ["gyro", "accel", "ahrs", "gps", "air_data"]
+    assert model.spec.origin["jsbsim_aircraft"] == "c172x"
+    assert model.spec.origin["speed_kt"] == 100.0 and model.spec.origin["altitude_ft"] == 3000.0
+    assert isinstance(model.spec.origin["jsbsim_version"], str)
+    assert model.A.shape == (10, 10) and model.B.shape == (10, 4)
+    # cruise kinematics by the choice of frame: h' = -w exactly; the trim readings are physical
+    h, w = model.state_index("h"), model.state_index("w")
+    assert model.A[h, w] == -1.0 and np.count_nonzero(model.A[h]) == 1
+    assert model.sensor("air_data").c0[2] == pytest.approx(100 * 0.5144, rel=0.1)   # TAS ~ 100 kt at 3000 ft
+    assert model.sensor("accel").c0[1] == pytest.approx(-9.78, abs=0.05)           # 1 g up, level flight
+    assert model.sensor("air_data").c0[0] == pytest.approx(914.4, abs=0.01)
+    # the phugoid and short period are there and stable; the spiral / heading / altitude modes marginal
+    ev = np.linalg.eigvals(model.A)
+    assert np.any((ev.real < -1.0) & (np.abs(ev.imag) > 1.0))            # short period
+    assert np.any((np.abs(ev.real) < 0.1) & (np.abs(ev.imag) > 0.05) & (np.abs(ev.imag) < 0.5))  # phugoid
+
+
+def test_j3cub_trims_from_the_same_command(tmp_path: Path) -> None:
+    out = tmp_path / "j3cub.toml"
+    assert cli.main(["model", "jsbsim", "J3Cub", "--speed-kt", "65", "--altitude-ft", "2000", "--out", str(out)]) == 0
+    model = load_vehicle(out)
+    assert model.spec.origin["jsbsim_aircraft"] == "J3Cub"
+    assert model.sensor("air_data").c0[0] == pytest.approx(2000 * 0.3048, abs=0.01)
+
+
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [
+        (["nosuch"], "nosuch at 100 kt, 3000 ft: unknown aircraft"),
+        (["c172x", "--speed-kt", "40"], "c172x at 40 kt, 3000 ft: JSBSim trim failed"),
+        (["c172x", "--timeout-s", "0.05"], "c172x at 100 kt, 3000 ft: trim did not finish within 0.05 s"),
+    ],
+)
+def test_bad_input_exits_2_with_one_line_and_writes_nothing(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], args: list[str], expected: str
+) -> None:
+    out = tmp_path / "v.toml"
+    out.write_text("previous content\n")
+    assert cli.main(["model", "jsbsim", *args, "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and expected in err[0], err
+    assert out.read_text() == "previous content\n"     # untouched
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["v.toml"]   # no temporary file left
+
+
+def test_a_non_stabilisable_model_is_refused_naming_the_check(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    real = gen.model_matrices
+
+    def crippled(record):  # type: ignore[no-untyped-def]
+        A, B, T = real(record)
+        B = B.copy()
+        B[:, [1, 3]] = 0.0   # no aileron, no rudder: the lateral modes (heading at 0) out of reach
+        return A, B, T
+
+    monkeypatch.setattr(gen, "model_matrices", crippled)
+    out = tmp_path / "v.toml"
+    assert cli.main(["model", "jsbsim", "c172x", "--out", str(out)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1
+    assert "c172x at 100 kt, 3000 ft: generated model fails validation" in err[0]
+    assert "model.B: (A, B)" in err[0] and "is not stabilisable" in err[0]
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_matrix_form_shape_errors_name_the_key(tmp_path: Path) -> None:
+    text = C172X.read_text().replace('names = ["throttle", "aileron", "elevator", "rudder"]',
+                                      'names = ["throttle", "aileron", "elevator"]')
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_vehicle(bad)
+    message = str(info.value)
+    assert f"{bad}: actuators.trim_rad: expected a list of 3 numbers" in message
+    assert f"{bad}: model.B[0]: expected 10 rows of 3 finite numbers" in message
