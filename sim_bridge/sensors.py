@@ -69,9 +69,13 @@ class SensorSuite:
         faults: Sequence[FaultSpec],
     ) -> Sample:
         """The (possibly faulty) reading of sensor ``index`` at ``t_s`` for true state ``x``."""
+        return self.sample_reading(index, t_s, self._states[index].model.predict(x, u_eff), faults)
+
+    def sample_reading(self, index: int, t_s: float, y: FloatArray, faults: Sequence[FaultSpec]) -> Sample:
+        """The (possibly faulty) reading of sensor ``index`` at ``t_s`` whose noise-free value is ``y``
+        (a plant that computes its sensors' truth itself: the JSBSim plant)."""
         st = self._states[index]
         model = st.model
-        y = model.predict(x, u_eff)
         noise = st.rng.standard_normal(model.size) * model.sigma
         out = y + noise
         fault = next((f for f in faults if f.target == f"sensor:{model.name}"), None)

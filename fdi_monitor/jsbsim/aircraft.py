@@ -71,6 +71,7 @@ def ned_to_body(phi: float, theta: float, psi: float) -> FloatArray:
 
 def new_fdm(aircraft: str) -> Any:
     """A quiet FDMExec with ``aircraft`` loaded from the wheel's own aircraft directory."""
+    import os
     import shutil
     import tempfile
 
@@ -85,6 +86,9 @@ def new_fdm(aircraft: str) -> Any:
         fdm.set_output_path(scratch)
         loaded = fdm.load_model(aircraft)
         fdm.disable_output()
+        index = 0
+        while loaded and index < 16 and fdm.set_output_filename(index, os.devnull):
+            index += 1  # run_ic would otherwise reopen the (deleted) scratch file and complain
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
     if not loaded:

@@ -40,7 +40,9 @@ __all__ = [
     "DEFAULT_NOISE_SCALE",
     "MAX_CLIMB_RATE_MPS",
     "MAX_DERIVATIVE_SCATTER",
+    "PLANT_KINDS",
     "SENSOR_MODES",
+    "TURBULENCE_LEVELS",
     "FaultKind",
     "FaultSpec",
     "Manoeuvre",
@@ -76,7 +78,11 @@ _CHANNEL_MODES: Final[tuple[str, ...]] = ("channel", "noisy", "stuck", "bias")
 
 _TOP_KEYS: Final[tuple[str, ...]] = ("name", "duration_s", "seed", "manoeuvre", "plant", "faults")
 _MANOEUVRE_KEYS: Final[tuple[str, ...]] = ("climb_start_s", "climb_rate_mps")
-_PLANT_KEYS: Final[tuple[str, ...]] = ("derivative_scatter",)
+_PLANT_KEYS: Final[tuple[str, ...]] = ("derivative_scatter", "kind", "turbulence")
+#: ``[plant] kind``: the linear model's own plant, or a JSBSim aircraft (absent: chosen from the vehicle file).
+PLANT_KINDS: Final[tuple[str, ...]] = ("linear", "jsbsim")
+#: ``[plant] turbulence``: JSBSim's own (MIL-F-8785C) turbulence at this severity.
+TURBULENCE_LEVELS: Final[tuple[str, ...]] = ("none", "light", "moderate", "severe")
 _FAULT_KEYS: Final[tuple[str, ...]] = ("target", "mode", "start_s", "end_s", "channel", "scale", "value")
 _BARE_KEY: Final = re.compile(r"[A-Za-z0-9_-]+")
 
@@ -125,9 +131,16 @@ class PlantOptions:
     derivative_scatter
         Relative 1-sigma scatter applied to the plant's stability and control derivatives
         (0 = the plant is the model exactly).
+    kind
+        ``"linear"`` or ``"jsbsim"``; ``None`` (the key absent): JSBSim when the vehicle file names a JSBSim
+        aircraft, else linear.
+    turbulence
+        JSBSim plant: its turbulence model's severity (``none`` / ``light`` / ``moderate`` / ``severe``).
     """
 
     derivative_scatter: float = 0.0
+    kind: str | None = None
+    turbulence: str = "none"
 
     def __post_init__(self) -> None:
         _require(
@@ -136,6 +149,10 @@ class PlantOptions:
             f"a number in [0, {MAX_DERIVATIVE_SCATTER:g}]",
             self.derivative_scatter,
         )
+        _require(self.kind is None or self.kind in PLANT_KINDS, "PlantOptions.kind",
+                 f"one of {_quoted(PLANT_KINDS)}", self.kind)
+        _require(self.turbulence in TURBULENCE_LEVELS, "PlantOptions.turbulence",
+                 f"one of {_quoted(TURBULENCE_LEVELS)}", self.turbulence)
 
 
 @dataclass(frozen=True, slots=True)
@@ -476,15 +493,28 @@ class _Parser:
         table = self.table("plant", raw, _PLANT_KEYS)
         if table is None:
             return None
-        if "derivative_scatter" not in table:
-            return PlantOptions()
-        scatter = self.number(
-            "plant.derivative_scatter",
-            table["derivative_scatter"],
-            f"a number in [0, {MAX_DERIVATIVE_SCATTER:g}]",
-            lambda x: 0.0 <= x <= MAX_DERIVATIVE_SCATTER,
-        )
-        return None if scatter is None else PlantOptions(derivative_scatter=scatter)
+        scatter: float | None = 0.0
+        if "derivative_scatter" in table:
+            scatter = self.number(
+                "plant.derivative_scatter",
+                table["derivative_scatter"],
+                f"a number in [0, {MAX_DERIVATIVE_SCATTER:g}]",
+                lambda x: 0.0 <= x <= MAX_DERIVATIVE_SCATTER,
+            )
+        choices: dict[str, str | None] = {"kind": None, "turbulence": "none"}
+        ok = True
+        for key, allowed in (("kind", PLANT_KINDS), ("turbulence", TURBULENCE_LEVELS)):
+            if key in table:
+                value = self.string(f"plant.{key}", table[key], f"one of {_quoted(allowed)}")
+                if value is not None and value not in allowed:
+                    self.problem(f"plant.{key}", f"one of {_quoted(allowed)}", repr(value))
+                    value = None
+                ok = ok and value is not None
+                choices[key] = value
+        if scatter is None or not ok:
+            return None
+        turbulence = choices["turbulence"] or "none"
+        return PlantOptions(derivative_scatter=scatter, kind=choices["kind"], turbulence=turbulence)
 
     def faults(self, raw: object, duration_s: float | None) -> tuple[FaultSpec, ...]:
         if isinstance(raw, str | bytes) or not isinstance(raw, Sequence):

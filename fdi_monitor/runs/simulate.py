@@ -75,11 +75,11 @@ def run_simulation(
     with ``controller``: ``mm-ftc`` (the posterior-blended LQR bank on the FDI estimate), ``nominal``
     (the no-failure LQR on the same estimate), ``oracle`` (switches to the true failure's LQR at onset;
     an upper bound) or ``fcs`` (the SITL's built-in FCS on the true state; no reconfiguration)."""
-    from sim_bridge.sim import Simulation
+    from sim_bridge.plants import make_simulation
 
     if controller not in CONTROLLERS:
         raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
-    sim = Simulation(model, scenario, seed=seed)
+    sim = make_simulation(model, scenario, seed=seed)
     pipe = FdiPipeline(model, config)
     ftc = None
     if controller != "fcs":
