@@ -9,6 +9,10 @@ The vehicle model's states (``u v w p q r phi theta psi h``) are perturbations a
   a cruise model needs, in the same form as the hover model's.
 - ``p, q, r``: body rates (rad/s); ``phi, theta, psi``: Euler angles (rad) minus their trim values;
   ``h``: altitude above the trim altitude (m).
+- ``ug, vg, wg``: the wind (air-mass velocity, m/s) in the same level frame: JSBSim's turbulence. The
+  aerodynamics depend on the velocity relative to the air, ``(u, v, w) - (ug, vg, wg)``; the kinematics
+  and the ground-speed sensor on the inertial one.
+- ``pg, qg, rg``: JSBSim's rotational turbulence (body axes, rad/s): the aerodynamics see ``p - pg``, ...
 
 Feet and knots stay inside this module: everything it returns is SI.
 """
@@ -29,6 +33,8 @@ KT: Final = 1852.0 / 3600.0
 #: JSBSim's input command properties, in the vehicle's actuator order.
 COMMANDS: Final = ("fcs/throttle-cmd-norm", "fcs/aileron-cmd-norm", "fcs/elevator-cmd-norm", "fcs/rudder-cmd-norm")
 ACTUATOR_NAMES: Final = ("throttle", "aileron", "elevator", "rudder")
+#: The disturbance states after the ten rigid-body ones.
+WIND_STATES: Final = ("ug", "vg", "wg", "pg", "qg", "rg")
 #: Surface position properties whose value at full command is recorded as the aircraft's travel.
 SURFACE_POSITIONS: Final = {
     "aileron": "fcs/left-aileron-pos-rad",
@@ -171,7 +177,16 @@ def state_of(fdm: Any, trim: TrimPoint) -> FloatArray:
         fdm["attitude/theta-rad"] - trim.theta_rad,
         wrap_pi(fdm["attitude/psi-rad"] - trim.psi_rad),
         fdm["position/h-sl-ft"] * FT - trim.altitude_m,
+        *(rot_z(trim.psi_rad).T @ wind_ned(fdm)),
+        fdm["atmosphere/p-turb-rad_sec"], fdm["atmosphere/q-turb-rad_sec"], fdm["atmosphere/r-turb-rad_sec"],
     ])
+
+
+def wind_ned(fdm: Any) -> FloatArray:
+    """The wind JSBSim applies now (steady wind + gusts + turbulence), NED, m/s."""
+    out: FloatArray = np.array([fdm["atmosphere/total-wind-north-fps"], fdm["atmosphere/total-wind-east-fps"],
+                                fdm["atmosphere/total-wind-down-fps"]]) * FT
+    return out
 
 
 def readings(fdm: Any, trim: TrimPoint) -> dict[str, FloatArray]:

@@ -72,12 +72,23 @@ SENSORS: Final = (
     ("air_data", 3.0, ("h", "hdot", "tas"), (0.3, 0.2, 0.5),
      "MEMS barometer ~0.1 m x3 for static-port error in flight; baro-derived climb rate; pitot 0.5 m/s"),
 )
-#: Process noise: white-noise accelerations standing in for turbulence and the linear model's error.
+#: Process noise: white-noise accelerations standing in for what the linear model misses (nonlinearity,
+#: engine lag).
 VELOCITY_PSD: Final = (0.05, 0.05, 0.05)
 RATE_PSD: Final = (0.002, 0.002, 0.001)
-#: LQR (Bryson's rule: weight 1 / allowed deviation^2). States u v w p q r phi theta psi; h is left to
-#: the climb-rate integrator.
-STATE_WEIGHTS: Final = (1.0, 0.25, 4.0, 4.0, 4.0, 4.0, 100.0, 100.0, 25.0)
+#: Rotational turbulence states: Gauss-Markov with tau = ROT_SCALE_M / V (0.37 s at 100 kt; JSBSim's
+#: p/q/r turbulence decorrelates in 0.3-0.4 s there), PSD 2 sigma^2 / tau at sigma 0.06 rad/s (measured in
+#: its moderate turbulence at 100 kt: 0.05-0.07 rad/s).
+ROT_SCALE_M: Final = 20.0
+ROT_SIGMA_RAD_S: Final = 0.06
+#: Wind states: first-order Gauss-Markov with the Dryden scale length above 2000 ft (MIL-F-8785C:
+#: L = 1750 ft), time constant L / V, driven by white noise of this PSD: measured, JSBSim's moderate
+#: (severity 4) turbulence moves the wind by about 0.19 m/s (1 sigma) per 10 ms step in each axis.
+WIND_SCALE_M: Final = 1750.0 * 0.3048
+WIND_PSD: Final = 3.6
+#: LQR (Bryson's rule: weight 1 / allowed deviation^2). States u v w p q r phi theta psi, then the wind
+#: (not controllable; a token weight); h is left to the climb-rate integrator.
+STATE_WEIGHTS: Final = (1.0, 0.25, 4.0, 4.0, 4.0, 4.0, 100.0, 100.0, 25.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4)
 INTEGRAL_WEIGHT: Final = 1.0
 ACTUATOR_WEIGHTS: Final = (25.0, 25.0, 100.0, 25.0)
 CLIMB_RAMP_S: Final = 3.0
@@ -233,13 +244,35 @@ def model_matrices(record: dict[str, Any]) -> tuple[FloatArray, FloatArray, Floa
     s0[_JSB_STATES.index("Psi")] = trim.psi_rad
     steps = np.array([1e-3, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-6, 1e-2])
     T = _jacobian(lambda s: _model_state(s, trim), s0, steps)
-    A = T @ A_s @ np.linalg.inv(T)
-    B = T @ B_s
+    A10 = T @ A_s @ np.linalg.inv(T)
+    B10 = T @ B_s
     h = 9
-    A[:, h] = 0.0
-    A[h, :] = 0.0
-    A[h, 2] = -1.0  # h' = -w by the choice of frame (exact)
+    A10[:, h] = 0.0
+    A10[h, :] = 0.0
+    A10[h, 2] = -1.0  # h' = -w by the choice of frame (exact)
+    # Wind states: the dynamics (rows u..r) see the air-relative velocity, so each wind component's
+    # column is minus the velocity's; the kinematic rows (angles, h' = -w) see the inertial velocity.
+    speed = float(np.linalg.norm(trim.v_level_mps))
+    n = 16
+    A = np.zeros((n, n))
+    A[:10, :10] = A10
+    A[:6, 10:13] = -A10[:6, 0:3]
+    A[10:13, 10:13] = -np.eye(3) * speed / WIND_SCALE_M
+    # rotational turbulence: the aerodynamic damping sees p - pg (rows u..r; the Euler-angle rows keep p)
+    A[:6, 13:16] = -A10[:6, 3:6]
+    A[13:16, 13:16] = -np.eye(3) * speed / ROT_SCALE_M
+    B = np.zeros((n, B10.shape[1]))
+    B[:10] = B10
     return A, B, T
+
+
+def wind_psd(record: dict[str, Any]) -> tuple[float, ...]:
+    """White-noise PSD of each disturbance state: :data:`WIND_PSD` for the wind, ``2 sigma^2 / tau`` for
+    the rotational turbulence."""
+    trim = TrimPoint(**record["trim"])
+    tau_s = ROT_SCALE_M / float(np.linalg.norm(trim.v_level_mps))
+    rot = 2.0 * ROT_SIGMA_RAD_S**2 / tau_s
+    return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot)
 
 
 def sensor_rows(
@@ -272,7 +305,8 @@ def sensor_rows(
     out["gps"] = (c0["gps"], gps_c, np.zeros((2, m)))
     v_lvl0 = np.array(trim.v_level_mps)
     tas_row = np.zeros(n)
-    tas_row[:3] = v_lvl0 / np.linalg.norm(v_lvl0)   # d|V|/dV; true airspeed = ground speed without wind
+    tas_row[:3] = v_lvl0 / np.linalg.norm(v_lvl0)   # d|V_air|/dV_air, V_air = (u, v, w) - wind
+    tas_row[10:13] = -tas_row[:3]
     air_c = np.array([eye[9], -eye[2], tas_row])
     out["air_data"] = (c0["air_data"], air_c, np.zeros((3, m)))
     return out
@@ -314,7 +348,9 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "#",
         "# States (perturbations about the trim): u v w = inertial velocity in the trim-heading level frame",
         "# (x along the trim heading, z down; so h' = -w and the climb rate is -w), p q r body rates, phi theta",
-        "# psi Euler angles, h altitude above the trim. A and B are JSBSim's FGLinearization in these",
+        "# psi Euler angles, h altitude above the trim, ug vg wg the wind in the level frame and pg qg rg the",
+        "# rotational turbulence (the aerodynamics see the velocity and rates relative to the air). A and B",
+        "# are JSBSim's FGLinearization in these",
         "# coordinates (engine-speed state dropped: the engine's spool-up lag is not modelled; altitude",
         "# column zeroed: density gradient neglected). Actuators are JSBSim's normalised commands (the",
         "# *_rad keys of the format hold them): throttle 0..1, surfaces -1..1 of full travel.",
@@ -354,7 +390,7 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "max_rad = [1.0, 1.0, 1.0, 1.0]",
         "",
         "[model]",
-        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h"]',
+        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h", "ug", "vg", "wg", "pg", "qg", "rg"]',
         f"A = {_mat(A)}",
         f"B = {_mat(B)}",
         "",
@@ -364,6 +400,10 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# is not taken for a failure.",
         f"velocity_psd = {_vec(VELOCITY_PSD)}   # (m/s^2)^2/Hz on u', v', w'",
         f"rate_psd = {_vec(RATE_PSD)}       # (rad/s^2)^2/Hz on p', q', r'",
+        f"disturbance_psd = {_vec(wind_psd(record))}",
+        "# on ug' vg' wg' ((m/s^2)^2/Hz) [measured]: JSBSim's moderate turbulence moves the wind ~0.19 m/s per",
+        "# 10 ms; the wind decays with tau = L / V, L = 1750 ft (MIL-F-8785C above 2000 ft). On pg' qg' rg'",
+        f"# ((rad/s^2)^2/Hz): 2 sigma^2 / tau, sigma {ROT_SIGMA_RAD_S:g} rad/s, tau = {ROT_SCALE_M:g} m / V [measured].",
         "",
         "# Sensors: z = c0 + C x + D u + v; c0 = JSBSim's outputs at the trim; C, D by kinematics (accel:",
         "# specific force at the centre of gravity = rotated derivative of the velocity minus gravity).",
@@ -388,7 +428,7 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# velocity (it is mostly heading x speed), 0.5 m/s of vertical speed, 0.5 rad/s of rate, 0.1 rad",
         "# of roll and pitch, 0.2 rad of heading; commands: 0.2 of throttle, aileron and rudder, 0.1 of",
         "# elevator (the surface with the most authority per unit).",
-        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi"]',
+        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "ug", "vg", "wg", "pg", "qg", "rg"]',
         f"state_weights = {_vec(STATE_WEIGHTS)}",
         f"integral_weight = {_num(INTEGRAL_WEIGHT)}",
         f"actuator_weights = {_vec(ACTUATOR_WEIGHTS)}",

@@ -112,6 +112,10 @@ class VehicleSpec:
     matrices: MatrixModel | None = None
     #: where a generated file came from (``[origin]``: generator, aircraft, trim condition, versions)
     origin: Mapping[str, str | float] = field(default_factory=dict)
+    #: the model's states: :data:`STATES`, then (matrix form) any disturbance states (e.g. wind)
+    state_names: tuple[str, ...] = STATES
+    #: white-noise PSD driving each disturbance state (after the ten :data:`STATES`)
+    disturbance_psd: tuple[float, ...] = ()
 
     def scattered(self, rng: np.random.Generator, relative_sigma: float) -> VehicleSpec:
         """A copy whose stability and control derivatives are each multiplied by ``1 + s N(0, 1)``.
@@ -628,18 +632,26 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
 
     model = _table(data, "model", p)
     _unknown_keys(model, "model", ("states", "A", "B"), p)
-    _names(model, "model", "states", p, expected=STATES)
-    n = len(STATES)
+    states = _names(model, "model", "states", p)
+    if states[: len(STATES)] != STATES:
+        p.add("model.states", f"expected {list(STATES)} first, then any disturbance states, got {list(states)}")
+        states = STATES
+    extra = len(states) - len(STATES)
+    n = len(states)
     A = _matrix(model, "model", "A", n, n, "d(state)/d(state), one row per state", p)
     B = _matrix(model, "model", "B", n, n_act, "d(state)/d(actuator), one row per state", p)
 
     noise = _table(data, "process_noise", p)
-    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd"), p)
+    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd", "disturbance_psd"), p)
     vel = _vector(noise, "process_noise", "velocity_psd", 3, "u', v', w'", p, nonnegative=True)
     rate = _vector(noise, "process_noise", "rate_psd", 3, "p', q', r'", p, nonnegative=True)
+    disturbance: tuple[float, ...] = ()
+    if extra:
+        disturbance = _vector(noise, "process_noise", "disturbance_psd", extra,
+                              f"one per disturbance state {', '.join(states[len(STATES):])}", p, nonnegative=True)
 
-    sensors = _parse_matrix_sensors(_table(data, "sensors", p), base_rate, n_act, p)
-    controller = _parse_controller(_table(data, "controller", p), p, names)
+    sensors = _parse_matrix_sensors(_table(data, "sensors", p), base_rate, n_act, n, p)
+    controller = _parse_controller(_table(data, "controller", p), p, names, states)
     p.raise_if_any()
     return VehicleSpec(
         source=source,
@@ -662,15 +674,16 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
         actuator_names=names,
         matrices=MatrixModel(A, B),
         origin=origin,
+        state_names=states,
+        disturbance_psd=disturbance,
     )
 
 
 def _parse_matrix_sensors(
-    table: Mapping[str, object], base_rate_hz: float, n_act: int, p: _Problems
+    table: Mapping[str, object], base_rate_hz: float, n_act: int, n: int, p: _Problems
 ) -> tuple[SensorSpec, ...]:
     _unknown_keys(table, "sensors", SENSOR_NAMES, p)
     out: list[SensorSpec] = []
-    n = len(STATES)
     for name in SENSOR_NAMES:
         prefix = f"sensors.{name}"
         entry = table.get(name)
@@ -692,7 +705,7 @@ def _parse_matrix_sensors(
 
 
 def _parse_controller(
-    table: Mapping[str, object], p: _Problems, actuators: Sequence[str] = ACTUATORS
+    table: Mapping[str, object], p: _Problems, actuators: Sequence[str] = ACTUATORS, known: Sequence[str] = STATES
 ) -> ControllerSpec:
     prefix = "controller"
     _unknown_keys(
@@ -700,8 +713,8 @@ def _parse_controller(
     )
     states = _names(table, prefix, "states", p)
     for s in states:
-        if s not in STATES:
-            p.add(f"{prefix}.states", f"unknown state {s!r}; expected names from {', '.join(STATES)}")
+        if s not in known:
+            p.add(f"{prefix}.states", f"unknown state {s!r}; expected names from {', '.join(known)}")
     if "h" in states:
         p.add(f"{prefix}.states", "h must not be a controller state: the climb-rate integrator stands in for it")
     if states and "w" not in states:
@@ -851,14 +864,16 @@ def assemble(spec: VehicleSpec) -> VehicleModel:
 
 def _assemble_matrix_form(spec: VehicleSpec, matrices: MatrixModel) -> VehicleModel:
     """:func:`assemble` for the matrix form: the file's ``A``, ``B`` and sensor rows as given."""
+    n = len(spec.state_names)
     A = np.array(matrices.A, dtype=float)
-    B = np.array(matrices.B, dtype=float).reshape(len(STATES), len(spec.actuator_names))
-    n = len(STATES)
+    B = np.array(matrices.B, dtype=float).reshape(n, len(spec.actuator_names))
     Qc = np.zeros((n, n))
     for i, s in enumerate(("u", "v", "w")):
         Qc[_IX[s], _IX[s]] = spec.velocity_psd[i]
     for i, s in enumerate(("p", "q", "r")):
         Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
+    for i, psd in enumerate(spec.disturbance_psd):
+        Qc[len(STATES) + i, len(STATES) + i] = psd
     dt_s = 1.0 / spec.base_rate_hz
     Ad, Bd, Qd = discretise(A, B, Qc, dt_s)
     sensors = []
@@ -886,7 +901,7 @@ def _assemble_matrix_form(spec: VehicleSpec, matrices: MatrixModel) -> VehicleMo
     )
     return VehicleModel(
         spec=spec,
-        states=STATES,
+        states=spec.state_names,
         actuators=actuators,
         A=A,
         B=B,
@@ -928,7 +943,9 @@ def uncontrollable_unstable_modes(A: FloatArray, B: FloatArray) -> list[complex]
     return bad
 
 
-def _describe_modes(A: FloatArray, B: FloatArray, modes: Sequence[complex]) -> str:
+def _describe_modes(
+    A: FloatArray, B: FloatArray, modes: Sequence[complex], names: Sequence[str] = STATES
+) -> str:
     """``+0.090 +- 0.535j 1/s (uncontrollable direction mostly p, phi)`` per distinct mode (a conjugate
     pair or a repeated eigenvalue once). The direction is the left null space of ``[A - lambda I, B]``:
     the combination of state equations no actuator acts on, which says where derivatives are missing."""
@@ -942,7 +959,7 @@ def _describe_modes(A: FloatArray, B: FloatArray, modes: Sequence[complex]) -> s
         u, sv, _ = np.linalg.svd(np.hstack([A - lam * np.eye(n), B]))
         null = u[:, sv <= _PBH_RTOL * max(1.0, float(sv[0]))]
         weight = np.sqrt(np.sum(np.abs(null) ** 2, axis=1)) if null.size else np.ones(n)
-        states = [STATES[i] for i in np.argsort(-weight) if weight[i] >= 0.3 * weight.max()]
+        states = [names[i] for i in np.argsort(-weight) if weight[i] >= 0.3 * weight.max()]
         value = f"{lam.real:+.3f} +- {abs(lam.imag):.3f}j" if abs(lam.imag) > 1e-9 else f"{lam.real:+.3f}"
         parts.append(f"{value} 1/s (uncontrollable direction mostly {', '.join(states)})")
     return "; ".join(parts)
@@ -963,7 +980,7 @@ def check_stabilisable(model: VehicleModel) -> None:
         problems.add(
             item,
             "(A, B) is not stabilisable: no actuator reaches the unstable or marginal mode(s) "
-            f"{_describe_modes(model.A, model.B, nominal)}",
+            f"{_describe_modes(model.A, model.B, nominal, model.states)}",
         )
     else:
         for j, name in enumerate(model.actuators.names):
@@ -975,7 +992,7 @@ def check_stabilisable(model: VehicleModel) -> None:
                     item,
                     f"(A, B) with actuator {name!r} floating (its column of B zeroed) is not stabilisable: "
                     f"the other actuators do not reach the unstable or marginal mode(s) "
-                    f"{_describe_modes(model.A, B, modes)}; the MM-FTC needs a stabilising controller for "
+                    f"{_describe_modes(model.A, B, modes, model.states)}; the MM-FTC needs a stabilising controller for "
                     "every single floating actuator",
                 )
     problems.raise_if_any()
