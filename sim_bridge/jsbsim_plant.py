@@ -97,7 +97,12 @@ class JsbsimSimulation:
         self._ctrl = model.spec.controller
         self._faults: list[FaultSpec] = list(scenario.faults)
         self.k = 0
-        self._x = state_of(self._fdm, self.trim)
+        # the actuator-lag states are the model's (first-order lags of the applied commands), kept here
+        self._act_ix = np.array([model.state_index(f"d_{a}") for a in ACTUATOR_NAMES])
+        self._act_Ad = model.Ad[np.ix_(self._act_ix, self._act_ix)]
+        self._act_Bd = model.Bd[self._act_ix]
+        self._act = np.zeros(len(ACTUATOR_NAMES))
+        self._x = state_of(self._fdm, self.trim, self._act)
         self._y = readings(self._fdm, self.trim)
         self._y_prev = self._y
         self._xi = 0.0
@@ -200,7 +205,8 @@ class JsbsimSimulation:
             active_faults=active,
         )
         self._applied = absolute
-        self._x = state_of(fdm, self.trim)
+        self._act = self._act_Ad @ self._act + self._act_Bd @ (absolute - self._trim_u)
+        self._x = state_of(fdm, self.trim, self._act)
         self._y_prev, self._y = self._y, readings(fdm, self.trim)
         self.k += 1
         return out

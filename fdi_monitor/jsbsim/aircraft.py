@@ -13,6 +13,9 @@ The vehicle model's states (``u v w p q r phi theta psi h``) are perturbations a
   aerodynamics depend on the velocity relative to the air, ``(u, v, w) - (ug, vg, wg)``; the kinematics
   and the ground-speed sensor on the inertial one.
 - ``pg, qg, rg``: JSBSim's rotational turbulence (body axes, rad/s): the aerodynamics see ``p - pg``, ...
+- ``d_throttle, d_aileron, d_elevator, d_rudder``: the actuators' positions (perturbation, command units),
+  first-order lags of the commands with time constants measured on the aircraft (the engine's spool-up,
+  the surfaces' actuators); the airframe sees these, not the commands.
 
 Feet and knots stay inside this module: everything it returns is SI.
 """
@@ -35,6 +38,10 @@ COMMANDS: Final = ("fcs/throttle-cmd-norm", "fcs/aileron-cmd-norm", "fcs/elevato
 ACTUATOR_NAMES: Final = ("throttle", "aileron", "elevator", "rudder")
 #: The disturbance states after the ten rigid-body ones.
 WIND_STATES: Final = ("ug", "vg", "wg", "pg", "qg", "rg")
+ACTUATOR_STATES: Final = tuple(f"d_{a}" for a in ACTUATOR_NAMES)
+#: What each actuator's response is measured on (time constant of its lag): thrust for the throttle.
+RESPONSE_PROPERTIES: Final = ("propulsion/engine/thrust-lbs", "fcs/left-aileron-pos-rad", "fcs/elevator-pos-rad",
+                              "fcs/rudder-pos-rad")
 #: Surface position properties whose value at full command is recorded as the aircraft's travel.
 SURFACE_POSITIONS: Final = {
     "aileron": "fcs/left-aileron-pos-rad",
@@ -166,8 +173,9 @@ def _v_ned(fdm: Any) -> FloatArray:
     return out
 
 
-def state_of(fdm: Any, trim: TrimPoint) -> FloatArray:
-    """The vehicle model's state (perturbation from ``trim``) of the aircraft JSBSim is flying now."""
+def state_of(fdm: Any, trim: TrimPoint, actuators: FloatArray | None = None) -> FloatArray:
+    """The vehicle model's state (perturbation from ``trim``) of the aircraft JSBSim is flying now;
+    ``actuators`` are the actuator-lag states (kept by the plant: they are the model's, not JSBSim's)."""
     v_ned = _v_ned(fdm)
     lvl = rot_z(trim.psi_rad).T @ v_ned - np.array(trim.v_level_mps)
     return np.array([
@@ -179,6 +187,7 @@ def state_of(fdm: Any, trim: TrimPoint) -> FloatArray:
         fdm["position/h-sl-ft"] * FT - trim.altitude_m,
         *(rot_z(trim.psi_rad).T @ wind_ned(fdm)),
         fdm["atmosphere/p-turb-rad_sec"], fdm["atmosphere/q-turb-rad_sec"], fdm["atmosphere/r-turb-rad_sec"],
+        *(np.zeros(len(ACTUATOR_NAMES)) if actuators is None else actuators),
     ])
 
 

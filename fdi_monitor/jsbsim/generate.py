@@ -36,6 +36,7 @@ from fdi_monitor.errors import ConfigError
 from fdi_monitor.jsbsim.aircraft import (
     ACTUATOR_NAMES,
     COMMANDS,
+    RESPONSE_PROPERTIES,
     FT,
     KT,
     SURFACE_POSITIONS,
@@ -87,8 +88,9 @@ ROT_SIGMA_RAD_S: Final = 0.06
 WIND_SCALE_M: Final = 1750.0 * 0.3048
 WIND_PSD: Final = 3.6
 #: LQR (Bryson's rule: weight 1 / allowed deviation^2). States u v w p q r phi theta psi, then the wind
-#: (not controllable; a token weight); h is left to the climb-rate integrator.
-STATE_WEIGHTS: Final = (1.0, 0.25, 4.0, 4.0, 4.0, 4.0, 100.0, 100.0, 25.0, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4, 1e-4)
+#: and turbulence (not controllable) and the actuator positions (their cost is the actuator weight): a token
+#: weight; h is left to the climb-rate integrator.
+STATE_WEIGHTS: Final = (1.0, 0.25, 4.0, 4.0, 4.0, 4.0, 100.0, 100.0, 25.0, *(1e-4,) * 10)
 INTEGRAL_WEIGHT: Final = 1.0
 ACTUATOR_WEIGHTS: Final = (25.0, 25.0, 100.0, 25.0)
 CLIMB_RAMP_S: Final = 3.0
@@ -144,6 +146,7 @@ def _trim_and_linearise(aircraft: str, speed_kt: float, altitude_ft: float) -> d
         fdm[command] = trim.commands[ACTUATOR_NAMES.index(name)]
         travel[name] = ends
 
+    record["actuator_tau_s"] = _actuator_time_constants(aircraft, speed_kt, altitude_ft)
     lin_fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
     lin = jsbsim.FGLinearization(lin_fdm)
     record.update(
@@ -155,6 +158,37 @@ def _trim_and_linearise(aircraft: str, speed_kt: float, altitude_ft: float) -> d
         travel=travel,
     )
     return record
+
+
+#: Step of each command used to measure the actuator's lag: throttle small (the engine is nonlinear);
+#: surfaces 0.2 of travel, beyond the c172x elevator actuator's hysteresis (0.05 rad wide), which a
+#: smaller step would not move at all.
+_STEPS: Final = (0.02, 0.2, 0.2, 0.2)
+#: Shortest time constant kept (below a fifth of the 10 ms base period a lag is no lag).
+_MIN_TAU_S: Final = 0.002
+
+
+def _actuator_time_constants(aircraft: str, speed_kt: float, altitude_ft: float) -> list[float]:
+    """Per actuator, the time to 63 % of the response to a small step of its command (from the trim,
+    on a fresh trimmed FDM, the aircraft otherwise frozen at its trim commands): the engine's thrust for the
+    throttle, the surface position for the others."""
+    taus = []
+    for j, (command, response) in enumerate(zip(COMMANDS, RESPONSE_PROPERTIES, strict=True)):
+        fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
+        dt = fdm.get_delta_t()
+        before = fdm[response]
+        fdm[command] = fdm[command] + _STEPS[j]
+        horizon_s = 4.0 if j == 0 else 0.5
+        trace = []
+        for _ in range(round(horizon_s / dt)):
+            fdm.run()
+            trace.append(fdm[response] - before)
+        final = trace[-1]
+        if final == 0.0:
+            raise TrimError(f"the {ACTUATOR_NAMES[j]} command moves nothing ({response} did not respond)")
+        reached = next(i for i, v in enumerate(trace) if abs(v) >= 0.632 * abs(final))
+        taus.append(max(_MIN_TAU_S, (reached + 0.5) * dt))
+    return taus
 
 
 def _child(conn: Any, fn: Callable[..., Any], args: Sequence[object]) -> None:
@@ -253,7 +287,8 @@ def model_matrices(record: dict[str, Any]) -> tuple[FloatArray, FloatArray, Floa
     # Wind states: the dynamics (rows u..r) see the air-relative velocity, so each wind component's
     # column is minus the velocity's; the kinematic rows (angles, h' = -w) see the inertial velocity.
     speed = float(np.linalg.norm(trim.v_level_mps))
-    n = 16
+    m = B10.shape[1]
+    n = 16 + m
     A = np.zeros((n, n))
     A[:10, :10] = A10
     A[:6, 10:13] = -A10[:6, 0:3]
@@ -261,8 +296,12 @@ def model_matrices(record: dict[str, Any]) -> tuple[FloatArray, FloatArray, Floa
     # rotational turbulence: the aerodynamic damping sees p - pg (rows u..r; the Euler-angle rows keep p)
     A[:6, 13:16] = -A10[:6, 3:6]
     A[13:16, 13:16] = -np.eye(3) * speed / ROT_SCALE_M
-    B = np.zeros((n, B10.shape[1]))
-    B[:10] = B10
+    # actuator lags: the airframe sees the lagged positions through the linearisation's B
+    tau = np.array(record["actuator_tau_s"])
+    A[:10, 16:] = B10
+    A[16:, 16:] = -np.diag(1.0 / tau)
+    B = np.zeros((n, m))
+    B[16:] = np.diag(1.0 / tau)
     return A, B, T
 
 
@@ -272,7 +311,7 @@ def wind_psd(record: dict[str, Any]) -> tuple[float, ...]:
     trim = TrimPoint(**record["trim"])
     tau_s = ROT_SCALE_M / float(np.linalg.norm(trim.v_level_mps))
     rot = 2.0 * ROT_SIGMA_RAD_S**2 / tau_s
-    return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot)
+    return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot, *(0.0,) * len(ACTUATOR_NAMES))
 
 
 def sensor_rows(
@@ -349,8 +388,10 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# States (perturbations about the trim): u v w = inertial velocity in the trim-heading level frame",
         "# (x along the trim heading, z down; so h' = -w and the climb rate is -w), p q r body rates, phi theta",
         "# psi Euler angles, h altitude above the trim, ug vg wg the wind in the level frame and pg qg rg the",
-        "# rotational turbulence (the aerodynamics see the velocity and rates relative to the air). A and B",
-        "# are JSBSim's FGLinearization in these",
+        "# rotational turbulence (the aerodynamics see the velocity and rates relative to the air), d_* the",
+        "# actuator positions: first-order lags of the commands, time constants measured on the aircraft",
+        f"# ({', '.join(f'{a} {t:.3g} s' for a, t in zip(ACTUATOR_NAMES, record['actuator_tau_s'], strict=True))}).",
+        "# A and B are JSBSim's FGLinearization in these",
         "# coordinates (engine-speed state dropped: the engine's spool-up lag is not modelled; altitude",
         "# column zeroed: density gradient neglected). Actuators are JSBSim's normalised commands (the",
         "# *_rad keys of the format hold them): throttle 0..1, surfaces -1..1 of full travel.",
@@ -390,7 +431,8 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "max_rad = [1.0, 1.0, 1.0, 1.0]",
         "",
         "[model]",
-        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h", "ug", "vg", "wg", "pg", "qg", "rg"]',
+        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h", "ug", "vg", "wg", "pg", "qg", "rg",',
+        '          "d_throttle", "d_aileron", "d_elevator", "d_rudder"]',
         f"A = {_mat(A)}",
         f"B = {_mat(B)}",
         "",
@@ -404,6 +446,7 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# on ug' vg' wg' ((m/s^2)^2/Hz) [measured]: JSBSim's moderate turbulence moves the wind ~0.19 m/s per",
         "# 10 ms; the wind decays with tau = L / V, L = 1750 ft (MIL-F-8785C above 2000 ft). On pg' qg' rg'",
         f"# ((rad/s^2)^2/Hz): 2 sigma^2 / tau, sigma {ROT_SIGMA_RAD_S:g} rad/s, tau = {ROT_SCALE_M:g} m / V [measured].",
+        "# None on the actuator positions (the lags are exact enough).",
         "",
         "# Sensors: z = c0 + C x + D u + v; c0 = JSBSim's outputs at the trim; C, D by kinematics (accel:",
         "# specific force at the centre of gravity = rotated derivative of the velocity minus gravity).",
@@ -428,7 +471,8 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# velocity (it is mostly heading x speed), 0.5 m/s of vertical speed, 0.5 rad/s of rate, 0.1 rad",
         "# of roll and pitch, 0.2 rad of heading; commands: 0.2 of throttle, aileron and rudder, 0.1 of",
         "# elevator (the surface with the most authority per unit).",
-        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "ug", "vg", "wg", "pg", "qg", "rg"]',
+        'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "ug", "vg", "wg", "pg", "qg", "rg",',
+        '          "d_throttle", "d_aileron", "d_elevator", "d_rudder"]',
         f"state_weights = {_vec(STATE_WEIGHTS)}",
         f"integral_weight = {_num(INTEGRAL_WEIGHT)}",
         f"actuator_weights = {_vec(ACTUATOR_WEIGHTS)}",
