@@ -10,7 +10,10 @@ integration steps per base tick). One :meth:`JsbsimSimulation.tick`, as the line
    interpolated linearly between the two ticks around a sample time; noise (the vehicle file's sigma)
    and sensor faults come from :class:`sim_bridge.sensors.SensorSuite`, as on the linear plant;
 2. take the actuator command (an external controller's, or the built-in FCS's: the LQR of the vehicle
-   file on the linear model, fed the true state, as the linear SITL's);
+   file on the linear model, fed the true state, as the linear SITL's, except the turbulence states: an
+   autopilot does not know the gust it is in, it reacts to what the gust does to the aircraft. Fed the
+   true gusts, the LQR's feedforward cancels them with the surfaces before they move the aircraft, and a
+   floating surface plus a calmer gust then explains the flight as well as a working surface does);
 3. apply actuator faults and run JSBSim: a floating surface goes to zero deflection (command 0), a
    floating throttle is an engine out (throttle 0 and the engine stopped), stuck holds the command at
    its value at onset. Turbulence is JSBSim's own (MIL-F-8785C, ``atmosphere/turb-type`` 3) at the
@@ -36,6 +39,7 @@ from fdi_monitor.jsbsim.aircraft import (
     ACTUATOR_NAMES,
     COMMANDS,
     TURBULENCE_SEVERITY,
+    WIND_STATES,
     TrimError,
     TrimPoint,
     readings,
@@ -103,6 +107,7 @@ class JsbsimSimulation:
         self._act_Bd = model.Bd[self._act_ix]
         self._act = np.zeros(len(ACTUATOR_NAMES))
         self._x = state_of(self._fdm, self.trim, self._act)
+        self._fcs_mask = np.array([0.0 if s in WIND_STATES else 1.0 for s in model.states])
         self._y = readings(self._fdm, self.trim)
         self._y_prev = self._y
         self._xi = 0.0
@@ -182,7 +187,7 @@ class JsbsimSimulation:
         k, t = self.k, self.t_s
         cmd_rate = self.climb_rate_cmd_mps(t)
         ranges = self.model.actuators
-        fcs = lqr_control(self._gain, self._x, self._xi, cmd_rate, ranges.low, ranges.high)
+        fcs = lqr_control(self._gain, self._x * self._fcs_mask, self._xi, cmd_rate, ranges.low, ranges.high)
         self._xi = fcs.xi_next
         external = external_command_rad is not None
         command = ranges.clip(np.asarray(external_command_rad, dtype=float)) if external else fcs.delta_rad

@@ -36,9 +36,9 @@ from fdi_monitor.errors import ConfigError
 from fdi_monitor.jsbsim.aircraft import (
     ACTUATOR_NAMES,
     COMMANDS,
-    RESPONSE_PROPERTIES,
     FT,
     KT,
+    RESPONSE_PROPERTIES,
     SURFACE_POSITIONS,
     FloatArray,
     TrimError,
@@ -76,7 +76,7 @@ SENSORS: Final = (
 #: Process noise: white-noise accelerations standing in for what the linear model misses (nonlinearity,
 #: engine lag).
 VELOCITY_PSD: Final = (0.05, 0.05, 0.05)
-RATE_PSD: Final = (0.002, 0.002, 0.001)
+RATE_PSD: Final = (0.0001, 0.002, 0.0001)
 #: Rotational turbulence states: Gauss-Markov with tau = ROT_SCALE_M / V (0.37 s at 100 kt; JSBSim's
 #: p/q/r turbulence decorrelates in 0.3-0.4 s there), PSD 2 sigma^2 / tau at sigma 0.06 rad/s (measured in
 #: its moderate turbulence at 100 kt: 0.05-0.07 rad/s).
@@ -146,7 +146,7 @@ def _trim_and_linearise(aircraft: str, speed_kt: float, altitude_ft: float) -> d
         fdm[command] = trim.commands[ACTUATOR_NAMES.index(name)]
         travel[name] = ends
 
-    record["actuator_tau_s"] = _actuator_time_constants(aircraft, speed_kt, altitude_ft)
+    record["actuator_tau_s"], record["actuator_backlash"] = _actuator_time_constants(aircraft, speed_kt, altitude_ft)
     lin_fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
     lin = jsbsim.FGLinearization(lin_fdm)
     record.update(
@@ -168,11 +168,12 @@ _STEPS: Final = (0.02, 0.2, 0.2, 0.2)
 _MIN_TAU_S: Final = 0.002
 
 
-def _actuator_time_constants(aircraft: str, speed_kt: float, altitude_ft: float) -> list[float]:
-    """Per actuator, the time to 63 % of the response to a small step of its command (from the trim,
-    on a fresh trimmed FDM, the aircraft otherwise frozen at its trim commands): the engine's thrust for the
-    throttle, the surface position for the others."""
-    taus = []
+def _actuator_time_constants(aircraft: str, speed_kt: float, altitude_ft: float) -> tuple[list[float], list[float]]:
+    """Per actuator, the time to 63 % of the response to a step of its command (from the trim, on a fresh
+    trimmed FDM, the aircraft otherwise frozen at its trim commands): the engine's thrust for the
+    throttle, the surface position for the others; and the actuator's backlash (hysteresis) in command
+    units: how far the surface stays from where it was when the command steps back (0 for the throttle)."""
+    taus, backlash = [], []
     for j, (command, response) in enumerate(zip(COMMANDS, RESPONSE_PROPERTIES, strict=True)):
         fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
         dt = fdm.get_delta_t()
@@ -188,7 +189,16 @@ def _actuator_time_constants(aircraft: str, speed_kt: float, altitude_ft: float)
             raise TrimError(f"the {ACTUATOR_NAMES[j]} command moves nothing ({response} did not respond)")
         reached = next(i for i, v in enumerate(trace) if abs(v) >= 0.632 * abs(final))
         taus.append(max(_MIN_TAU_S, (reached + 0.5) * dt))
-    return taus
+        if j == 0:
+            backlash.append(0.0)
+            continue
+        fdm[command] = fdm[command] - _STEPS[j]
+        for _ in range(round(horizon_s / dt)):
+            fdm.run()
+        # below 1e-6 of travel it is rounding, not backlash
+        width = abs(fdm[response] - before) / abs(final) * _STEPS[j]
+        backlash.append(width if width > 1e-6 else 0.0)
+    return taus, backlash
 
 
 def _child(conn: Any, fn: Callable[..., Any], args: Sequence[object]) -> None:
@@ -311,7 +321,11 @@ def wind_psd(record: dict[str, Any]) -> tuple[float, ...]:
     trim = TrimPoint(**record["trim"])
     tau_s = ROT_SCALE_M / float(np.linalg.norm(trim.v_level_mps))
     rot = 2.0 * ROT_SIGMA_RAD_S**2 / tau_s
-    return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot, *(0.0,) * len(ACTUATOR_NAMES))
+    # backlash b (command units) leaves the position anywhere within +-b/2 of the lagged command: a
+    # stationary sigma of b / sqrt(12) on the position state, 2 sigma^2 / tau of white noise
+    act = tuple(2.0 * (b / math.sqrt(12.0)) ** 2 / tau
+                for b, tau in zip(record["actuator_backlash"], record["actuator_tau_s"], strict=True))
+    return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot, *act)
 
 
 def sensor_rows(
@@ -445,8 +459,12 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         f"disturbance_psd = {_vec(wind_psd(record))}",
         "# on ug' vg' wg' ((m/s^2)^2/Hz) [measured]: JSBSim's moderate turbulence moves the wind ~0.19 m/s per",
         "# 10 ms; the wind decays with tau = L / V, L = 1750 ft (MIL-F-8785C above 2000 ft). On pg' qg' rg'",
-        f"# ((rad/s^2)^2/Hz): 2 sigma^2 / tau, sigma {ROT_SIGMA_RAD_S:g} rad/s, tau = {ROT_SCALE_M:g} m / V [measured].",
-        "# None on the actuator positions (the lags are exact enough).",
+        f"# ((rad/s^2)^2/Hz): 2 sigma^2 / tau, sigma {ROT_SIGMA_RAD_S:g} rad/s, tau = {ROT_SCALE_M:g} m / V",
+        "# [measured].",
+        "# On the actuator positions: the backlash measured on the aircraft (command units: "
+        + ", ".join(f"{a} {b:.3g}" for a, b in zip(ACTUATOR_NAMES, record["actuator_backlash"], strict=True))
+        + ")",
+        "# as a uniform position error of that width: 2 (b / sqrt 12)^2 / tau.",
         "",
         "# Sensors: z = c0 + C x + D u + v; c0 = JSBSim's outputs at the trim; C, D by kinematics (accel:",
         "# specific force at the centre of gravity = rotated derivative of the velocity minus gravity).",
