@@ -81,6 +81,8 @@ RATE_PSD: Final = (0.0001, 0.002, 0.0001)
 #: p/q/r turbulence decorrelates in 0.3-0.4 s there), PSD 2 sigma^2 / tau at sigma 0.06 rad/s (measured in
 #: its moderate turbulence at 100 kt: 0.05-0.07 rad/s).
 ROT_SCALE_M: Final = 20.0
+#: How long a backlash error is allowed to persist in the actuator-position noise (see :func:`wind_psd`).
+BACKLASH_HOLD_S: Final = 0.1
 ROT_SIGMA_RAD_S: Final = 0.06
 #: Wind states: first-order Gauss-Markov with the Dryden scale length above 2000 ft (MIL-F-8785C:
 #: L = 1750 ft), time constant L / V, driven by white noise of this PSD: measured, JSBSim's moderate
@@ -321,9 +323,11 @@ def wind_psd(record: dict[str, Any]) -> tuple[float, ...]:
     trim = TrimPoint(**record["trim"])
     tau_s = ROT_SCALE_M / float(np.linalg.norm(trim.v_level_mps))
     rot = 2.0 * ROT_SIGMA_RAD_S**2 / tau_s
-    # backlash b (command units) leaves the position anywhere within +-b/2 of the lagged command: a
-    # stationary sigma of b / sqrt(12) on the position state, 2 sigma^2 / tau of white noise
-    act = tuple(2.0 * (b / math.sqrt(12.0)) ** 2 / tau
+    # backlash b (command units) leaves the position up to b/2 off the lagged command for as long as the
+    # command does not reverse by more than b. White noise q on a lag of time constant tau, averaged by
+    # the airframe over T, moves the position by sigma^2 = q tau^2 / (2 T): q = 2 (b/2)^2 T / tau^2 lets
+    # the model hold an error of b/2 over T = BACKLASH_HOLD_S.
+    act = tuple(2.0 * (b / 2.0) ** 2 * BACKLASH_HOLD_S / tau**2
                 for b, tau in zip(record["actuator_backlash"], record["actuator_tau_s"], strict=True))
     return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot, *act)
 
@@ -464,7 +468,7 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# On the actuator positions: the backlash measured on the aircraft (command units: "
         + ", ".join(f"{a} {b:.3g}" for a, b in zip(ACTUATOR_NAMES, record["actuator_backlash"], strict=True))
         + ")",
-        "# as a uniform position error of that width: 2 (b / sqrt 12)^2 / tau.",
+        f"# as a position error of b/2 held for {BACKLASH_HOLD_S:g} s: 2 (b/2)^2 T / tau^2.",
         "",
         "# Sensors: z = c0 + C x + D u + v; c0 = JSBSim's outputs at the trim; C, D by kinematics (accel:",
         "# specific force at the centre of gravity = rotated derivative of the velocity minus gravity).",
