@@ -46,7 +46,14 @@ def test_bundled_c172x_loads_through_the_common_loader() -> None:
     assert model.spec.origin["jsbsim_aircraft"] == "c172x"
     assert model.spec.origin["speed_kt"] == 100.0 and model.spec.origin["altitude_ft"] == 3000.0
     assert isinstance(model.spec.origin["jsbsim_version"], str)
-    assert model.A.shape == (10, 10) and model.B.shape == (10, 4)
+    assert model.states[:10] == ("u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h")
+    assert model.states[10:] == ("ug", "vg", "wg", "pg", "qg", "rg",
+                                 "d_throttle", "d_aileron", "d_elevator", "d_rudder")
+    assert model.A.shape == (20, 20) and model.B.shape == (20, 4)
+    # the commands reach the airframe only through the actuator lags; the engine spools up in ~1 s
+    assert np.all(model.B[:16] == 0.0)
+    tau = -1.0 / np.diag(model.A)[16:]
+    assert 0.5 < tau[0] < 3.0 and np.all(tau[1:] < 0.1)
     # cruise kinematics by the choice of frame: h' = -w exactly; the trim readings are physical
     h, w = model.state_index("h"), model.state_index("w")
     assert model.A[h, w] == -1.0 and np.count_nonzero(model.A[h]) == 1
@@ -54,7 +61,7 @@ def test_bundled_c172x_loads_through_the_common_loader() -> None:
     assert model.sensor("accel").c0[1] == pytest.approx(-9.78, abs=0.05)           # 1 g up, level flight
     assert model.sensor("air_data").c0[0] == pytest.approx(914.4, abs=0.01)
     # the phugoid and short period are there and stable; the spiral / heading / altitude modes marginal
-    ev = np.linalg.eigvals(model.A)
+    ev = np.linalg.eigvals(model.A[:10, :10])
     assert np.any((ev.real < -1.0) & (np.abs(ev.imag) > 1.0))            # short period
     assert np.any((np.abs(ev.real) < 0.1) & (np.abs(ev.imag) > 0.05) & (np.abs(ev.imag) < 0.5))  # phugoid
 
@@ -117,4 +124,4 @@ def test_matrix_form_shape_errors_name_the_key(tmp_path: Path) -> None:
         load_vehicle(bad)
     message = str(info.value)
     assert f"{bad}: actuators.trim_rad: expected a list of 3 numbers" in message
-    assert f"{bad}: model.B[0]: expected 10 rows of 3 finite numbers" in message
+    assert f"{bad}: model.B[0]: expected 20 rows of 3 finite numbers" in message

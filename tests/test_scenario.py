@@ -58,6 +58,9 @@ def parse(data: Mapping[str, object], source: str = "test.toml") -> Scenario:
 def test_every_shipped_scenario_is_tested() -> None:
     assert sorted(p.name for p in SCENARIO_DIR.glob("*.toml")) == [
         "all-modes.toml",
+        "c172x-cruise.toml",      # the c172x-* scenarios: tests/test_jsbsim_plant.py
+        "c172x-elevator.toml",
+        "c172x-nominal.toml",
         "nominal.toml",
         "paper-combined.toml",
         "paper-double-sensor.toml",

@@ -992,7 +992,7 @@ def check_stabilisable(model: VehicleModel) -> None:
                     item,
                     f"(A, B) with actuator {name!r} floating (its column of B zeroed) is not stabilisable: "
                     f"the other actuators do not reach the unstable or marginal mode(s) "
-                    f"{_describe_modes(model.A, B, modes, model.states)}; the MM-FTC needs a stabilising controller for "
-                    "every single floating actuator",
+                    f"{_describe_modes(model.A, B, modes, model.states)}; the MM-FTC needs a stabilising "
+                    "controller for every single floating actuator",
                 )
     problems.raise_if_any()
