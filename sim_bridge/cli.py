@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
 def _run(args: argparse.Namespace) -> int:
     from fdi_monitor.mavlink.transport import parse_url
     from sim_bridge.endpoint import SitlOptions, SitlServer, parse_sitl_config
-    from sim_bridge.sim import Simulation
+    from sim_bridge.plants import make_simulation
 
     # Everything is validated before anything is started (no socket, no tlog, no plot): a bad file is a
     # ConfigError naming the file and the item, a bad connection string a LinkError; both exit 2.
@@ -77,7 +77,7 @@ def _run(args: argparse.Namespace) -> int:
     model = load_vehicle(args.vehicle)
     scenario_path = args.scenario or DEFAULT_SCENARIO
     scenario = load_scenario(scenario_path, model.sensor_channels(), model.actuators.names)
-    sim = Simulation(model, scenario, seed=args.seed)
+    sim = make_simulation(model, scenario, seed=args.seed)
     if args.offline:
         from sim_bridge.offline import fly, plot, summary
 

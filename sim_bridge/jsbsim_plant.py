@@ -26,13 +26,11 @@ The state the FCS and the scores see is the vehicle model's state computed from 
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
 from fdi_monitor.control.lqr import design_lqr, lqr_control
-from fdi_monitor.control.reference import climb_rate_command
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.jsbsim.aircraft import (
@@ -49,7 +47,7 @@ from fdi_monitor.jsbsim.aircraft import (
 from fdi_monitor.model.scenario import FaultSpec, Scenario
 from fdi_monitor.model.vehicle import FloatArray, VehicleModel
 from sim_bridge.sensors import SensorSuite
-from sim_bridge.sim import TickOutput
+from sim_bridge.sim import Simulation, TickOutput
 
 #: JSBSim integration steps per base tick.
 SUBSTEPS = 2
@@ -61,9 +59,10 @@ def jsbsim_aircraft(model: VehicleModel) -> str | None:
     return name if isinstance(name, str) and name else None
 
 
-class JsbsimSimulation:
-    """JSBSim aircraft + sensors + faults + built-in FCS for one scenario (same interface as
-    :class:`sim_bridge.sim.Simulation`)."""
+class JsbsimSimulation(Simulation):
+    """JSBSim aircraft + sensors + faults + built-in FCS for one scenario: a :class:`sim_bridge.sim.Simulation`
+    whose plant, sensor truth and FCS input are JSBSim's (time, fault bookkeeping and run-time injection
+    are inherited)."""
 
     def __init__(self, model: VehicleModel, scenario: Scenario, *, seed: int | None = None) -> None:
         aircraft = jsbsim_aircraft(model)
@@ -115,50 +114,9 @@ class JsbsimSimulation:
         self._stuck: dict[str, float] = {}
         self._engine_out = False
 
-    # ---------------------------------------------------------------- time and faults
-    @property
-    def t_s(self) -> float:
-        return self.k / self.model.spec.base_rate_hz
-
-    @property
-    def x_true(self) -> FloatArray:
-        return self._x.copy()
-
-    @property
-    def finished(self) -> bool:
-        return self.t_s > self.scenario.duration_s + 1e-9
-
-    def active_faults(self, t_s: float | None = None) -> tuple[FaultSpec, ...]:
-        t = self.t_s if t_s is None else t_s
-        return tuple(f for f in self._faults if f.active_at(t))
-
-    def faults(self) -> tuple[FaultSpec, ...]:
-        return tuple(self._faults)
-
-    def inject(self, fault: FaultSpec) -> None:
-        """Start a fault now; any active fault on the same target ends first."""
-        self.recover(fault.target)
-        self._faults.append(replace(fault, start_s=self.t_s))
-
-    def recover(self, target: str) -> bool:
-        """End every active fault on ``target`` now (one that started this very tick is dropped)."""
-        now = self.t_s
-        found = False
-        kept = []
-        for f in self._faults:
-            if f.target == target and f.active_at(now):
-                found = True
-                if f.start_s >= now:
-                    continue
-                f = replace(f, end_s=now)
-            kept.append(f)
-        self._faults = kept
-        return found
+    # time, faults, inject/recover, the climb command and tick() are the linear plant's (inherited)
 
     # ---------------------------------------------------------------- stepping
-    def tick(self, external_command_rad: FloatArray | None = None) -> TickOutput:
-        return self.actuate(external_command_rad, self.sense())
-
     def sense(self) -> tuple[Sample, ...]:
         """The samples due in ``(t_{k-1}, t_k]``, from JSBSim's truth interpolated to each sample time."""
         k, t = self.k, self.t_s
@@ -173,12 +131,6 @@ class JsbsimSimulation:
                 y = self._y_prev[name] + alpha * (self._y[name] - self._y_prev[name])
             samples.append(self._sensors.sample_reading(index, t_sample, y, self.active_faults(t_sample)))
         return tuple(samples)
-
-    def climb_rate_cmd_mps(self, t_s: float | None = None) -> float:
-        m = self.scenario.manoeuvre
-        return climb_rate_command(
-            self.t_s if t_s is None else t_s, m.climb_start_s, m.climb_rate_mps, self._ctrl.climb_ramp_s
-        )
 
     def actuate(
         self, external_command_rad: FloatArray | None = None, samples: tuple[Sample, ...] = ()

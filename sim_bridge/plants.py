@@ -4,15 +4,10 @@ JSBSim when the vehicle file was generated from a JSBSim aircraft (``[origin] js
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.model.scenario import Scenario
 from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.sim import Simulation
-
-if TYPE_CHECKING:
-    from sim_bridge.jsbsim_plant import JsbsimSimulation
 
 
 def plant_kind(model: VehicleModel, scenario: Scenario) -> str:
@@ -22,9 +17,7 @@ def plant_kind(model: VehicleModel, scenario: Scenario) -> str:
     return "jsbsim" if isinstance(model.spec.origin.get("jsbsim_aircraft"), str) else "linear"
 
 
-def make_simulation(
-    model: VehicleModel, scenario: Scenario, *, seed: int | None = None
-) -> Simulation | JsbsimSimulation:
+def make_simulation(model: VehicleModel, scenario: Scenario, *, seed: int | None = None) -> Simulation:
     """The plant for ``scenario`` (same interface whichever it is)."""
     kind = plant_kind(model, scenario)
     if kind == "jsbsim":

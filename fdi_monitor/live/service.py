@@ -64,8 +64,17 @@ _NOT_DROPS = frozenset({"control_sent", "mirror_input_ignored", "restarts", "sta
 #: failure modes); per actuator, the posterior that it floats; and the count of dropped inputs.
 SENSOR_INDICATORS = {"gyro": "gyro_fail", "accel": "accel_fail", "ahrs": "ahrs_fail", "gps": "gps_fail",
                      "air_data": "air_fail"}
-ACTUATOR_INDICATORS = {"coll_L": "collL_flt", "coll_R": "collR_flt", "lon_L": "lonL_flt", "lon_R": "lonR_flt",
-                       "flap_L": "flapL_flt", "flap_R": "flapR_flt", "elev": "elev_flt"}
+
+
+def actuator_indicator(name: str) -> str:
+    """An actuator's indicator name, from the vehicle file's actuator name: its letters and digits, at most
+    six, then ``_flt`` (``coll_L`` -> ``collL_flt``, ``elevator`` -> ``elevat_flt``)."""
+    return "".join(c for c in name if c.isalnum())[:6] + "_flt"
+
+
+#: The bundled Eagle-Eye's (another vehicle's come from its actuator names, :func:`actuator_indicator`).
+ACTUATOR_INDICATORS = {a: actuator_indicator(a) for a in ("coll_L", "coll_R", "lon_L", "lon_R", "flap_L", "flap_R",
+                                                          "elev")}
 DROPS_INDICATOR = "fdi_drops"
 INDICATOR_NAMES = (*SENSOR_INDICATORS.values(), *ACTUATOR_INDICATORS.values(), DROPS_INDICATOR)
 
@@ -391,7 +400,7 @@ class MonitorService:
                 out[label] = float(1.0 - imm.probabilities(i)[0])
         act = imm.probabilities(len(imm.banks) - 1)
         for j, name in enumerate(self.model.actuators.names):
-            out[ACTUATOR_INDICATORS[name]] = float(act[j + 1])
+            out[actuator_indicator(name)] = float(act[j + 1])
         out[DROPS_INDICATOR] = float(self.total_drops())
         return out
 
