@@ -96,7 +96,7 @@ def test_jsbsim_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
             while (msg := listener.recv_match(blocking=False)) is not None:
                 heard[msg.get_type()].append(msg)
         assert sitl.poll() is not None, "the SITL did not finish its 10 s scenario in 40 s"
-        sitl_out, sitl_err = sitl.communicate(timeout=10)
+        _, sitl_err = sitl.communicate(timeout=10)
         time.sleep(0.3)
         while (msg := listener.recv_match(blocking=False)) is not None:
             heard[msg.get_type()].append(msg)
