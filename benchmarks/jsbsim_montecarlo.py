@@ -27,12 +27,10 @@ Results: stdout (Markdown) and ``benchmarks/results/jsbsim.md``.
 from __future__ import annotations
 
 import argparse
-import math
-import statistics
 import time
 from collections import defaultdict
 from concurrent.futures import ProcessPoolExecutor
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np

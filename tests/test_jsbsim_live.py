@@ -120,3 +120,28 @@ def test_jsbsim_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     assert {"elevat_flt", "thrott_flt", "ailero_flt", "rudder_flt", "ahrs_fail"} <= names, names
     # the c172x flies north at ~100 kt (51 m/s ground speed): GLOBAL_POSITION_INT vx in cm/s
     assert 4500 < heard["GPI"][0].vx < 5800
+
+
+def test_replay_of_the_jsbsim_sitl_tlog_matches_the_in_process_run(tmp_path: Path) -> None:
+    """The SITL's tlog of the c172x elevator scenario, replayed, declares what the in-process run does."""
+    import json
+
+    from fdi_monitor.cli import main as fdi_main
+
+    tlog = tmp_path / "sitl.tlog"
+    scenario = ROOT / "config" / "scenarios" / "c172x-elevator.toml"
+    sitl = subprocess.run(
+        [sys.executable, "-m", "sim_bridge.cli", "--vehicle", str(VEHICLE), "--scenario", str(scenario),
+         "--speedup", "10", "--tlog", str(tlog), "--out", f"udpout:127.0.0.1:{free_udp_port()}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert sitl.returncode == 0, sitl.stderr
+    assert fdi_main(["replay", str(tlog), "--vehicle", str(VEHICLE), "--config", str(MONITOR_CONFIG),
+                     "--out", str(tmp_path / "replay"), "--no-plots"]) == 0
+    assert fdi_main(["simulate", "--vehicle", str(VEHICLE), "--config", str(MONITOR_CONFIG), "--scenario",
+                     str(scenario), "--controller", "fcs", "--out", str(tmp_path / "sim"), "--no-plots"]) == 0
+    replayed = json.loads((tmp_path / "replay" / "result.json").read_text())["events"]
+    simulated = json.loads((tmp_path / "sim" / "result.json").read_text())["events"]
+    assert replayed and replayed[0]["target"] == "actuator:elevator" and replayed[0]["mode"] == "floating"
+    assert [(e["action"], e["target"], e["mode"]) for e in replayed] == [
+        (e["action"], e["target"], e["mode"]) for e in simulated]
+    assert all(abs(a["t_s"] - b["t_s"]) <= 0.011 for a, b in zip(replayed, simulated, strict=True))
