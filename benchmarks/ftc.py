@@ -19,7 +19,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from fdi_monitor.config import DEFAULT_VEHICLE, load_monitor_config, load_scenario, load_vehicle
+from fdi_monitor.config import DEFAULT_SCENARIOS, DEFAULT_VEHICLE, load_monitor_config, load_scenario, load_vehicle
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import ACTUATORS
 from fdi_monitor.runs.simulate import control_metrics, run_simulation
@@ -38,7 +38,7 @@ def cases(duration_s: float) -> list[tuple[str, Scenario]]:
         source="benchmarks/ftc.py",
     )
     out = [(f"{a} floating", replace(base, faults=(FaultSpec(f"actuator:{a}", "floating", 3.0),))) for a in ACTUATORS]
-    combined = load_scenario(DEFAULT_VEHICLE.parent / "scenarios" / "paper-combined.toml",
+    combined = load_scenario(DEFAULT_SCENARIOS / "paper-combined.toml",
                              {"gyro": ("p", "q", "r"), "accel": ("ay", "az"), "ahrs": ("phi", "theta", "psi"),
                               "gps": ("vn", "ve"), "air_data": ("h", "hdot", "tas")}, ACTUATORS)
     out.append(("paper-combined", replace(combined, plant=PlantOptions(derivative_scatter=0.05))))

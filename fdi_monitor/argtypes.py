@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import math
+from pathlib import Path
 
-__all__ = ["positive_float", "seed_arg"]
+__all__ = ["config_file", "positive_float", "seed_arg"]
 
 
 def seed_arg(text: str) -> int:
@@ -28,3 +29,11 @@ def positive_float(text: str) -> float:
     if not (value > 0 and math.isfinite(value)):
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
     return value
+
+
+def config_file(text: str) -> Path:
+    """argparse type of ``--vehicle``, ``--scenario`` and ``--config``: a path, where ``config/...`` that
+    does not exist here names the bundled file (:func:`fdi_monitor.config.resolve_config_path`)."""
+    from fdi_monitor.config import resolve_config_path
+
+    return resolve_config_path(text)

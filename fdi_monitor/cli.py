@@ -8,9 +8,10 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from fdi_monitor.argtypes import positive_float, seed_arg
+from fdi_monitor.argtypes import config_file, positive_float, seed_arg
 from fdi_monitor.config import (
     DEFAULT_MONITOR,
+    DEFAULT_SCENARIOS,
     DEFAULT_VEHICLE,
     load_monitor_config,
     load_scenario,
@@ -48,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fdi-monitor", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
     sim = sub.add_parser("simulate", help="plant + FDI in-process, deterministic, faster than real time")
-    sim.add_argument("--scenario", type=Path, required=True, help="scenario file (config/scenarios/*.toml)")
+    sim.add_argument("--scenario", type=config_file, required=True, help="scenario file (config/scenarios/*.toml)")
     sim.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
     sim.add_argument("--seed", type=seed_arg, help="override the scenario's seed")
     sim.add_argument("--no-plots", action="store_true", help="write result.json and indicators.csv only")
@@ -56,26 +57,26 @@ def build_parser() -> argparse.ArgumentParser:
                      help="who flies: mm-ftc (posterior-blended LQRs on the FDI estimate, default), nominal "
                      "(the no-failure LQR on the same estimate), oracle (the true failure's LQR from onset), "
                      "fcs (the SITL's built-in FCS on the true state)")
-    sim.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle model file")
-    sim.add_argument("--config", type=Path, default=DEFAULT_MONITOR, help="monitor configuration file")
+    sim.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
+    sim.add_argument("--config", type=config_file, default=DEFAULT_MONITOR, help="monitor configuration file")
     rp = sub.add_parser("replay", help="run the FDI pipeline on a recorded .tlog and write the report files")
     rp.add_argument("tlog", type=Path, help="the log (8-byte big-endian microsecond stamp + packet per record)")
     rp.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
     rp.add_argument("--no-plots", action="store_true")
     rp.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     rp.add_argument("--compid", type=int, default=1, help="the vehicle's component id (default 1)")
-    rp.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE)
-    rp.add_argument("--config", type=Path, default=DEFAULT_MONITOR)
+    rp.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE)
+    rp.add_argument("--config", type=config_file, default=DEFAULT_MONITOR)
 
     run = sub.add_parser("run", help="the live monitor on a MAVLink link")
     run.add_argument("--link", required=True,
                      help="udpin:HOST:PORT | udpout:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT")
-    run.add_argument("--config", type=Path, default=DEFAULT_MONITOR)
-    run.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE)
+    run.add_argument("--config", type=config_file, default=DEFAULT_MONITOR)
+    run.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE)
     run.add_argument("--ftc", action="store_true", help="stream SET_ACTUATOR_CONTROL_TARGET from the MM-FTC")
     run.add_argument("--out", action="append", default=[], metavar="URL",
                      help="extra link (repeatable, e.g. a GCS) that gets a copy of events, indicators and heartbeats")
-    run.add_argument("--scenario", type=Path,
+    run.add_argument("--scenario", type=config_file,
                      help="with --ftc: track this scenario's climb-rate command (default: hover)")
     run.add_argument("--mqtt", metavar="HOST[:PORT]", type=_broker, help="also publish to this MQTT broker")
     run.add_argument("--tlog", type=Path, help="record everything sent and received")
@@ -85,7 +86,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
     demo.add_argument("--speedup", type=positive_float, default=1.0, help="run K times faster than real time")
-    demo.add_argument("--scenario", type=Path, default=DEFAULT_VEHICLE.parent / "scenarios" / "paper-combined.toml")
+    demo.add_argument("--scenario", type=config_file, default=DEFAULT_SCENARIOS / "paper-combined.toml")
     demo.add_argument("--out", type=report_dir_arg, default=Path("demo-report"),
                       help="report directory (default demo-report); a previous demo report there is replaced, "
                       "any other non-empty directory is refused")

@@ -1,4 +1,4 @@
-"""Loading configuration files: the file-reading edge in front of the pure parsers in ``fdi_monitor.core``.
+"""Loading configuration files: the file-reading edge in front of the pure parsers in ``fdi_monitor.model``.
 
 Every failure to read or decode a file becomes a :class:`~fdi_monitor.errors.ConfigError` whose
 message starts with the file's path, so a user can fix the file without reading code.
@@ -22,8 +22,13 @@ if TYPE_CHECKING:
     from fdi_monitor.mavlink.sensor_map import SensorMap
 
 __all__ = [
+    "CONFIG_DIR",
     "DEFAULT_MONITOR",
+    "DEFAULT_SCENARIOS",
+    "DEFAULT_SITL_CONFIG",
     "DEFAULT_VEHICLE",
+    "bundled_config_dir",
+    "resolve_config_path",
     "load_monitor_config",
     "load_scenario",
     "load_sensor_map",
@@ -32,8 +37,39 @@ __all__ = [
     "read_signing_key",
 ]
 
-#: The bundled Eagle-Eye model (in the source tree next to the packages).
-DEFAULT_VEHICLE = Path(__file__).resolve().parent.parent / "config" / "eagle_eye.toml"
+
+def bundled_config_dir() -> Path:
+    """The bundled configuration: ``fdi_monitor/bundled/`` inside an installed wheel (the build copies
+    the source tree's top-level ``config/`` there, see ``pyproject.toml``), else the source tree's
+    ``config/`` (a checkout, or an editable install). Top-level ``config/`` is the one source of truth."""
+    here = Path(__file__).resolve().parent
+    wheel = here / "bundled"
+    if (wheel / "eagle_eye.toml").is_file():
+        return wheel
+    return here.parent / "config"
+
+
+#: Where the bundled vehicle, monitor, SITL and scenario files are.
+CONFIG_DIR = bundled_config_dir()
+#: The bundled Eagle-Eye model.
+DEFAULT_VEHICLE = CONFIG_DIR / "eagle_eye.toml"
+#: The bundled scenarios.
+DEFAULT_SCENARIOS = CONFIG_DIR / "scenarios"
+#: The bundled SITL configuration (who the SITL obeys).
+DEFAULT_SITL_CONFIG = CONFIG_DIR / "sitl.toml"
+
+
+def resolve_config_path(path: str | os.PathLike[str]) -> Path:
+    """``path`` as given if it exists; else, for a relative path that starts with ``config/`` (how the
+    README names the bundled files), the bundled file of that name, so the README's commands work from
+    any directory once the package is installed. Anything else is returned unchanged (and its reader
+    then reports it missing, by the name the user gave)."""
+    p = Path(path)
+    if p.exists() or p.is_absolute() or not p.parts or p.parts[0] != "config":
+        return p
+    bundled = CONFIG_DIR.joinpath(*p.parts[1:])
+    return bundled if bundled.exists() else p
+
 
 # tomllib (Python 3.11) reports the position only inside the message: "Invalid value (at line 2, column 5)"
 # or "... (at end of document)".
@@ -155,7 +191,7 @@ def _check_controllers(model: VehicleModel) -> None:
 
 
 #: The bundled monitor configuration.
-DEFAULT_MONITOR = DEFAULT_VEHICLE.parent / "monitor.toml"
+DEFAULT_MONITOR = CONFIG_DIR / "monitor.toml"
 
 
 def load_monitor_config(

@@ -8,12 +8,19 @@ import logging
 import sys
 from pathlib import Path
 
-from fdi_monitor.argtypes import seed_arg
-from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_toml, load_vehicle, read_signing_key
+from fdi_monitor.argtypes import config_file, seed_arg
+from fdi_monitor.config import (
+    DEFAULT_SCENARIOS,
+    DEFAULT_SITL_CONFIG,
+    DEFAULT_VEHICLE,
+    load_scenario,
+    load_toml,
+    load_vehicle,
+    read_signing_key,
+)
 from fdi_monitor.errors import FdiError
 
-DEFAULT_SCENARIO = DEFAULT_VEHICLE.parent / "scenarios" / "nominal.toml"
-DEFAULT_SITL_CONFIG = DEFAULT_VEHICLE.parent / "sitl.toml"
+DEFAULT_SCENARIO = DEFAULT_SCENARIOS / "nominal.toml"
 REJECT_COUNTERS = ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid", "truncated", "decode_error")
 
 
@@ -23,7 +30,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Eagle-Eye tiltrotor SITL: a linear hover model with multirate sensors and fault injection, "
         "speaking MAVLink 2 (sysid 1, compid 1).",
     )
-    p.add_argument("--scenario", type=Path, help="scenario file; the SITL exits after its duration_s. "
+    p.add_argument("--scenario", type=config_file, help="scenario file; the SITL exits after its duration_s. "
                    "Without one it flies the manoeuvre of config/scenarios/nominal.toml until stopped")
     p.add_argument("--out", action="append", metavar="URL",
                    help="MAVLink link (repeatable): udpout:HOST:PORT, udpin:HOST:PORT, tcpin:HOST:PORT, tcp:HOST:PORT "
@@ -31,8 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speedup", type=float, default=1.0, help="run K times faster than real time (default 1)")
     p.add_argument("--tlog", type=Path, help="record everything sent and received to this tlog")
     p.add_argument("--seed", type=seed_arg, help="override the scenario's seed")
-    p.add_argument("--vehicle", type=Path, default=DEFAULT_VEHICLE, help="vehicle model file")
-    p.add_argument("--config", type=Path, default=DEFAULT_SITL_CONFIG,
+    p.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
+    p.add_argument("--config", type=config_file, default=DEFAULT_SITL_CONFIG,
                    help="SITL configuration: [allow] who may send external control and commands "
                    "(default config/sitl.toml: control from 1:191, commands from 255:*)")
     p.add_argument("--external-timeout-s", type=float, default=0.25,

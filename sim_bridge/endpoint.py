@@ -15,9 +15,9 @@ In:
 
 Who may send what (:class:`AllowPolicy`, ``[allow]`` of ``config/sitl.toml``, :func:`parse_sitl_config`):
 by default external control only from the monitor (the vehicle's sysid, component 191) and commands
-only from ground stations (system 255, any component). Input of either kind from anyone else is
-ignored (no effect, no COMMAND_ACK), counted (``ignored_foreign_control`` / ``ignored_foreign_command``)
-and logged. The lists apply with signing too: a valid signature proves the sender holds the key, the
+only from ground stations (system 255, any component). A command from anyone else has no effect and
+is answered COMMAND_ACK MAV_RESULT_DENIED, so its sender knows why (``denied_foreign_command``);
+external control from anyone else is ignored (``ignored_foreign_control``); both are logged. The lists apply with signing too: a valid signature proves the sender holds the key, the
 lists say which role may do what (and a key holder can write any ids, so they are no authentication).
 
 Nothing a peer sends can stop the loop: every handler failure is caught and counted in ``counters``.
@@ -236,7 +236,7 @@ class SitlServer:
         self._stop = asyncio.Event()
         self._logged_senders: set[tuple[str, int, int]] = set()
         for key in ("commands", "injections", "refused", "external_commands", "bad_external", "handler_errors",
-                    "ignored_foreign_control", "ignored_foreign_command"):
+                    "ignored_foreign_control", "denied_foreign_command"):
             self.counters.setdefault(key, 0)
 
     # ------------------------------------------------------------------ lifecycle
@@ -338,28 +338,35 @@ class SitlServer:
             self.counters["handler_errors"] += 1
             logger.exception("SITL: handler failed on %s from %s", msg.get_type(), peer)
 
-    def _for_us(self, msg: mavlink2.MAVLink_message, target_system: int, kind: str) -> bool:
-        """Addressed to us (or broadcast) and from a sender the allow-list permits for ``kind``
-        ("control" or "command"); a foreign sender is counted and logged (loudly the first time per
-        sender and kind, for at most 64 senders, then quietly: a flood must not flood the log)."""
-        if target_system not in (0, SITL_SYSID):
-            return False
+    def _permitted(self, msg: mavlink2.MAVLink_message, kind: str) -> bool:
+        """From a sender the allow-list permits for ``kind`` ("control" or "command"); a foreign sender is
+        counted (``denied_foreign_command`` / ``ignored_foreign_control``) and logged (loudly the first
+        time per sender and kind, for at most 64 senders, then quietly: a flood must not flood the log)."""
         allow = self.options.allow
         system, component = msg.get_srcSystem(), msg.get_srcComponent()
         if (allow.control if kind == "control" else allow.commands).permits(system, component):
             return True
-        self.counters[f"ignored_foreign_{kind}"] += 1
+        verb = "denied" if kind == "command" else "ignored"
+        self.counters[f"{verb}_foreign_{kind}"] += 1
         sender = (kind, system, component)
         first = sender not in self._logged_senders and len(self._logged_senders) < 64
         if first:
             self._logged_senders.add(sender)
         logger.log(logging.WARNING if first else logging.DEBUG,
-                   "SITL: ignored %s from %d:%d (not in the allow-list: %s)%s", msg.get_type(), system, component,
+                   "SITL: %s %s from %d:%d (not in the allow-list: %s)%s", verb, msg.get_type(), system, component,
                    allow, "; further ones from it are only counted" if first else "")
         return False
 
+    def _ack(self, msg: mavlink2.MAVLink_message, result: int) -> None:
+        self._pending.append(
+            self._codec.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        )
+
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
-        if not self._for_us(msg, msg.target_system, "command"):
+        if msg.target_system not in (0, SITL_SYSID):
+            return
+        if not self._permitted(msg, "command"):
+            self._ack(msg, mavlink2.MAV_RESULT_DENIED)
             return
         self.counters["commands"] += 1
         result = mavlink2.MAV_RESULT_ACCEPTED
@@ -386,14 +393,10 @@ class SitlServer:
                     result = mavlink2.MAV_RESULT_FAILED
                     self.counters["handler_errors"] += 1
                     logger.exception("SITL: inject failed")
-        self._pending.append(
-            self._codec.command_ack_encode(
-                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
+        self._ack(msg, result)
 
     def _on_actuator_target(self, msg: mavlink2.MAVLink_message) -> None:
-        if not self._for_us(msg, msg.target_system, "control") or msg.group_mlx != 0:
+        if msg.target_system not in (0, SITL_SYSID) or msg.group_mlx != 0 or not self._permitted(msg, "control"):
             return
         n = self.sim.model.n_actuators
         controls = np.asarray(msg.controls[:n], dtype=float)

@@ -1,7 +1,9 @@
-"""A real mosquitto broker for the MQTT tests: free 127.0.0.1 port, temp config, stop and restart.
+"""A real MQTT broker for the MQTT tests: free 127.0.0.1 port, temp config, stop and restart.
 
-The broker is the Debian ``mosquitto`` binary (``apt-get install -y mosquitto``), run as a child
-process with its own config file in a temporary directory::
+:func:`make_broker` gives the Debian ``mosquitto`` binary when it is installed (``apt-get install -y
+mosquitto``; CI installs it) and otherwise ``amqtt``, a broker written in Python that the ``test``
+extra installs, so every test runs from a plain ``pip install -e '.[test]'`` too. Either runs as a
+child process with its own config file in a temporary directory. mosquitto's::
 
     listener PORT 127.0.0.1
     allow_anonymous true
@@ -26,6 +28,7 @@ import shutil
 import signal
 import socket
 import subprocess
+import sys
 import time
 from pathlib import Path
 from types import TracebackType
@@ -70,6 +73,8 @@ class BrokerError(RuntimeError):
 
 class MosquittoBroker:
     """One mosquitto child process on a fixed 127.0.0.1 port (chosen free at construction)."""
+
+    name = "mosquitto"
 
     def __init__(
         self,
@@ -117,13 +122,16 @@ class MosquittoBroker:
         except OSError:
             return ""
 
+    def command(self) -> list[str]:
+        return [self.executable, "-c", str(self.config_path)]
+
     def start(self, timeout_s: float = 5.0) -> None:
-        """Start mosquitto and return once its port accepts connections."""
+        """Start the broker and return once its port accepts connections."""
         if self.running:
-            raise BrokerError(f"mosquitto already running (pid {self.pid})")
+            raise BrokerError(f"{self.name} already running (pid {self.pid})")
         self._log = open(self.log_path, "ab")  # noqa: SIM115 (closed in stop())
         self._proc = subprocess.Popen(
-            [self.executable, "-c", str(self.config_path)],
+            self.command(),
             stdin=subprocess.DEVNULL,
             stdout=self._log,
             stderr=subprocess.STDOUT,
@@ -133,17 +141,17 @@ class MosquittoBroker:
             if self._proc.poll() is not None:
                 code = self._proc.returncode
                 self._reap()
-                raise BrokerError(f"mosquitto exited with {code} on port {self.port}:\n{self.log_tail()}")
+                raise BrokerError(f"{self.name} exited with {code} on port {self.port}:\n{self.log_tail()}")
             if time.monotonic() > deadline:
                 self.stop()
                 raise BrokerError(
-                    f"mosquitto did not accept on port {self.port} within {timeout_s} s:\n{self.log_tail()}"
+                    f"{self.name} did not accept on port {self.port} within {timeout_s} s:\n{self.log_tail()}"
                 )
             time.sleep(0.01)
         if self._proc.poll() is not None:  # something else answered on our port
             code = self._proc.returncode
             self._reap()
-            raise BrokerError(f"mosquitto exited with {code} on port {self.port}:\n{self.log_tail()}")
+            raise BrokerError(f"{self.name} exited with {code} on port {self.port}:\n{self.log_tail()}")
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """SIGTERM the process we started, wait up to ``timeout_s``, then SIGKILL. Idempotent."""
@@ -193,3 +201,58 @@ class MosquittoBroker:
         self, exc_type: type[BaseException] | None, exc: BaseException | None, tb: TracebackType | None
     ) -> None:
         self.stop()
+
+
+class AmqttBroker(MosquittoBroker):
+    """The same broker interface, served by ``amqtt`` (pure Python) in a child process.
+
+    Persistence (retained messages, and the sessions and queued QoS 1 messages of ``clean_session=False``
+    subscribers, across a restart) is amqtt's ``SessionDBPlugin`` on an SQLite file in ``workdir``.
+    ``extra_config`` lines are mosquitto's syntax and do not apply here (amqtt's queues are unbounded)."""
+
+    name = "amqtt"
+
+    def __init__(self, workdir: Path, *, port: int | None = None, persistence: bool = False,
+                 extra_config: tuple[str, ...] = ()) -> None:
+        super().__init__(sys.executable, workdir, port=port, persistence=persistence)
+        self.config_path = workdir / "amqtt.yaml"
+        self.log_path = workdir / "amqtt.log"
+        lines = [
+            "listeners:",
+            "  default:",
+            "    type: tcp",
+            f"    bind: {HOST}:{self.port}",
+            "plugins:",
+            "  amqtt.plugins.authentication.AnonymousAuthPlugin:",
+            "    allow_anonymous: true",
+        ]
+        if persistence:
+            lines += [
+                "  amqtt.contrib.persistence.SessionDBPlugin:",
+                f"    connection: sqlite+aiosqlite:///{workdir / 'amqtt.db'}",
+                "    clear_on_shutdown: false",
+            ]
+        self.config_path.write_text("\n".join(lines) + "\n")
+
+    def command(self) -> list[str]:
+        return [sys.executable, "-m", "amqtt.scripts.broker_script", "-c", str(self.config_path)]
+
+
+def broker_kind() -> str:
+    """Which broker :func:`make_broker` starts: ``mosquitto`` if installed, else ``amqtt``;
+    ``FDI_TEST_BROKER=amqtt`` forces the Python broker (to test the fallback where mosquitto exists)."""
+    forced = os.environ.get("FDI_TEST_BROKER", "")
+    if forced in ("mosquitto", "amqtt"):
+        return forced
+    return "mosquitto" if find_mosquitto() is not None else "amqtt"
+
+
+def make_broker(workdir: Path, *, port: int | None = None, persistence: bool = False,
+                extra_config: tuple[str, ...] = ()) -> MosquittoBroker:
+    """A broker (not started) on a free 127.0.0.1 port: mosquitto if installed, else amqtt."""
+    if broker_kind() == "mosquitto":
+        exe = find_mosquitto()
+        if exe is None:
+            raise BrokerError("FDI_TEST_BROKER=mosquitto, but mosquitto is not installed")
+        return MosquittoBroker(exe, workdir, port=port, persistence=persistence, extra_config=extra_config)
+    return AmqttBroker(workdir, port=port, persistence=persistence, extra_config=extra_config)

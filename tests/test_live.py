@@ -224,13 +224,10 @@ def test_live_monitor_publishes_to_a_real_broker(tmp_path: Path) -> None:
     on fdi/1/faults, indicators; a clean stop leaves the retained status "offline"."""
     import paho.mqtt.client as paho
 
-    from tests.mqtt_broker import MosquittoBroker, find_mosquitto
+    from tests.mqtt_broker import make_broker
 
-    exe = find_mosquitto()
-    if exe is None:
-        pytest.skip("mosquitto is not installed (apt-get install -y mosquitto)")
     received: dict[str, list[bytes]] = collections.defaultdict(list)
-    with MosquittoBroker(exe, tmp_path / "broker") as broker:
+    with make_broker(tmp_path / "broker") as broker:
         sub = paho.Client(paho.CallbackAPIVersion.VERSION2, client_id="test-subscriber")
         sub.on_message = lambda _c, _u, m: received[m.topic].append(m.payload)
         sub.connect(broker.host, broker.port)
@@ -404,7 +401,7 @@ BROKER_DOWN_FOR_S = 10.0  # wall time: the SITL's run ends (and its sensors go s
 
 
 def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
-    """SITL + `fdi-monitor run --mqtt` + a real mosquitto that is stopped (by its PID) for 10 s while a
+    """SITL + `fdi-monitor run --mqtt` + a real broker that is stopped (by its PID) for 10 s while a
     fault is declared and cleared, then started again on the same port. The monitor's MAVLink output
     never pauses (heartbeat gaps <= 1.1 s; both STATUSTEXTs arrive during the outage, on time); it is back
     on the broker within 5 s of the restart; the two outage events reach the events topic afterwards,
@@ -415,12 +412,12 @@ def test_live_run_through_a_broker_restart(tmp_path: Path) -> None:
     the restart is queued for the subscriber even if the monitor reconnects first (tests/test_mqtt.py)."""
     import paho.mqtt.client as paho
 
-    from tests.mqtt_broker import MosquittoBroker, find_mosquitto
+    from tests.mqtt_broker import make_broker
 
-    exe = find_mosquitto()
-    if exe is None:
-        pytest.skip("mosquitto is not installed (apt-get install -y mosquitto)")
-    broker = MosquittoBroker(exe, tmp_path / "broker", persistence=True)
+    broker = make_broker(tmp_path / "broker", persistence=True)
+    if broker.name == "amqtt":
+        pytest.skip("amqtt's persistent sessions lose or reorder queued QoS 1 messages across a restart, which "
+                    "this test relies on the broker for: it needs mosquitto (CI installs it)")
     received: list[tuple[float, str, bytes, bool]] = []
 
     def on_connect(client: paho.Client, _u: object, flags: paho.ConnectFlags, _rc: object, _p: object) -> None:

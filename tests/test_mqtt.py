@@ -1,4 +1,5 @@
-"""MQTT output against a real mosquitto on 127.0.0.1 (tests/mqtt_broker.py), seen by real aiomqtt subscribers.
+"""MQTT output against a real broker (mosquitto, else amqtt) on 127.0.0.1 (tests/mqtt_broker.py), seen by
+real aiomqtt subscribers.
 
 Exactly-once across a broker outage is checked with a *persistent* subscriber: the broker runs with
 persistence on, the subscriber connects with a fixed client id and ``clean_session=False`` and a QoS 1
@@ -30,7 +31,7 @@ import pytest
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.live.mqtt import COUNTER_NAMES, MqttOptions, MqttPublisher
-from tests.mqtt_broker import HOST, MosquittoBroker, find_mosquitto, free_tcp_port
+from tests.mqtt_broker import HOST, MosquittoBroker, free_tcp_port, make_broker
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(10)]
 
@@ -43,27 +44,18 @@ EVENT_FIELDS = ["t_s", "action", "target", "mode", "probability"]
 # ---- fixtures and helpers ------------------------------------------------------------------------
 
 @pytest.fixture
-def mosquitto_exe() -> str:
-    exe = find_mosquitto()
-    if exe is None:
-        pytest.skip("mosquitto is not installed (Debian/Ubuntu: apt-get install -y mosquitto)")
-    return exe
-
-
-@pytest.fixture
-def broker(mosquitto_exe: str, tmp_path: Path) -> Iterator[MosquittoBroker]:
-    """A running broker without persistence."""
-    b = MosquittoBroker(mosquitto_exe, tmp_path / "broker")
+def broker(tmp_path: Path) -> Iterator[MosquittoBroker]:
+    """A running broker without persistence (mosquitto, or amqtt where it is not installed)."""
+    b = make_broker(tmp_path / "broker")
     b.start()
     yield b
     b.stop()
 
 
 @pytest.fixture
-def persistent_broker(mosquitto_exe: str, tmp_path: Path) -> Iterator[MosquittoBroker]:
+def persistent_broker(tmp_path: Path) -> Iterator[MosquittoBroker]:
     """A broker with persistence on, NOT started: the test decides when it is up."""
-    b = MosquittoBroker(mosquitto_exe, tmp_path / "broker", persistence=True,
-                        extra_config=("max_queued_messages 20000",))
+    b = make_broker(tmp_path / "broker", persistence=True, extra_config=("max_queued_messages 20000",))
     yield b
     b.stop()
 
@@ -132,6 +124,13 @@ class Subscriber:
 
     def targets(self) -> list[str]:
         return [d["target"] for d in self.json(EVENTS)]
+
+
+def once(texts: list[str]) -> list[str]:
+    """A retained message as a new subscriber sees it. mosquitto delivers it once; amqtt (the fallback
+    broker) delivers it twice for one subscription. That is the broker's doing, not the publisher's,
+    so only consecutive copies are merged: two different retained values still show."""
+    return [t for i, t in enumerate(texts) if i == 0 or texts[i - 1] != t]
 
 
 @contextlib.asynccontextmanager
@@ -270,13 +269,13 @@ async def test_status_online_retained_and_will_offline_when_the_process_dies(bro
             await wait_until(lambda: live.texts(STATUS)[-1:] == ["online"], 6.0, "online")
             async with subscribed(broker.port, STATUS) as late:
                 await wait_until(lambda: bool(late.on(STATUS)), what="retained status")
-                assert late.texts(STATUS) == ["online"] and late.on(STATUS)[0].retain
+                assert once(late.texts(STATUS)) == ["online"] and late.on(STATUS)[0].retain
             proc.kill()
             proc.wait(timeout=5)
             await wait_until(lambda: live.texts(STATUS)[-1:] == ["offline"], what="Will")
         async with subscribed(broker.port, STATUS) as after:
             await wait_until(lambda: bool(after.on(STATUS)), what="retained Will")
-            assert after.texts(STATUS) == ["offline"] and after.on(STATUS)[0].retain
+            assert once(after.texts(STATUS)) == ["offline"] and after.on(STATUS)[0].retain
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -298,7 +297,7 @@ async def test_stop_drains_publishes_offline_and_returns(broker: MosquittoBroker
     assert pub.counters["disconnects"] == 0 and pub.events_pending == 0
     async with subscribed(broker.port, STATUS) as late:
         await wait_until(lambda: bool(late.on(STATUS)))
-        assert late.texts(STATUS) == ["offline"]
+        assert once(late.texts(STATUS)) == ["offline"]
 
 
 async def test_cancellation_publishes_offline_and_propagates(broker: MosquittoBroker) -> None:
@@ -437,6 +436,9 @@ async def test_broker_restart_mid_run_reconnects_and_delivers_outage_events_once
     persistent_broker: MosquittoBroker,
 ) -> None:
     broker, sub_id = persistent_broker, "test-sub-restart"
+    if broker.name == "amqtt":
+        pytest.skip("amqtt re-delivers a persistent session's queued QoS 1 messages out of order after a "
+                    "restart, so exactly-once-in-order across a restart needs mosquitto (CI installs it)")
     await asyncio.to_thread(broker.start)
     pub = MqttPublisher(options(broker.port), rng=random.Random(3))  # default backoff: 0.5..5 s
     async with running(pub):

@@ -211,7 +211,7 @@ def test_signed_sitl_rejects_1000_spoofed_controls_and_injections(tmp_path: Path
     assert rejected["unsigned_rejected"] + rejected["bad_signature"] == N_SPOOFED
     # none took effect: the one command and the one injection are the genuine one, no external control
     assert (counters["commands"], counters["injections"], counters["external_commands"]) == (1, 1, 0), counters
-    assert counters["ignored_foreign_control"] == counters["ignored_foreign_command"] == 0
+    assert counters["ignored_foreign_control"] == counters["denied_foreign_command"] == 0
     assert _acks(recorder) == [(420, mavlink2.MAV_RESULT_ACCEPTED, 255, 190)]
     texts = _texts(recorder)
     assert [t for t in texts if "injected" in t] == ["SITL: injected sensor:ahrs no_signal"], texts
@@ -353,15 +353,25 @@ def _fly_allowed_and_foreign(tmp_path: Path, *config: str, acks: int = 2) -> tup
 
 
 def test_unsigned_sitl_obeys_only_the_default_allow_list(tmp_path: Path) -> None:
-    recorder, counters, rejected, err = _fly_allowed_and_foreign(tmp_path)
+    n_foreign = EACH * len(FOREIGN_COMMANDERS)
+    recorder, counters, rejected, err = _fly_allowed_and_foreign(tmp_path, acks=n_foreign + 2)
     assert rejected == {}
-    # the foreign ones: ignored and counted by reason, exactly
-    assert counters["ignored_foreign_command"] == EACH * len(FOREIGN_COMMANDERS)
+    # the foreign commands: no effect, each answered DENIED to its sender and counted, exactly; foreign
+    # control: ignored and counted
+    assert counters["denied_foreign_command"] == n_foreign
     assert counters["ignored_foreign_control"] == EACH * len(FOREIGN_CONTROLLERS)
+    acks = _acks(recorder)
+    denied = sorted(a for a in acks if a[1] == mavlink2.MAV_RESULT_DENIED)
+    expected_denied = sorted(
+        (cmd, mavlink2.MAV_RESULT_DENIED, s, c)
+        for s, c in FOREIGN_COMMANDERS
+        for cmd in [420] + [mavlink2.MAV_CMD_COMPONENT_ARM_DISARM] * (EACH - 1)
+    )
+    assert denied == expected_denied
     # the allowed ones: both injections applied and ACKed to their senders, the monitor's control flown
     assert (counters["commands"], counters["injections"], counters["external_commands"]) == (2, 2, 20), counters
-    assert sorted(_acks(recorder)) == [(420, mavlink2.MAV_RESULT_ACCEPTED, 255, 190),
-                                       (420, mavlink2.MAV_RESULT_ACCEPTED, 255, 230)]
+    assert sorted(a for a in acks if a[1] != mavlink2.MAV_RESULT_DENIED) == [
+        (420, mavlink2.MAV_RESULT_ACCEPTED, 255, 190), (420, mavlink2.MAV_RESULT_ACCEPTED, 255, 230)]
     texts = _texts(recorder)
     assert [t for t in texts if "injected" in t] == ["SITL: injected sensor:ahrs no_signal",
                                                      "SITL: injected sensor:gps no_signal"], texts
@@ -369,7 +379,7 @@ def test_unsigned_sitl_obeys_only_the_default_allow_list(tmp_path: Path) -> None
     assert SPOOF_CONTROLS[:7] not in _outputs(recorder)  # no foreign control ever flew
     # logged: once per foreign sender and kind
     for s, c in FOREIGN_COMMANDERS:
-        assert err.count(f"ignored COMMAND_LONG from {s}:{c} ") == 1, err
+        assert err.count(f"denied COMMAND_LONG from {s}:{c} ") == 1, err
     for s, c in FOREIGN_CONTROLLERS:
         assert err.count(f"ignored SET_ACTUATOR_CONTROL_TARGET from {s}:{c} ") == 1, err
 
@@ -379,7 +389,7 @@ def test_sitl_config_allowing_anyone(tmp_path: Path) -> None:
     config.write_text('[allow]\ncontrol = ["*"]\ncommands = ["*"]\n')
     n_commands = EACH * len(FOREIGN_COMMANDERS) + 2
     recorder, counters, _, err = _fly_allowed_and_foreign(tmp_path, "--config", str(config), acks=n_commands)
-    assert counters["ignored_foreign_command"] == counters["ignored_foreign_control"] == 0, counters
+    assert counters["denied_foreign_command"] == counters["ignored_foreign_control"] == 0, counters
     n_injections = len(FOREIGN_COMMANDERS) + 2
     assert (counters["commands"], counters["injections"], counters["handler_errors"]) == (n_commands, n_injections,
                                                                                          0), counters
@@ -390,7 +400,7 @@ def test_sitl_config_allowing_anyone(tmp_path: Path) -> None:
     injected = [t for t in _texts(recorder) if "injected" in t]
     assert len(injected) == n_injections and "SITL: injected sensor:gyro no_signal" in injected, injected
     assert SPOOF_CONTROLS[:7] in _outputs(recorder)  # here a stranger's control did fly the vehicle
-    assert "ignored" not in err
+    assert "ignored" not in err and "denied" not in err
 
 
 def test_sitl_refuses_a_malformed_allow_list(tmp_path: Path) -> None:
