@@ -19,7 +19,7 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from fdi_monitor.config import DEFAULT_SCENARIOS, DEFAULT_VEHICLE, load_monitor_config, load_scenario, load_vehicle
+from fdi_monitor.config import DEFAULT_SCENARIOS, load_monitor_config, load_scenario, load_vehicle
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import ACTUATORS
 from fdi_monitor.runs.simulate import control_metrics, run_simulation

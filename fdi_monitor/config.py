@@ -28,13 +28,13 @@ __all__ = [
     "DEFAULT_SITL_CONFIG",
     "DEFAULT_VEHICLE",
     "bundled_config_dir",
-    "resolve_config_path",
     "load_monitor_config",
     "load_scenario",
     "load_sensor_map",
     "load_toml",
     "load_vehicle",
     "read_signing_key",
+    "resolve_config_path",
 ]
 
 

@@ -17,8 +17,9 @@ Who may send what (:class:`AllowPolicy`, ``[allow]`` of ``config/sitl.toml``, :f
 by default external control only from the monitor (the vehicle's sysid, component 191) and commands
 only from ground stations (system 255, any component). A command from anyone else has no effect and
 is answered COMMAND_ACK MAV_RESULT_DENIED, so its sender knows why (``denied_foreign_command``);
-external control from anyone else is ignored (``ignored_foreign_control``); both are logged. The lists apply with signing too: a valid signature proves the sender holds the key, the
-lists say which role may do what (and a key holder can write any ids, so they are no authentication).
+external control from anyone else is ignored (``ignored_foreign_control``); both are logged. The
+lists apply with signing too: a valid signature proves the sender holds the key, the lists say which
+role may do what (and a key holder can write any ids, so they are no authentication).
 
 Nothing a peer sends can stop the loop: every handler failure is caught and counted in ``counters``.
 """
