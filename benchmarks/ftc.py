@@ -5,7 +5,7 @@ controller over several seeds; stuck actuators (which the FDI does not model) as
 
 Controllers: ``mm-ftc`` (posterior-blended LQRs on the FDI estimate), ``nominal`` (the no-failure LQR on
 the same estimate), ``oracle`` (the true failure's LQR from onset; for a stuck actuator its floating
-model). Metrics per run (fdi_monitor.runs.simulate.control_metrics): climb-rate RMS error from onset to the
+model). Metrics per run (fdi_monitor.runs.metrics.control_metrics): climb-rate RMS error from onset to the
 end, max attitude, max altitude error against the commanded profile, stable (attitude < 30 deg and body
 speeds < 20 m/s throughout).
 """
@@ -22,7 +22,8 @@ from pathlib import Path
 from fdi_monitor.config import DEFAULT_SCENARIOS, load_monitor_config, load_scenario, load_vehicle
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import ACTUATORS
-from fdi_monitor.runs.simulate import control_metrics, run_simulation
+from fdi_monitor.runs.metrics import control_metrics
+from fdi_monitor.runs.simulate import run_simulation
 
 CONTROLLERS = ("mm-ftc", "nominal", "oracle")
 RESULTS = Path(__file__).resolve().parent / "results" / "ftc.md"

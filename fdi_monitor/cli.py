@@ -138,7 +138,8 @@ def main(argv: list[str] | None = None) -> int:
 
 def _simulate(args: argparse.Namespace) -> int:
     from fdi_monitor.runs import report
-    from fdi_monitor.runs.simulate import control_metrics, metrics, run_simulation
+    from fdi_monitor.runs.metrics import control_metrics, metrics
+    from fdi_monitor.runs.simulate import run_simulation
 
     model, config, _, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
     assert scenario is not None  # --scenario is required

@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.control.ftc import MultipleModelController, design_gains
@@ -51,6 +50,7 @@ from fdi_monitor.mavlink.transport import MavLink, Peer
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre
 from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.trace import PipelineDriver
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 
 logger = logging.getLogger(__name__)
@@ -86,13 +86,7 @@ class ServiceOptions:
     repin_after_s: float = 5.0
     mqtt: Any = None                       # fdi_monitor.live.mqtt.MqttOptions, imported only when used
     mirrors: tuple[str, ...] = ()          # extra links (a GCS) that get a copy of events, indicators, heartbeats
-
-
-@dataclass
-class TickRecord:
-    t_s: float
-    x_est: np.ndarray
-    probabilities: np.ndarray
+    record_trace: bool = False             # keep the run's trace (MonitorService.driver.trace()): memory grows
 
 
 @dataclass
@@ -104,13 +98,14 @@ class MonitorService:
     sensor_map: SensorMap
     options: ServiceOptions
     on_event: Callable[[Event], None] | None = None
-    on_tick: Callable[[TickRecord], None] | None = None
     on_sample: Callable[[Sample], None] | None = None
     counters: Counter[str] = field(default_factory=Counter)
 
     def __post_init__(self) -> None:
         o = self.options
         self.pipeline = FdiPipeline(self.model, self.config)
+        # the one drive step every run uses; a trace is kept only when asked for (the demo's report)
+        self.driver = PipelineDriver(self.pipeline, record=o.record_trace)
         self.decoder = MavlinkDecoder(self.model, self.sensor_map, vehicle_sysid=o.vehicle_sysid,
                                       vehicle_compid=o.vehicle_compid)
         self._codec = mavlink2.MAVLink(None, o.vehicle_sysid, MONITOR_COMPID)
@@ -123,7 +118,6 @@ class MonitorService:
         self._tlog: TlogWriter | None = None
         self._mqtt: Any = None
         self._pinned_at = 0.0
-        self._last_k = -1
         self.ftc: MultipleModelController | None = None
         if o.ftc:
             self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
@@ -260,13 +254,12 @@ class MonitorService:
                     self._restart(item)
                 elif isinstance(item, Sample):
                     self._heard_wall[item.sensor] = time.monotonic()
-                    events = self.pipeline.on_sample(item)
+                    events = self.driver.feed(item)
                     if self.on_sample is not None:
                         self.on_sample(item)
                     self._emit(events)
-                    self._record_tick()
                 else:
-                    self.pipeline.on_command(item)
+                    self.driver.feed(item)
                     if self.ftc is not None:
                         self._control(item)
             except InputError as exc:
@@ -298,7 +291,7 @@ class MonitorService:
         logger.warning("monitor: %s: re-initialising the filter", restart.reason)
         for m in self._texts.encode(mavlink2.MAV_SEVERITY_NOTICE, f"FDI restart: {restart.reason}"):
             self._send(m)
-        self._emit(self.pipeline.restart())
+        self._emit(self.driver.feed(restart))
         self._heard_wall.clear()  # the new timeline's sensors are watched from their first sample on
         if self.ftc is not None:
             self.ftc = MultipleModelController(self.model, self.ftc.gains,
@@ -315,12 +308,6 @@ class MonitorService:
             logger.info("monitor: replying to the vehicle at %s:%d", *peer)
         if link.pinned_peer == peer:
             self._pinned_at = now
-
-    def _record_tick(self) -> None:
-        k = self.pipeline.k
-        if k != self._last_k and self.on_tick is not None:
-            self._last_k = k
-            self.on_tick(TickRecord(self.pipeline.t_s, self.pipeline.estimate(), self.pipeline.probabilities()))
 
     # ------------------------------------------------------------------ output
     def _on_mirror_message(self, msg: Any, peer: Peer) -> None:

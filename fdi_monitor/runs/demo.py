@@ -30,13 +30,12 @@ import numpy as np
 from fdi_monitor.control.reference import climb_rate_command
 from fdi_monitor.errors import ConfigError, LinkError
 from fdi_monitor.fdi.decision import Event
-from fdi_monitor.fdi.samples import Sample
-from fdi_monitor.live.service import MonitorService, ServiceOptions, TickRecord
+from fdi_monitor.live.service import MonitorService, ServiceOptions
 from fdi_monitor.mavlink.sensor_map import SensorMap
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Scenario
 from fdi_monitor.model.vehicle import VehicleModel
-from fdi_monitor.runs.simulate import RunTrace
+from fdi_monitor.runs.trace import RunTrace
 
 
 def free_udp_port() -> int:
@@ -126,14 +125,10 @@ async def run_demo_async(
     port = free_udp_port()
     sitl_cmd = [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario_path), "--speedup", str(speedup),
                 "--out", f"udpout:127.0.0.1:{port}", "--tlog", str(out / "sitl.tlog")]
-    ticks: list[TickRecord] = []
-    samples: list[Sample] = []
     service = MonitorService(model, config, sensor_map, ServiceOptions(
-        link=f"udpin:127.0.0.1:{port}", ftc=True, manoeuvre=scenario.manoeuvre, tlog=tlog))
+        link=f"udpin:127.0.0.1:{port}", ftc=True, manoeuvre=scenario.manoeuvre, tlog=tlog, record_trace=True))
     view = ConsoleView(service, tty=sys.stdout.isatty())
     service.on_event = view.event
-    service.on_tick = ticks.append
-    service.on_sample = samples.append
     # The SITL's stdout and stderr go to a file: a pipe nobody reads would block it once full, and its
     # messages (a traceback, its counters at exit) are worth keeping with the report.
     with open(out / "sitl.log", "wb") as sitl_log:
@@ -144,20 +139,13 @@ async def run_demo_async(
         await asyncio.gather(service.run(), _watch(proc, service, view))
     finally:
         _stop_sitl(proc, grace_s=SITL_GRACE_S if service.stop_signal is not None else 0.0)
-    t = np.array([r.t_s for r in ticks])
+    service.driver.finish()
     ramp = model.spec.controller.climb_ramp_s
     m = scenario.manoeuvre
-    trace = RunTrace(
-        t_s=t,
-        x_est=np.array([r.x_est for r in ticks]),
-        probabilities=np.array([r.probabilities for r in ticks]),
-        columns=service.pipeline.columns,
-        events=list(service.events),
-        faults=scenario.faults,
-        samples=samples,
-        climb_rate_cmd_mps=np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp) for x in t]),
-        controller="mm-ftc (live)",
-    )
+    trace = service.driver.trace(scenario.faults, controller="mm-ftc (live)")
+    trace.events = list(service.events)
+    trace.climb_rate_cmd_mps = np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp)
+                                         for x in trace.t_s])
     info: dict[str, object] = {
         "sitl_pid": proc.pid, "sitl_returncode": proc.returncode, "monitor_counters": dict(service.counters),
         "decoder_counters": dict(service.decoder.counters), "control_sent": service.counters["control_sent"],
@@ -197,7 +185,7 @@ def _replace_report_dir(out: Path) -> None:
 def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path,
              scenario: Scenario, *, speedup: float, out: Path, plots: bool = True) -> Path:
     from fdi_monitor.runs import report
-    from fdi_monitor.runs.simulate import metrics
+    from fdi_monitor.runs.metrics import metrics
 
     _replace_report_dir(out)
     try:

@@ -25,13 +25,13 @@ import numpy as np
 
 from fdi_monitor.errors import FdiError, InputError
 from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
-from fdi_monitor.fdi.samples import Sample, TimelineRestart
+from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.mavlink.fastframe import FrameDecoder
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
 from fdi_monitor.mavlink.tlog import TlogStats, read_tlog
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.vehicle import VehicleModel
-from fdi_monitor.runs.simulate import RunTrace
+from fdi_monitor.runs.trace import PipelineDriver, RunTrace
 
 __all__ = ["PROGRESS_MIN_BYTES", "ReplayError", "ReplayResult", "replay", "run_replay_cli"]
 
@@ -153,28 +153,6 @@ class _Progress:
         self._stream.flush()
 
 
-class _Recorder:
-    """One trace row per processed base tick."""
-
-    def __init__(self, pipe: FdiPipeline) -> None:
-        self.pipe = pipe
-        self.t: list[float] = []
-        self.x: list[np.ndarray] = []
-        self.p: list[np.ndarray] = []
-        self._recorded_k = -1
-
-    def record(self) -> None:
-        if self.pipe.k != self._recorded_k:
-            self._recorded_k = self.pipe.k
-            self.t.append(self.pipe.t_s)
-            self.x.append(self.pipe.estimate())
-            self.p.append(self.pipe.probabilities())
-
-    def restarted(self) -> None:
-        """The pipeline started afresh (its tick counter restarts)."""
-        self._recorded_k = -1
-
-
 def _check_file(path: Path) -> int:
     try:
         size = path.stat().st_size
@@ -251,15 +229,12 @@ def replay(
     decoder = MavlinkDecoder(model, smap, vehicle_sysid=vehicle_sysid, vehicle_compid=vehicle_compid)
     warm_up(model, config)  # load the compiled kernels before the clock starts, as the live service does
     pipe = FdiPipeline(model, config)
-    rec = _Recorder(pipe)
+    driver = PipelineDriver(pipe)
     stats = TlogStats()
     rejected: Counter[str] = Counter()
     examples: list[str] = []
-    samples: list[Sample] = []
     bar = _Progress(size, p.name, progress_stream or sys.stderr) if progress and size >= PROGRESS_MIN_BYTES else None
-    started = False
     first_stamp = last_stamp = math.nan
-    restarts: list[str] = []
     t_start = time.perf_counter()
     try:
         for stamp_s, msg in read_tlog(p, stats, fast=FrameDecoder(smap.messages, headers_only_for_others=True)):
@@ -270,21 +245,7 @@ def replay(
                 bar.update(len(msg.get_msgbuf()) + 8, decoder.vehicle_time_s)
             for item in decoder.decode(msg):
                 try:
-                    if isinstance(item, TimelineRestart):
-                        if started:
-                            rec.record()
-                        pipe.restart()  # a reboot or a long gap in the log: as the live monitor does
-                        rec.restarted()
-                        restarts.append(item.reason)
-                        continue
-                    if isinstance(item, Sample):
-                        if started and item.t_s > pipe.t_s + _TICK_EPS_S:
-                            rec.record()  # the pipeline is about to leave this tick: every sample of it is in
-                        pipe.on_sample(item)
-                        samples.append(item)
-                    else:
-                        pipe.on_command(item)
-                    started = True
+                    driver.feed(item)  # a reboot or a long gap in the log restarts it, as the live monitor does
                 except InputError as exc:
                     key = f"sample:{item.sensor}" if isinstance(item, Sample) else "command"
                     rejected[key] += 1
@@ -295,8 +256,7 @@ def replay(
     finally:
         if bar is not None:
             bar.close(decoder.vehicle_time_s)
-    if started:
-        rec.record()
+    driver.finish()
     wall = time.perf_counter() - t_start
 
     if stats.records == 0:
@@ -314,18 +274,7 @@ def replay(
         raise ReplayError(f"{p}: cannot replay, the model needs every sensor and the actuator commands: "
                           + "; ".join(missing))
 
-    trace = RunTrace(
-        t_s=np.array(rec.t),
-        x_est=np.array(rec.x),
-        probabilities=np.array(rec.p),
-        columns=pipe.columns,
-        events=list(pipe.events),
-        faults=(),
-        samples=samples,
-        x_true=None,
-        climb_rate_cmd_mps=None,
-        controller="none",
-    )
+    trace = driver.trace()
     return ReplayResult(
         path=p,
         trace=trace,
@@ -338,7 +287,7 @@ def replay(
         wall_clock_span_s=0.0 if math.isnan(first_stamp) else last_stamp - first_stamp,
         wall_time_s=wall,
         size_bytes=size,
-        restarts=tuple(restarts),
+        restarts=tuple(driver.restarts),
     )
 
 
@@ -347,9 +296,9 @@ def replay(
 
 
 def _replay_metrics(model: VehicleModel, result: ReplayResult) -> dict[str, object]:
-    """simulate.metrics without truth: no faults are known, so detection scoring does not apply (every
+    """The scorer's metrics without truth: no faults are known, so detection scoring does not apply (every
     declaration would count as "false"); what remains plus the replay's own account."""
-    from fdi_monitor.runs.simulate import metrics
+    from fdi_monitor.runs.metrics import metrics
 
     m = metrics(model, result.trace)
     m.pop("false_declarations", None)

@@ -23,7 +23,7 @@ import numpy as np
 
 from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.model.vehicle import VehicleModel
-from fdi_monitor.runs.simulate import RunTrace
+from fdi_monitor.runs.trace import RunTrace
 
 
 def fault_dicts(faults: tuple[FaultSpec, ...]) -> list[dict[str, object]]:
