@@ -1,1 +1,1 @@
-"""Speed and FDI-quality benchmarks of the IMM-FDI against its peer baselines (DESIGN.md §3)."""
+"""Speed and FDI-quality benchmarks of the IMM-FDI against its peer baselines (docs/architecture.md)."""

@@ -128,7 +128,7 @@ def load_scenario(
     vehicle_sensors: Mapping[str, Sequence[str]],
     vehicle_actuators: Sequence[str],
 ) -> Scenario:
-    """Read a scenario file (DESIGN.md §4) and check it against the vehicle's names.
+    """Read a scenario file (docs/files.md) and check it against the vehicle's names.
 
     Parameters
     ----------
@@ -218,7 +218,7 @@ def load_monitor_config(
 
 def load_sensor_map(path: str | os.PathLike[str], model: VehicleModel) -> SensorMap:
     """The ``[sensor_map]`` section of a monitor configuration file, checked against ``model`` (the
-    built-in map of DESIGN §2 when the section is absent).
+    built-in map of docs/mavlink.md when the section is absent).
 
     Raises
     ------

@@ -6,7 +6,7 @@ HIGHRES_IMU 100 Hz, ATTITUDE 25 Hz, GLOBAL_POSITION_INT 12.5 Hz, VFR_HUD 3 Hz (s
 1 Hz, STATUSTEXT for injected faults and refused commands, COMMAND_ACK for every COMMAND_LONG to us.
 
 In:
-* COMMAND_LONG MAV_CMD_INJECT_FAILURE (420): param1 unit, param2 type, param3 instance (DESIGN §4).
+* COMMAND_LONG MAV_CMD_INJECT_FAILURE (420): param1 unit, param2 type, param3 instance (docs/mavlink.md).
   Answered ACCEPTED, or DENIED (bad parameters, no such instance) / UNSUPPORTED (unit or type the
   SITL does not simulate) with a STATUSTEXT saying why. Other commands: UNSUPPORTED.
 * SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..6] normalised: an external controller flies the
@@ -53,7 +53,7 @@ logger = logging.getLogger(__name__)
 SITL_SYSID = 1
 SITL_COMPID = 1
 
-# MAV_CMD_INJECT_FAILURE mapping (DESIGN §4)
+# MAV_CMD_INJECT_FAILURE mapping (docs/mavlink.md)
 _SENSOR_UNITS = {
     mavlink2.FAILURE_UNIT_SENSOR_GYRO: "gyro",
     mavlink2.FAILURE_UNIT_SENSOR_ACCEL: "accel",

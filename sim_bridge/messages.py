@@ -1,4 +1,4 @@
-"""The SITL's MAVLink output: sensor samples to their carrier messages (DESIGN §2 table).
+"""The SITL's MAVLink output: sensor samples to their carrier messages (the docs/mavlink.md sensor table).
 
 =========  =========================  ==================================================
 sensor     message                    fields

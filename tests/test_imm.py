@@ -1,5 +1,5 @@
 """The batched IMM against closed forms: numba kernels vs textbook formulas, one model = a Kalman filter,
-the coupling order of DESIGN §5, and Hypothesis invariants (finite state, SPD covariances, normalised
+the coupling order of docs/architecture.md, and Hypothesis invariants (finite state, SPD covariances, normalised
 probabilities above the floor)."""
 
 from __future__ import annotations
@@ -577,9 +577,10 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
 
 
 def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> None:
-    """DESIGN §5: an ahrs no_signal reading (0, 0, 0) while the vehicle is banked and pitched at trim
-    heading 40 deg. The ahrs bank identifies no_signal first; the other banks then see an expected
-    health ~0 and their psi is not pulled toward 0 (a prior-expected update would pull it ~40 deg)."""
+    """docs/architecture.md (numerical rules): an ahrs no_signal reading (0, 0, 0) while the vehicle is
+    banked and pitched at trim heading 40 deg. The ahrs bank identifies no_signal first; the other banks
+    then see an expected health ~0 and their psi is not pulled toward 0 (a prior-expected update would
+    pull it ~40 deg)."""
     assert abs(model.spec.trim_heading_rad) > math.radians(30.0)
     imm = CoupledImm(model, FdiConfig())
     ahrs = model.sensor("ahrs")

@@ -30,7 +30,7 @@ from fdi_monitor.model.scenario import (
 
 SCENARIO_DIR = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 
-# The bundled vehicle's names (DESIGN.md §2); the loader takes them from the vehicle model.
+# The bundled vehicle's names (docs/mavlink.md); the loader takes them from the vehicle model.
 SENSORS: dict[str, tuple[str, ...]] = {
     "gyro": ("p", "q", "r"),
     "accel": ("ay", "az"),

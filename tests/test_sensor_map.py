@@ -1,4 +1,4 @@
-"""The sensor map and MAVLink decoder: defaults = DESIGN §2, the SITL's encoding decodes back to its
+"""The sensor map and MAVLink decoder: defaults = docs/mavlink.md, the SITL's encoding decodes back to its
 samples, foreign traffic and bad readings are ignored and counted, bad maps fail with clear errors."""
 
 from __future__ import annotations
@@ -62,7 +62,7 @@ message = "VFR_HUD"
 channels = { h = "alt", hdot = "climb", tas = "airspeed" }
 
 [sensor_map.actuators]
-# commanded actuators, normalised to [-1, 1], in the contract order (DESIGN §4)
+# commanded actuators, normalised to [-1, 1], in the contract order (docs/mavlink.md)
 message = "ACTUATOR_OUTPUT_STATUS"
 field = "actuator"
 first_index = 0

@@ -1,4 +1,4 @@
-"""`fdi-monitor simulate` end to end: the DESIGN §4 output contract and the paper's two scenarios."""
+"""`fdi-monitor simulate` end to end: the docs/files.md output contract and the paper's two scenarios."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""Properties of the bundled Eagle-Eye hover model (DESIGN §2) and of the model-file parser."""
+"""Properties of the bundled Eagle-Eye hover model (docs/files.md) and of the model-file parser."""
 
 from __future__ import annotations
 

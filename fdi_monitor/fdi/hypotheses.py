@@ -11,7 +11,7 @@ Every hypothesis is a health pattern applied to the nominal model (Rago et al. 1
 So a sensor hypothesis is a per-channel *health* ``h`` (1 healthy, 0 dead) and *variance factor* ``f``
 (``R = f sigma^2``), and an actuator hypothesis a per-actuator health ``a``. Posterior-expected models
 are then the posterior-weighted health vectors, which is how the banks pass their belief to each other
-(DESIGN §1 "coupled").
+(docs/architecture.md, "The method").
 
 Transitions: nominal -> each failure mode at ``failure_rate / (number of failure modes)``, each failure
 mode -> nominal at ``recovery_rate``; the transition matrix for an interval ``dt`` is ``expm(G dt)``.

@@ -14,8 +14,8 @@ Cycle, on vehicle time:
   (with the transition matrix of the time since its own last sample: a sensor without a sample gives
   no likelihood and moves no probability), updates each of its models with that model's measurement
   model and updates its mode probabilities; then every other model is updated with the bank's
-  *posterior*-expected measurement model (DESIGN §5: the ordering rule), and the actuator bank's mode
-  probabilities take the likelihoods of their models.
+  *posterior*-expected measurement model (docs/architecture.md, "Numerical rules": the ordering rule),
+  and the actuator bank's mode probabilities take the likelihoods of their models.
 
 Measurement noise is diagonal, so a vector measurement is processed channel by channel as scalar
 updates: each is an exact Kalman update, the product of the scalar likelihoods is the exact joint

@@ -1,6 +1,6 @@
 """Optional MQTT output of the live monitor (aiomqtt 2.x), which never blocks the FDI loop.
 
-Topics, with ``<sysid>`` the MAVLink system id of the monitored vehicle (DESIGN.md §4):
+Topics, with ``<sysid>`` the MAVLink system id of the monitored vehicle (docs/mqtt.md):
 
 ``fdi/<sysid>/status``
     ``online`` (retained, QoS 1) after every connect; the MQTT Will is a retained ``offline``, so a

@@ -1,7 +1,7 @@
 """The sensor map: which MAVLink message fields carry which measurement channels, and the decoder.
 
 The map is data (the ``[sensor_map]`` section of ``config/monitor.toml``), so another vehicle's
-messages can be mapped without code changes. Its built-in defaults are the DESIGN §2 table, i.e. what
+messages can be mapped without code changes. Its built-in defaults are the docs/mavlink.md sensor table, i.e. what
 the Eagle-Eye SITL sends (:mod:`sim_bridge.messages`):
 
 =========  ===================  ==========================================  ===========================
@@ -19,7 +19,7 @@ Time comes from a per-message field (``time_field = time_per_s * t_s``): HIGHRES
 its samples take the latest vehicle time seen from the vehicle, which is right for the SITL because it
 sends VFR_HUD in the same tick, after the HIGHRES_IMU that closes the base period holding the sample.
 Commanded actuators come from ACTUATOR_OUTPUT_STATUS ``actuator[0:7]`` (normalised to [-1, 1] over
-the vehicle file's ranges, DESIGN §4).
+the vehicle file's ranges, docs/mavlink.md).
 
 A channel marked ``wrap`` is an angle sent wrapped to [-pi, pi] (ATTITUDE yaw); it is unwrapped to the
 2 pi branch nearest the sensor's trim value ``c0``: ``z = c0 + remainder(value - c0, 2 pi)``, so a
@@ -74,7 +74,8 @@ PLAUSIBLE_SIGMAS: Final = 1e6
 
 
 def default_sensor_map_table() -> dict[str, Any]:
-    """The built-in ``[sensor_map]`` section (DESIGN §2 table), as the TOML would decode; a fresh copy."""
+    """The built-in ``[sensor_map]`` section (the docs/mavlink.md sensor table), as the TOML would decode;
+    a fresh copy."""
     return {
         "messages": {
             "HIGHRES_IMU": {"time_field": "time_usec", "time_per_s": 1e6},
@@ -464,7 +465,7 @@ def parse_sensor_map(mapping: Mapping[str, object] | None, *, source: str, model
     Parameters
     ----------
     mapping
-        The decoded ``sensor_map`` section (``None`` or empty: the defaults, DESIGN §2). Keys:
+        The decoded ``sensor_map`` section (``None`` or empty: the defaults, docs/mavlink.md). Keys:
         ``messages.<NAME> = {time_field, time_per_s}``, ``sensors.<sensor> = {message, channels,
         fresh_field, fresh_bits}`` with ``channels.<channel> = "field"`` or ``{field, scale, offset,
         wrap}``, and ``actuators = {message, field, first_index, active_field | fields, scale, offset}``.

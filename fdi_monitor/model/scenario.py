@@ -1,6 +1,6 @@
 """Fault-injection scenarios: what the simulated vehicle flies and which faults are injected when.
 
-A scenario is the parsed form of a ``config/scenarios/*.toml`` file (DESIGN.md §4, "Scenario file")::
+A scenario is the parsed form of a ``config/scenarios/*.toml`` file (docs/files.md, "Scenario file")::
 
     name = "paper-combined"
     duration_s = 20.0

@@ -723,7 +723,7 @@ def _describe_modes(A: FloatArray, B: FloatArray, modes: Sequence[complex]) -> s
 def check_stabilisable(model: VehicleModel) -> None:
     """Raise :class:`ConfigError` unless the continuous ``(A, B)`` is stabilisable, and stays so with any
     one actuator floating (its column of ``B`` zeroed: the MM-FTC needs a stabilising controller for
-    each of those hypotheses, DESIGN §2).
+    each of those hypotheses, docs/files.md "Vehicle file").
 
     The message names the file, the item (``control_derivatives``), the hypothesis and each mode no
     actuator reaches; a nominal model that fails is reported once, not once per actuator.

@@ -211,7 +211,7 @@ def replay(
     progress
         Show a progress bar on stderr (only for logs of at least :data:`PROGRESS_MIN_BYTES`).
     sensor_map
-        Which fields carry which channels (default: the DESIGN §2 table).
+        Which fields carry which channels (default: the docs/mavlink.md sensor table).
     vehicle_sysid, vehicle_compid
         The vehicle whose messages are used; everything else is ignored.
     progress_stream
@@ -345,7 +345,7 @@ def run_replay_cli(args: Any) -> int:
 
     ``args`` carries ``tlog`` (Path), ``out`` (Path), ``no_plots`` (bool) and optionally ``vehicle``,
     ``config`` (Paths; the bundled files by default), ``sysid`` / ``compid`` (the vehicle, default
-    1 / 1). The sensor map comes from the config file's ``[sensor_map]`` section (defaults: DESIGN §2).
+    1 / 1). The sensor map comes from the config file's ``[sensor_map]`` section (defaults: docs/mavlink.md).
     Writes result.json, indicators.csv and (unless ``no_plots``) the figures; prints a summary.
     Returns 0, or 2 after printing ``fdi-monitor: <message>`` to stderr for any :class:`FdiError`
     (bad file, bad configuration) or a report directory that cannot be written.

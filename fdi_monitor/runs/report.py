@@ -1,4 +1,4 @@
-"""Report files of a run (DESIGN §4 contract): result.json, indicators.csv and paper-style figures.
+"""Report files of a run (the contract of docs/files.md): result.json, indicators.csv and paper-style figures.
 
 Figures (in the style of Rago et al. 1998):
 
