@@ -358,21 +358,8 @@ def _gc_census() -> Counter[str]:
 
 
 def _container_sizes(service: Any) -> dict[str, int]:
-    """Lengths of the service's and pipeline's growable containers (per-event ones included)."""
-    pipe = service.pipeline
-    link = getattr(service, "_link", None)
-    out = {
-        "MonitorService.events": len(service.events),
-        "FdiPipeline.events": len(pipe.events),
-        "MonitorService.counters": len(service.counters),
-        "MavlinkDecoder.counters": len(service.decoder.counters),
-        "CoupledImm._transition_cache": len(getattr(pipe.imm, "_transition_cache", {})),
-        "FdiPipeline._pending": len(getattr(pipe, "_pending", ())),
-    }
-    if link is not None:
-        out["MavLink._udp_decoders"] = len(getattr(link, "_udp_decoders", {}))
-        out["MavLink._heard"] = len(getattr(link, "_heard", {}))
-    return out
+    """Lengths of the service's, link's and pipeline's growable containers (per-event ones included)."""
+    return dict(service.sizes())
 
 
 def _check_covariances(P: np.ndarray, probe: Probe) -> None:
@@ -432,12 +419,13 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
     sitl_log = workdir / "sitl.log"
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
-        deadline = time.monotonic() + 10.0
-        while getattr(service, "_link", None) is None:  # the service binds its socket inside run()
-            if task.done() or time.monotonic() > deadline:
+        ready = asyncio.create_task(service.ready.wait())
+        await asyncio.wait({task, ready}, timeout=10.0, return_when=asyncio.FIRST_COMPLETED)
+        if not service.ready.is_set():
+            ready.cancel()
+            if task.done():
                 await task
-                raise RuntimeError("the monitor did not open its link")
-            await asyncio.sleep(0.01)
+            raise RuntimeError("the monitor did not open its link within 10 s")
         with sitl_log.open("wb") as log:
             sitl = subprocess.Popen(
                 [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--speedup", f"{opts.speedup:g}",
@@ -453,7 +441,7 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
             if task.done():
                 break
             pipe = service.pipeline
-            probe.max_backlog = max(probe.max_backlog, len(getattr(service, "_queue", ())))
+            probe.max_backlog = max(probe.max_backlog, service.backlog)
             sock = _udp_socket_stats(port)
             if sock is not None:
                 probe.max_rx_queue = max(probe.max_rx_queue, sock[0])
@@ -474,7 +462,7 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
         sitl_wall = time.monotonic() - wall0
         sitl_rc = sitl.wait()
         t_exit = service.pipeline.t_s
-        backlog_exit = len(getattr(service, "_queue", ()))
+        backlog_exit = service.backlog
         sock = _udp_socket_stats(port)
         if sock is not None:
             probe.kernel_drops = sock[1]
@@ -485,7 +473,7 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
             t_now = service.pipeline.t_s
             if t_now != last_t:
                 last_t, still_since = t_now, time.monotonic()
-            idle = not getattr(service, "_queue", ()) and (_udp_socket_stats(port) or (0, 0))[0] == 0
+            idle = not service.backlog and (_udp_socket_stats(port) or (0, 0))[0] == 0
             if idle and (t_now >= opts.vehicle_s - 0.05 or time.monotonic() - still_since > 1.0):
                 break
         drain_wall = time.monotonic() - drain0
@@ -498,7 +486,7 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
         drops = service.total_drops()
         counters = dict(service.counters)
         decoder_counters = dict(service.decoder.counters)
-        link = getattr(service, "_link", None)
+        link = service.link
         link_counters = dict(link.counters) if link is not None else {}
         t_end = service.pipeline.t_s
         restarts = service.pipeline.restarts

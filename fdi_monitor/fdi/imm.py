@@ -112,6 +112,10 @@ class CoupledImm:
                                       *self._expected_rows[i]))
 
     # ------------------------------------------------------------------ probabilities
+
+    def sizes(self) -> dict[str, int]:
+        """Lengths of the filter's growable containers (for leak checks of long runs)."""
+        return {"CoupledImm.transition_cache": len(self._transition_cache)}
     def probabilities(self, bank_index: int) -> FloatArray:
         out: FloatArray = np.exp(self.log_mu[bank_index])
         return out

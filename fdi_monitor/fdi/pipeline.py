@@ -233,6 +233,11 @@ class FdiPipeline:
     def estimate(self) -> FloatArray:
         return self.imm.estimate()[0]
 
+    def sizes(self) -> dict[str, int]:
+        """Lengths of the pipeline's growable containers (for leak checks of long runs)."""
+        return {"FdiPipeline.events": len(self.events), "FdiPipeline.pending_commands": len(self._pending),
+                **self.imm.sizes()}
+
     def active_failures(self) -> list[tuple[str, str]]:
         """``(target, mode)`` of every currently declared failure and stale sensor."""
         out = []

@@ -113,6 +113,8 @@ class MonitorService:
         self._queue: deque[tuple[Any, Peer]] = deque()
         self._wake = asyncio.Event()
         self._stop = asyncio.Event()
+        #: Set once the links are open and every task runs: ``await service.ready.wait()``.
+        self.ready = asyncio.Event()
         self._link: MavLink | None = None
         self._mirrors: list[MavLink] = []
         self._tlog: TlogWriter | None = None
@@ -176,6 +178,7 @@ class MonitorService:
 
                     self._mqtt = MqttPublisher(self.options.mqtt)
                     mqtt_task = tg.create_task(self._mqtt.run(), name="mqtt")
+                self.ready.set()
                 await self._stop.wait()
                 if self._mqtt is not None and mqtt_task is not None:
                     # let the publisher deliver what is buffered and say "offline", within the 2 s
@@ -394,6 +397,24 @@ class MonitorService:
                         for name, value in values.items()])
         if self._mqtt is not None:
             self._mqtt.set_indicators(self.pipeline.t_s, values)
+
+    @property
+    def link(self) -> MavLink | None:
+        """The vehicle link (None before :meth:`run` opened it, or after it closed)."""
+        return self._link
+
+    @property
+    def backlog(self) -> int:
+        """Decoded messages waiting to be processed."""
+        return len(self._queue)
+
+    def sizes(self) -> dict[str, int]:
+        """Lengths of every container that grows with the run (for leak checks of long runs)."""
+        out = {"MonitorService.events": len(self.events), "MonitorService.counters": len(self.counters),
+               "MavlinkDecoder.counters": len(self.decoder.counters), **self.pipeline.sizes()}
+        if self._link is not None:
+            out.update(self._link.sizes())
+        return out
 
     def total_drops(self) -> int:
         dropped = sum(v for k, v in self.counters.items() if k not in _NOT_DROPS)

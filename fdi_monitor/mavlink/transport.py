@@ -566,6 +566,10 @@ class MavLink:
             return (self._pinned,)
         return ()
 
+    def sizes(self) -> dict[str, int]:
+        """Lengths of the link's per-peer tables (for leak checks of long runs)."""
+        return {"MavLink.udp_decoders": len(self._udp_decoders), "MavLink.heard": len(self._heard)}
+
     def pin_peer(self, addr: Peer | None) -> None:
         """Send only to ``addr`` from now on (None: back to the kind's default policy).
 
