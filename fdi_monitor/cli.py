@@ -186,7 +186,7 @@ def _run(args: argparse.Namespace) -> int:
     import logging
 
     from fdi_monitor.live.service import MonitorService, ServiceOptions
-    from fdi_monitor.mavlink.transport import parse_url
+    from fdi_monitor.mavlink.url import parse_url
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")

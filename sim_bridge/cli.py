@@ -70,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from fdi_monitor.mavlink.transport import parse_url
+    from fdi_monitor.mavlink.url import parse_url
     from sim_bridge.endpoint import SitlOptions, SitlServer, parse_sitl_config
     from sim_bridge.sim import Simulation
 

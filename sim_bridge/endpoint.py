@@ -40,9 +40,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.errors import ConfigError
+from fdi_monitor.mavlink.link import Link, Peer
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.mavlink.tlog import TlogWriter
-from fdi_monitor.mavlink.transport import MavLink, Peer
 from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 from sim_bridge.messages import MessageEncoder
@@ -230,7 +230,7 @@ class SitlServer:
         self._codec = mavlink2.MAVLink(None, SITL_SYSID, SITL_COMPID)
         self._encoder = MessageEncoder(self.sim.model, self._codec)
         self._texts = StatusTextEncoder(self._codec)
-        self._links: list[MavLink] = []
+        self._links: list[Link] = []
         self._tlog: TlogWriter | None = None
         self._external: _External | None = None
         self._pending: list[mavlink2.MAVLink_message] = []
@@ -259,7 +259,7 @@ class SitlServer:
             if self.options.tlog is not None:
                 self._tlog = TlogWriter(self.options.tlog)
             for url in urls:
-                link = await MavLink.open(
+                link = await Link.open(
                     url, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message
                 )
                 if self.options.signing_key is not None:

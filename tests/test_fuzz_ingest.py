@@ -1,7 +1,7 @@
 """Fuzzing the monitor's ingest path: datagram bytes -> link decoder -> sensor decoder -> pipeline.
 
 100,000 hostile or broken datagrams, interleaved with a live vehicle's real traffic, go through the
-same objects the live service uses (its MavLink link's datagram handler and its message handler;
+same objects the live service uses (its Link link's datagram handler and its message handler;
 no socket, so every datagram is accounted for). Nothing may raise, no non-finite value may reach the
 filter, every datagram must be either delivered as good messages or counted by reason, and a fault
 injected after the storm must still be declared. The live variant (a flood over real UDP while the
@@ -23,8 +23,9 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fdi_monitor.config import load_monitor_config
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.live.service import MonitorService, ServiceOptions
+from fdi_monitor.mavlink.link import Link
 from fdi_monitor.mavlink.sensor_map import parse_sensor_map
-from fdi_monitor.mavlink.transport import MavLink, parse_url
+from fdi_monitor.mavlink.url import parse_url
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Scenario, parse_scenario
 from fdi_monitor.model.vehicle import VehicleModel
@@ -42,7 +43,7 @@ class Harness:
     def __init__(self, model: VehicleModel, config: MonitorConfig) -> None:
         smap = parse_sensor_map(None, source="<defaults>", model=model)
         self.service = MonitorService(model, config, smap, ServiceOptions(link="udpin:127.0.0.1:0"))
-        self.link = MavLink(parse_url("udpin:127.0.0.1:0"), src_system=1, src_component=191,
+        self.link = Link(parse_url("udpin:127.0.0.1:0"), src_system=1, src_component=191,
                             on_message=self.service._on_message, peer_filter=None, peer_timeout_s=5.0,
                             max_peers=8)
         self.service._link = self.link
@@ -60,7 +61,7 @@ class Harness:
     def feed(self, data: bytes, peer: tuple[str, int] = VEHICLE_PEER) -> int:
         """One datagram through the link and the handler; returns how many good messages it gave."""
         before = self.link.counters.get("rx_messages", 0)
-        self.link._on_datagram(data, peer)
+        self.link.on_datagram(data, peer)
         while self.service._queue:
             msg, p = self.service._queue.popleft()
             self.service._handle(msg, p)  # raises if anything inside does: the test fails

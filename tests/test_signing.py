@@ -19,7 +19,7 @@ from typing import Any
 import pytest
 from pymavlink import mavutil
 
-from fdi_monitor.mavlink.transport import MavLink
+from fdi_monitor.mavlink.link import Link
 from tests.conftest import ROOT, free_udp_port
 from tests.procs import AHRS_FAULT_AT_S, AHRS_FAULT_SCENARIO, Output, kill_leftovers
 from tests.procs import MONITOR_EVENT as EVENT
@@ -339,7 +339,7 @@ async def test_a_wrongly_signed_packet_does_not_move_the_vehicles_replay_window(
     genuine packet after it as a replay)."""
     key = os.urandom(32)
     inbox: list[Any] = []
-    server = await MavLink.open("udpin:127.0.0.1:0", src_system=1, src_component=191,
+    server = await Link.open("udpin:127.0.0.1:0", src_system=1, src_component=191,
                                 on_message=lambda m, _p: inbox.append(m))
     try:
         server.setup_signing(key, sign_outgoing=True)
@@ -360,7 +360,7 @@ async def test_a_wrongly_signed_packet_does_not_move_the_vehicles_replay_window(
 async def test_outgoing_signing_timestamps_follow_the_wall_clock() -> None:
     """pymavlink only adds 10 us per signed packet; the link keeps its stamps on the wall clock, so a
     receiver that starts later (its replay window starts at its own clock) still accepts it."""
-    link = await MavLink.open("udpin:127.0.0.1:0", src_system=1, src_component=191, on_message=lambda m, _p: None)
+    link = await Link.open("udpin:127.0.0.1:0", src_system=1, src_component=191, on_message=lambda m, _p: None)
     try:
         link.setup_signing(os.urandom(32), sign_outgoing=True)
         hb = link.codec.heartbeat_encode(0, 0, 0, 0, 0)

@@ -43,10 +43,10 @@ from fdi_monitor.errors import InputError
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
+from fdi_monitor.mavlink.link import Link, Peer
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.mavlink.tlog import TlogWriter
-from fdi_monitor.mavlink.transport import MavLink, Peer
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre
 from fdi_monitor.model.vehicle import VehicleModel
@@ -115,8 +115,8 @@ class MonitorService:
         self._stop = asyncio.Event()
         #: Set once the links are open and every task runs: ``await service.ready.wait()``.
         self.ready = asyncio.Event()
-        self._link: MavLink | None = None
-        self._mirrors: list[MavLink] = []
+        self._link: Link | None = None
+        self._mirrors: list[Link] = []
         self._tlog: TlogWriter | None = None
         self._mqtt: Any = None
         self._pinned_at = 0.0
@@ -155,13 +155,13 @@ class MonitorService:
             if self.options.tlog is not None:
                 self._tlog = TlogWriter(self.options.tlog)
             # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input)
-            self._link = await MavLink.open(self.options.link, src_system=self.options.vehicle_sysid,
+            self._link = await Link.open(self.options.link, src_system=self.options.vehicle_sysid,
                                             src_component=MONITOR_COMPID, on_message=self._on_message,
                                             fast_types=self.sensor_map.messages)
             if self.options.signing_key is not None:
                 self._link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
             for url in self.options.mirrors:
-                mirror = await MavLink.open(url, src_system=self.options.vehicle_sysid, src_component=MONITOR_COMPID,
+                mirror = await Link.open(url, src_system=self.options.vehicle_sysid, src_component=MONITOR_COMPID,
                                             on_message=self._on_mirror_message)
                 if self.options.signing_key is not None:
                     mirror.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
@@ -399,7 +399,7 @@ class MonitorService:
             self._mqtt.set_indicators(self.pipeline.t_s, values)
 
     @property
-    def link(self) -> MavLink | None:
+    def link(self) -> Link | None:
         """The vehicle link (None before :meth:`run` opened it, or after it closed)."""
         return self._link
 

@@ -1,4 +1,4 @@
-"""Tests for :mod:`fdi_monitor.mavlink.transport` on real sockets bound to 127.0.0.1.
+"""Tests for :mod:`fdi_monitor.mavlink.link` (with its url, signing and sockets parts) on 127.0.0.1 sockets.
 
 Every link a test opens goes through the ``links`` fixture, which closes it at teardown; waits are
 polls bounded by ``WAIT_S`` so a failure shows up as an assertion, not a hang.
@@ -17,7 +17,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.errors import LinkError
-from fdi_monitor.mavlink.transport import URL_FORMS, LinkUrl, MavLink, Peer, parse_url
+from fdi_monitor.mavlink.link import Link, Peer
+from fdi_monitor.mavlink.url import URL_FORMS, LinkUrl, parse_url
 
 pytestmark = pytest.mark.network
 
@@ -49,7 +50,7 @@ async def wait_until(predicate: Callable[[], bool], timeout_s: float = WAIT_S) -
         await asyncio.sleep(0.005)
 
 
-def heartbeat(link: MavLink, custom_mode: int = 0) -> Any:
+def heartbeat(link: Link, custom_mode: int = 0) -> Any:
     return link.codec.heartbeat_encode(
         mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, custom_mode, 0
     )
@@ -64,7 +65,7 @@ class Links:
     """Opens links and remembers them so the fixture can close them all."""
 
     def __init__(self) -> None:
-        self.opened: list[MavLink] = []
+        self.opened: list[Link] = []
 
     async def open(
         self,
@@ -73,8 +74,8 @@ class Links:
         src_system: int = 1,
         on_message: Callable[[Any, Peer], None] | None = None,
         **kw: Any,
-    ) -> MavLink:
-        link = await MavLink.open(
+    ) -> Link:
+        link = await Link.open(
             url,
             src_system=src_system,
             src_component=191,
@@ -95,7 +96,7 @@ async def links() -> AsyncIterator[Links]:
             await link.close()
 
 
-def port_of(link: MavLink) -> int:
+def port_of(link: Link) -> int:
     address = link.local_address
     assert address is not None
     return address[1]
@@ -377,7 +378,7 @@ async def test_tcp_client_fails_clearly_when_nobody_listens() -> None:
         port = probe.getsockname()[1]  # bound but not listening: connections are refused
         started = time.monotonic()
         with pytest.raises(LinkError, match=rf"tcp:127\.0\.0\.1:{port}: no server accepted within 0\.3 s"):
-            await MavLink.open(
+            await Link.open(
                 f"tcp:127.0.0.1:{port}",
                 src_system=1,
                 src_component=1,
@@ -419,7 +420,7 @@ async def test_close_is_prompt_and_idempotent(links: Links, kind: str) -> None:
         "tcpin": "tcpin:127.0.0.1:0",
         "tcp": f"tcp:127.0.0.1:{port_of(server)}",
     }
-    link = await MavLink.open(urls[kind], src_system=2, src_component=1, on_message=Inbox())
+    link = await Link.open(urls[kind], src_system=2, src_component=1, on_message=Inbox())
     link.send(heartbeat(link))
     started = time.monotonic()
     await link.close()
@@ -431,7 +432,7 @@ async def test_close_is_prompt_and_idempotent(links: Links, kind: str) -> None:
 
 
 async def test_async_with_closes_the_link() -> None:
-    async with await MavLink.open(
+    async with await Link.open(
         "udpin:127.0.0.1:0", src_system=1, src_component=1, on_message=Inbox()
     ) as link:
         assert not link.is_closed

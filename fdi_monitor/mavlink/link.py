@@ -1,4 +1,4 @@
-"""Asyncio MAVLink 2 links opened from pymavlink-style connection strings.
+"""An asyncio MAVLink 2 link opened from a pymavlink-style connection string (:mod:`~fdi_monitor.mavlink.url`).
 
 Why not ``pymavlink.mavutil``: its connections are blocking sockets polled from threads, it picks the
 wire protocol from the ``MAVLINK20`` environment variable (process-global, and switched behind your
@@ -6,14 +6,7 @@ back), and its ``udpin`` replies to whoever sent the last datagram, so any stray
 link. Here the sockets are asyncio transports, the codec is always
 :class:`pymavlink.dialects.v20.common.MAVLink` (MAVLink 2), and the reply policy is explicit.
 
-Supported connection strings (:func:`parse_url`)::
-
-    udpin:HOST:PORT    bind and listen; reply to the peers heard from recently (or to a pinned one)
-    udpout:HOST:PORT   send to a fixed peer; replies arrive on the link's own socket
-    tcpin:HOST:PORT    TCP server; every connected client is a peer
-    tcp:HOST:PORT      TCP client; the server is the peer (reconnects after the server goes away)
-
-Robustness rules, all visible in :attr:`MavLink.counters`:
+Robustness rules, all visible in :attr:`Link.counters`:
 
 * Decoding never raises out of the link: ``BAD_DATA`` from the robust parser, unknown message ids (their
   CRC cannot be checked), signature rejections and any exception thrown inside pymavlink are counted and
@@ -24,27 +17,25 @@ Robustness rules, all visible in :attr:`MavLink.counters`:
   ``create_server``, ``create_connection``): no threads, and no reader task per TCP client.
 * Output is never queued without bound: while a transport's write buffer is above its high-water mark
   (asyncio ``pause_writing``), packets for it are dropped and counted.
-* Signing (:meth:`MavLink.setup_signing`): a packet's signature is verified *before* its timestamp is
+* Signing (:meth:`Link.setup_signing`): a packet's signature is verified *before* its timestamp is
   allowed to move its stream's replay window (pymavlink does it the other way round, see
-  :class:`_VerifyingDecoder`), and outgoing timestamps follow the wall clock rather than only counting
-  packets, so a receiver that starts later still accepts us as a new stream.
+  :class:`~fdi_monitor.mavlink.signing.VerifyingDecoder`), and outgoing timestamps follow the wall
+  clock rather than only counting packets, so a receiver that starts later still accepts us as a new
+  stream.
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
-import hashlib
-import hmac
 import logging
 import random
 import socket
 import time
 from collections import OrderedDict
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
 from types import TracebackType
-from typing import Any, Final, Literal, Self, TypeAlias, cast
+from typing import Final, Self, TypeAlias
 
 from pymavlink.dialects.v20.common import (
     MAVLink,
@@ -56,32 +47,31 @@ from pymavlink.dialects.v20.common import (
 
 from fdi_monitor.errors import ConfigError, InputError, LinkError
 from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
+from fdi_monitor.mavlink.signing import SIGNING_KEY_LEN, compact_decoder, new_decoder, reset_decoder, signing_now
+from fdi_monitor.mavlink.sockets import (
+    DatagramProtocol,
+    Peer,
+    StreamProtocol,
+    as_peer,
+    enlarge_buffers,
+)
+from fdi_monitor.mavlink.url import LinkUrl, parse_url
 
 __all__ = [
     "COUNTER_NAMES",
-    "URL_FORMS",
     "AllowUnsigned",
-    "LinkKind",
-    "LinkUrl",
-    "MavLink",
+    "Link",
     "OnMessage",
     "Peer",
     "PeerFilter",
-    "parse_url",
 ]
 
 logger = logging.getLogger(__name__)
 
-LinkKind: TypeAlias = Literal["udpin", "udpout", "tcpin", "tcp"]
-Peer: TypeAlias = tuple[str, int]
-"""A remote endpoint as ``(host, port)``; for TCP it identifies one connection."""
 OnMessage: TypeAlias = Callable[[MAVLink_message, Peer], None]
 PeerFilter: TypeAlias = Callable[[Peer], bool]
 AllowUnsigned: TypeAlias = Callable[[MAVLink, int], bool]
 """pymavlink's ``allow_unsigned_callback``: ``(codec, msg_id) -> accept``."""
-
-URL_FORMS: Final = "udpin:HOST:PORT | udpout:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT"
-_KINDS: Final[tuple[LinkKind, ...]] = ("udpin", "udpout", "tcpin", "tcp")
 
 COUNTER_NAMES: Final[tuple[str, ...]] = (
     "rx_bytes",  # bytes received (all peers, before filtering)
@@ -112,208 +102,12 @@ _PROTOCOL_MARKER_V2: Final = 0xFD
 _IFLAG_SIGNED: Final = 0x01
 _PROTOCOL_MARKER_V1: Final = 0xFE
 _SIGNATURE_LEN: Final = 13
-_SIGNING_EPOCH_S: Final = 1420070400  # MAVLink signing timestamps count 10 us units from 2015-01-01
-_SIGNING_KEY_LEN: Final = 32
-_DECODER_COMPACT_BYTES: Final = 4096
 _CLOSE_GRACE_S: Final = 0.2
 _RETRY_MIN_S: Final = 0.05
 _RETRY_MAX_S: Final = 1.0
 
 
-def _url_error(url: str, why: str) -> LinkError:
-    return LinkError(f"bad MAVLink connection string {url!r}: {why}; expected {URL_FORMS}")
-
-
-@dataclass(frozen=True)
-class LinkUrl:
-    """A parsed connection string. ``port`` 0 is allowed for the listening kinds (pick a free port)."""
-
-    kind: LinkKind
-    host: str
-    port: int
-
-    def __post_init__(self) -> None:
-        text = f"{self.kind}:{self.host}:{self.port}"
-        if self.kind not in _KINDS:
-            raise _url_error(text, f"unknown kind {self.kind!r}")
-        if not self.host:
-            raise _url_error(text, "empty host")
-        if isinstance(self.port, bool) or not isinstance(self.port, int):
-            raise _url_error(text, "port must be an integer")
-        low = 0 if self.kind in ("udpin", "tcpin") else 1
-        if not low <= self.port <= 65535:
-            raise _url_error(text, f"port must be in {low}..65535")
-
-    def __str__(self) -> str:
-        host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"{self.kind}:{host}:{self.port}"
-
-
-def parse_url(url: str) -> LinkUrl:
-    """Parse ``KIND:HOST:PORT`` (IPv6 hosts in brackets, ``tcp:[::1]:5760``) into a :class:`LinkUrl`.
-
-    Raises :class:`~fdi_monitor.errors.LinkError` naming the string and the accepted forms.
-    """
-    if not isinstance(url, str):
-        raise _url_error(repr(url), "not a string")
-    kind, sep, rest = url.strip().partition(":")
-    if not sep:
-        raise _url_error(url, "missing ':'")
-    if kind not in _KINDS:
-        raise _url_error(url, f"unknown kind {kind!r}")
-    host, sep, port_text = rest.rpartition(":")
-    if not sep:
-        raise _url_error(url, "missing port")
-    if host.startswith("[") and host.endswith("]"):
-        host = host[1:-1]
-    elif ":" in host:
-        raise _url_error(url, "IPv6 hosts must be written in brackets")
-    if not port_text.isdigit():
-        raise _url_error(url, f"port {port_text!r} is not a number")
-    return LinkUrl(kind, host, int(port_text))
-
-
-def _as_peer(addr: Any) -> Peer:
-    """Reduce a socket address (IPv4 pair or IPv6 4-tuple) to ``(host, port)``."""
-    return (str(addr[0]), int(addr[1]))
-
-
-_REPLAY_WINDOW: Final = 6_000_000  # a new stream may start at most one minute (10 us units) behind our clock
-
-
-class _VerifyingDecoder(MAVLink):  # type: ignore[misc]  # pymavlink is untyped here
-    """pymavlink's decoder with the MAVLink 2 signature check done in the right order.
-
-    pymavlink 2.4's ``check_signature`` records a packet's timestamp as the newest of its stream
-    ``(link id, system, component)`` *before* it compares the signature. One packet signed with a
-    wrong key, carrying the vehicle's ids and a timestamp ahead of the vehicle's, then moves that
-    stream's replay window forward, and every genuine packet after it fails as replayed: anyone who
-    can reach the socket blinds a signing receiver without knowing the key (and can fill the stream
-    table with made-up ids). Here the signature is checked first; only a verified packet is subject to
-    the timestamp rules (newer than the stream's last one; a new stream at most one minute behind our
-    own clock) and moves the window, as the MAVLink signing specification asks.
-    """
-
-    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
-        signing = self.signing
-        if signing.secret_key is None:
-            return False
-        digest = hashlib.sha256(bytes(signing.secret_key) + bytes(msgbuf[:-6])).digest()[:6]
-        if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
-            return False
-        timestamp = int.from_bytes(msgbuf[-12:-6], "little")
-        stream = (msgbuf[-13], srcSystem, srcComponent)
-        last = signing.stream_timestamps.get(stream)
-        if last is not None:
-            if timestamp <= last:
-                return False  # replayed (or reordered) packet
-        elif timestamp + _REPLAY_WINDOW < signing.timestamp:
-            return False  # a "new" stream from the past: a replay of an old session
-        signing.stream_timestamps[stream] = timestamp
-        signing.timestamp = max(signing.timestamp, timestamp)
-        return True
-
-
-def _new_decoder(signing: MAVLinkSigning) -> MAVLink:
-    decoder = _VerifyingDecoder(None)
-    decoder.robust_parsing = True
-    # One signing state for the whole link, shared by every decoder and the encoder: replay protection
-    # (per-stream timestamps) then holds across peers, as it does in pymavlink's single-codec links.
-    decoder.signing = signing
-    return decoder
-
-
-def _reset_decoder(decoder: MAVLink) -> None:
-    """Discard a decoder's partial frame (pymavlink has no public reset)."""
-    decoder.buf = bytearray()
-    decoder.buf_index = 0
-    decoder.expected_length = 8  # HEADER_LEN_V1 + 2, pymavlink's idle value
-
-
-def _compact_decoder(decoder: MAVLink) -> None:
-    """Drop consumed bytes; pymavlink only frees its buffer when it happens to be empty."""
-    if decoder.buf_index > _DECODER_COMPACT_BYTES:
-        del decoder.buf[: decoder.buf_index]
-        decoder.buf_index = 0
-
-
-def _signing_now() -> int:
-    return int((max(time.time(), _SIGNING_EPOCH_S) - _SIGNING_EPOCH_S) * 100_000)
-
-
-UDP_BUFFER_BYTES: Final = 4 * 1024 * 1024
-
-
-def _enlarge_buffers(transport: asyncio.BaseTransport) -> None:
-    """Ask for 4 MiB socket buffers: a 100 Hz vehicle sends ~1,200 datagrams per second (more at a SITL
-    speed-up), and the default ~200 KiB receive buffer overflows silently whenever the event loop is
-    busy for a few tens of milliseconds. The kernel may grant less (net.core.rmem_max); that is fine."""
-    sock = transport.get_extra_info("socket")
-    if sock is None:
-        return
-    for opt in (socket.SO_RCVBUF, socket.SO_SNDBUF):
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, opt, UDP_BUFFER_BYTES)
-
-
-class _DatagramProtocol(asyncio.DatagramProtocol):
-    """Forwards datagrams to the owning link; tracks flow control and closure."""
-
-    def __init__(self, link: MavLink) -> None:
-        self._link = link
-        self.paused = False
-        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-
-    def datagram_received(self, data: bytes, addr: Any) -> None:
-        self._link._on_datagram(data, _as_peer(addr))
-
-    def error_received(self, exc: Exception) -> None:
-        self._link._count("socket_error")
-        logger.debug("%s: socket error %s", self._link.url, exc)
-
-    def pause_writing(self) -> None:
-        self.paused = True
-
-    def resume_writing(self) -> None:
-        self.paused = False
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if not self.closed.done():
-            self.closed.set_result(None)
-
-
-class _StreamProtocol(asyncio.Protocol):
-    """One TCP connection: its own decoder, flow-control flag and closure future."""
-
-    def __init__(self, link: MavLink) -> None:
-        self._link = link
-        self.transport: asyncio.Transport | None = None
-        self.peer: Peer = ("", 0)
-        self.decoder = _new_decoder(link._signing)
-        self.paused = False
-        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
-
-    def connection_made(self, transport: asyncio.BaseTransport) -> None:
-        self.transport = cast(asyncio.Transport, transport)
-        self.peer = _as_peer(transport.get_extra_info("peername"))
-        self._link._on_stream_open(self)
-
-    def data_received(self, data: bytes) -> None:
-        self._link._on_stream_data(self, data)
-
-    def pause_writing(self) -> None:
-        self.paused = True
-
-    def resume_writing(self) -> None:
-        self.paused = False
-
-    def connection_lost(self, exc: Exception | None) -> None:
-        if not self.closed.done():
-            self.closed.set_result(None)
-        self._link._on_stream_closed(self)
-
-
-class MavLink:
+class Link:
     """An open MAVLink 2 link. Create it with :meth:`open`; close it with :meth:`close` or ``async with``.
 
     Every good decoded message is handed to ``on_message(msg, peer)`` from the event loop; the callback
@@ -358,11 +152,11 @@ class MavLink:
         self._pinned: Peer | None = None
         self._fixed_peer: Peer | None = None
         self._udp_transport: asyncio.DatagramTransport | None = None
-        self._udp_protocol: _DatagramProtocol | None = None
+        self._udp_protocol: DatagramProtocol | None = None
         self._udp_decoders: OrderedDict[Peer, MAVLink] = OrderedDict()
         self._heard: OrderedDict[Peer, float] = OrderedDict()  # udpin peer -> last good message, monotonic
         self._server: asyncio.Server | None = None
-        self._conns: dict[Peer, _StreamProtocol] = {}
+        self._conns: dict[Peer, StreamProtocol] = {}
         self._reconnect_task: asyncio.Task[None] | None = None
         self._connecting = False  # the tcp client is inside _connect(): no second reconnect loop
         self._peers_changed = asyncio.Event()
@@ -386,7 +180,7 @@ class MavLink:
         max_peers: int = 8,
         connect_timeout_s: float = 5.0,
         fast_types: Iterable[str] = (),
-    ) -> MavLink:
+    ) -> Link:
         """Open a link.
 
         Parameters
@@ -444,24 +238,24 @@ class MavLink:
         try:
             if url.kind == "udpin":
                 transport, protocol = await loop.create_datagram_endpoint(
-                    lambda: _DatagramProtocol(self), local_addr=(url.host, url.port)
+                    lambda: DatagramProtocol(self), local_addr=(url.host, url.port)
                 )
                 self._udp_transport, self._udp_protocol = transport, protocol
-                _enlarge_buffers(transport)
+                enlarge_buffers(transport)
             elif url.kind == "udpout":
                 infos = await loop.getaddrinfo(url.host, url.port, type=socket.SOCK_DGRAM)
                 if not infos:
                     raise LinkError(f"cannot resolve {url}")
                 family, _, _, _, sockaddr = infos[0]
-                self._fixed_peer = _as_peer(sockaddr)
+                self._fixed_peer = as_peer(sockaddr)
                 wildcard = "::" if family == socket.AF_INET6 else "0.0.0.0"
                 transport, protocol = await loop.create_datagram_endpoint(
-                    lambda: _DatagramProtocol(self), local_addr=(wildcard, 0), family=family
+                    lambda: DatagramProtocol(self), local_addr=(wildcard, 0), family=family
                 )
                 self._udp_transport, self._udp_protocol = transport, protocol
-                _enlarge_buffers(transport)
+                enlarge_buffers(transport)
             elif url.kind == "tcpin":
-                self._server = await loop.create_server(lambda: _StreamProtocol(self), url.host, url.port)
+                self._server = await loop.create_server(lambda: StreamProtocol(self), url.host, url.port)
             else:
                 await self._connect(timeout_s=connect_timeout_s)
         except OSError as exc:
@@ -488,7 +282,7 @@ class MavLink:
             try:
                 async with asyncio.timeout(remaining_s):
                     await loop.create_connection(
-                        lambda: _StreamProtocol(self), self._url.host, self._url.port
+                        lambda: StreamProtocol(self), self._url.host, self._url.port
                     )
                 return
             except OSError as exc:  # includes TimeoutError and refused connections
@@ -502,7 +296,7 @@ class MavLink:
 
     async def _reconnect(self) -> None:
         await self._connect(timeout_s=None)
-        self._count("reconnects")
+        self.count("reconnects")
 
     # ------------------------------------------------------------------ public state
 
@@ -520,6 +314,11 @@ class MavLink:
         return self._codec
 
     @property
+    def signing_state(self) -> MAVLinkSigning:
+        """The one signing state shared by the encoder and every peer's decoder."""
+        return self._signing
+
+    @property
     def counters(self) -> dict[str, int]:
         """A snapshot of the link's counters (names in :data:`COUNTER_NAMES`)."""
         return dict(self._counters)
@@ -533,12 +332,12 @@ class MavLink:
     def local_address(self) -> Peer | None:
         """Our own bound address (useful with port 0), or None if there is no socket yet."""
         if self._udp_transport is not None:
-            return _as_peer(self._udp_transport.get_extra_info("sockname"))
+            return as_peer(self._udp_transport.get_extra_info("sockname"))
         if self._server is not None and self._server.sockets:
-            return _as_peer(self._server.sockets[0].getsockname())
+            return as_peer(self._server.sockets[0].getsockname())
         for conn in self._conns.values():
             if conn.transport is not None:
-                return _as_peer(conn.transport.get_extra_info("sockname"))
+                return as_peer(conn.transport.get_extra_info("sockname"))
         return None
 
     @property
@@ -568,7 +367,7 @@ class MavLink:
 
     def sizes(self) -> dict[str, int]:
         """Lengths of the link's per-peer tables (for leak checks of long runs)."""
-        return {"MavLink.udp_decoders": len(self._udp_decoders), "MavLink.heard": len(self._heard)}
+        return {"Link.udp_decoders": len(self._udp_decoders), "Link.heard": len(self._heard)}
 
     def pin_peer(self, addr: Peer | None) -> None:
         """Send only to ``addr`` from now on (None: back to the kind's default policy).
@@ -577,7 +376,7 @@ class MavLink:
         For UDP the pinned address is used whether or not it has been heard from; for TCP it must be a
         connected client's ``(host, port)``, otherwise nothing is sent.
         """
-        self._pinned = None if addr is None else _as_peer(addr)
+        self._pinned = None if addr is None else as_peer(addr)
 
     async def wait_for_peers(self, count: int = 1, *, timeout_s: float) -> tuple[Peer, ...]:
         """Wait until at least ``count`` peers are known (TCP: connected; udpin: heard from).
@@ -611,8 +410,8 @@ class MavLink:
         signing timestamp starts at the wall clock (10 us units since 2015-01-01), as pymavlink's
         ``mavutil.setup_signing`` does, so receivers accept it as a new stream.
         """
-        if not isinstance(key, bytes | bytearray) or len(key) != _SIGNING_KEY_LEN:
-            raise ConfigError(f"signing key must be {_SIGNING_KEY_LEN} bytes")
+        if not isinstance(key, bytes | bytearray) or len(key) != SIGNING_KEY_LEN:
+            raise ConfigError(f"signing key must be {SIGNING_KEY_LEN} bytes")
         if not 0 <= link_id <= 255:
             raise ConfigError(f"signing link_id must be 0..255, got {link_id}")
         signing = self._signing
@@ -620,7 +419,7 @@ class MavLink:
         signing.sign_outgoing = bool(sign_outgoing)
         signing.link_id = link_id
         signing.allow_unsigned_callback = None if allow_unsigned is None else self._wrap_allow(allow_unsigned)
-        signing.timestamp = max(signing.timestamp, _signing_now())
+        signing.timestamp = max(signing.timestamp, signing_now())
 
     def _advance_signing_clock(self) -> None:
         """Keep the outgoing signing timestamp on the wall clock (never backwards).
@@ -631,7 +430,7 @@ class MavLink:
         """
         signing = self._signing
         if signing.sign_outgoing:
-            signing.timestamp = max(signing.timestamp, _signing_now())
+            signing.timestamp = max(signing.timestamp, signing_now())
 
     def disable_signing(self) -> None:
         """Stop signing and accept unsigned packets again."""
@@ -648,7 +447,7 @@ class MavLink:
                 self._callback_failed("allow_unsigned")
                 return False
             if accepted:
-                self._count("unsigned_allowed")
+                self.count("unsigned_allowed")
             return accepted
 
         return allow
@@ -678,7 +477,7 @@ class MavLink:
         self._counters["tx_bytes"] += len(packet)
         targets = self.targets
         if not targets:
-            self._count("send_no_peer")
+            self.count("send_no_peer")
         for peer in targets:
             self._write(peer, packet)
         return packet
@@ -716,7 +515,7 @@ class MavLink:
         chunks.append(current)
         targets = self.targets
         if not targets:
-            self._count("send_no_peer")
+            self.count("send_no_peer")
         for peer in targets:
             for chunk in chunks:
                 self._write(peer, chunk)
@@ -726,28 +525,28 @@ class MavLink:
         try:
             if self._udp_transport is not None and self._udp_protocol is not None:
                 if self._udp_protocol.paused:
-                    self._count("send_dropped")
+                    self.count("send_dropped")
                     return
                 self._udp_transport.sendto(packet, peer)
                 return
             conn = self._conns.get(peer)
             if conn is None or conn.transport is None or conn.transport.is_closing():
-                self._count("send_no_peer")
+                self.count("send_no_peer")
             elif conn.paused:
-                self._count("send_dropped")
+                self.count("send_dropped")
             else:
                 conn.transport.write(packet)
         except (OSError, RuntimeError, ValueError) as exc:
-            self._count("send_error")
+            self.count("send_error")
             logger.debug("%s: cannot send to %s: %s", self._url, peer, exc)
 
     # ------------------------------------------------------------------ receiving
 
-    def _count(self, name: str, n: int = 1) -> None:
+    def count(self, name: str, n: int = 1) -> None:
         self._counters[name] += n
 
     def _callback_failed(self, what: str) -> None:
-        self._count("callback_error")
+        self.count("callback_error")
         # Log the first traceback loudly (it is usually a bug), later ones quietly (they can be many).
         level = logging.DEBUG if self._callback_error_logged else logging.WARNING
         self._callback_error_logged = True
@@ -762,7 +561,7 @@ class MavLink:
             self._callback_failed("peer_filter")
             allowed = False
         if not allowed:
-            self._count("peer_rejected")
+            self.count("peer_rejected")
         return allowed
 
     def _decode(self, decoder: MAVLink, data: bytes) -> list[MAVLink_message]:
@@ -780,11 +579,11 @@ class MavLink:
                     good.append(msg)
                 msg = decoder.parse_char(b"")
         except Exception:
-            self._count("decode_error")
+            self.count("decode_error")
             logger.debug("%s: decoder raised", self._url, exc_info=True)
-            _reset_decoder(decoder)
+            reset_decoder(decoder)
         else:
-            _compact_decoder(decoder)
+            compact_decoder(decoder)
         return good
 
     def _decode_fast(self, data: bytes) -> list[FastMessage] | None:
@@ -819,14 +618,14 @@ class MavLink:
             if msg.reason == "Invalid signature":
                 data = msg.data
                 signed = len(data) > 2 and data[0] == _PROTOCOL_MARKER_V2 and data[2] & _IFLAG_SIGNED
-                self._count("bad_signature" if signed else "unsigned_rejected")
+                self.count("bad_signature" if signed else "unsigned_rejected")
             else:
-                self._count("bad_data")
+                self.count("bad_data")
             return False
         if isinstance(msg, MAVLink_unknown):
-            self._count("unknown_msgid")
+            self.count("unknown_msgid")
             return False
-        self._count("rx_messages")
+        self.count("rx_messages")
         return True
 
     def _deliver(self, messages: Iterable[MAVLink_message], peer: Peer) -> None:
@@ -836,14 +635,14 @@ class MavLink:
             except Exception:
                 self._callback_failed("on_message")
 
-    def _on_datagram(self, data: bytes, peer: Peer) -> None:
+    def on_datagram(self, data: bytes, peer: Peer) -> None:
         self._counters["rx_datagrams"] += 1
         self._counters["rx_bytes"] += len(data)
         if self._closing or not self._peer_allowed(peer):
             return
         decoder = self._udp_decoders.get(peer)
         if decoder is None:
-            decoder = _new_decoder(self._signing)
+            decoder = new_decoder(self._signing)
             self._udp_decoders[peer] = decoder
             while len(self._udp_decoders) > 4 * self._max_peers:
                 self._udp_decoders.popitem(last=False)
@@ -855,8 +654,8 @@ class MavLink:
         else:
             messages = self._decode(decoder, data)
             if decoder.buf_len() > 0:
-                self._count("truncated")
-                _reset_decoder(decoder)
+                self.count("truncated")
+                reset_decoder(decoder)
         if messages and self._url.kind == "udpin":
             self._mark_heard(peer)
         self._deliver(messages, peer)
@@ -869,7 +668,7 @@ class MavLink:
         self._expire_peers(now)
         while len(self._heard) > self._max_peers:
             self._heard.popitem(last=False)
-            self._count("peer_evicted")
+            self.count("peer_evicted")
         if is_new:
             self._peers_changed.set()
 
@@ -880,15 +679,15 @@ class MavLink:
             if now - heard_at <= self._peer_timeout_s:
                 break
             del self._heard[peer]
-            self._count("peer_expired")
+            self.count("peer_expired")
 
-    def _on_stream_open(self, conn: _StreamProtocol) -> None:
+    def on_stream_open(self, conn: StreamProtocol) -> None:
         transport = conn.transport
         if transport is None:
             return
         refuse = self._closing or not self._peer_allowed(conn.peer)
         if not refuse and self._url.kind == "tcpin" and len(self._conns) >= self._max_peers:
-            self._count("peer_rejected")
+            self.count("peer_rejected")
             refuse = True
         if refuse:
             transport.abort()
@@ -896,17 +695,17 @@ class MavLink:
         self._conns[conn.peer] = conn
         self._peers_changed.set()
 
-    def _on_stream_data(self, conn: _StreamProtocol, data: bytes) -> None:
+    def on_stream_data(self, conn: StreamProtocol, data: bytes) -> None:
         self._counters["rx_bytes"] += len(data)
         if self._closing or self._conns.get(conn.peer) is not conn:
             return
         self._deliver(self._decode(conn.decoder, data), conn.peer)
 
-    def _on_stream_closed(self, conn: _StreamProtocol) -> None:
+    def on_stream_closed(self, conn: StreamProtocol) -> None:
         if self._conns.get(conn.peer) is not conn:
             return  # refused at connection_made
         del self._conns[conn.peer]
-        self._count("disconnects")
+        self.count("disconnects")
         self._peers_changed.set()
         if self._url.kind == "tcp" and not (self._closing or self._connecting or self._reconnect_task):
             self._reconnect_task = asyncio.get_running_loop().create_task(
@@ -973,4 +772,4 @@ class MavLink:
 
     def __repr__(self) -> str:
         state = "closed" if self._closing else f"{len(self.peers)} peer(s)"
-        return f"<MavLink {self._url} {state}>"
+        return f"<Link {self._url} {state}>"
