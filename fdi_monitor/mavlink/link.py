@@ -47,6 +47,8 @@ from pymavlink.dialects.v20.common import (
 
 from fdi_monitor.errors import ConfigError, InputError, LinkError
 from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
+from fdi_monitor.mavlink.framing import decode_whole_datagram, is_signed_frame, pack_datagrams
+from fdi_monitor.mavlink.peers import PeerTable
 from fdi_monitor.mavlink.signing import SIGNING_KEY_LEN, compact_decoder, new_decoder, reset_decoder, signing_now
 from fdi_monitor.mavlink.sockets import (
     DatagramProtocol,
@@ -98,10 +100,6 @@ COUNTER_NAMES: Final[tuple[str, ...]] = (
     "reconnects",  # successful TCP client reconnections
 )
 
-_PROTOCOL_MARKER_V2: Final = 0xFD
-_IFLAG_SIGNED: Final = 0x01
-_PROTOCOL_MARKER_V1: Final = 0xFE
-_SIGNATURE_LEN: Final = 13
 _CLOSE_GRACE_S: Final = 0.2
 _RETRY_MIN_S: Final = 0.05
 _RETRY_MAX_S: Final = 1.0
@@ -154,7 +152,8 @@ class Link:
         self._udp_transport: asyncio.DatagramTransport | None = None
         self._udp_protocol: DatagramProtocol | None = None
         self._udp_decoders: OrderedDict[Peer, MAVLink] = OrderedDict()
-        self._heard: OrderedDict[Peer, float] = OrderedDict()  # udpin peer -> last good message, monotonic
+        self._heard = PeerTable(peer_timeout_s, max_peers, on_expired=lambda: self.count("peer_expired"),
+                                on_evicted=lambda: self.count("peer_evicted"))  # udpin reply targets
         self._server: asyncio.Server | None = None
         self._conns: dict[Peer, StreamProtocol] = {}
         self._reconnect_task: asyncio.Task[None] | None = None
@@ -345,8 +344,7 @@ class Link:
         """The peers :meth:`send` would reach without a pin: see the class docstring."""
         kind = self._url.kind
         if kind == "udpin":
-            self._expire_peers(time.monotonic())
-            return tuple(self._heard)
+            return self._heard.live(time.monotonic())
         if kind == "udpout":
             return (self._fixed_peer,) if self._fixed_peer is not None else ()
         return tuple(self._conns)
@@ -505,14 +503,7 @@ class Link:
             packets.append(packet)
         if not packets:
             return packets
-        chunks: list[bytes] = []
-        current = b""
-        for packet in packets:
-            if current and len(current) + len(packet) > max_datagram_bytes:
-                chunks.append(current)
-                current = b""
-            current += packet
-        chunks.append(current)
+        chunks = pack_datagrams(packets, max_datagram_bytes)
         targets = self.targets
         if not targets:
             self.count("send_no_peer")
@@ -589,35 +580,13 @@ class Link:
     def _decode_fast(self, data: bytes) -> list[FastMessage] | None:
         """Every message of a datagram made only of whole valid frames of the fast types; None for any
         other datagram (pymavlink then decodes it and counts what it finds)."""
-        fast = self._fast
-        if fast is None:
-            return None
-        out: list[FastMessage] = []
-        pos, end = 0, len(data)
-        while pos < end:
-            if end - pos < 3:
-                return None
-            marker = data[pos]
-            if marker == _PROTOCOL_MARKER_V2:
-                frame_len = 12 + data[pos + 1] + (_SIGNATURE_LEN if data[pos + 2] & _IFLAG_SIGNED else 0)
-            elif marker == _PROTOCOL_MARKER_V1:
-                frame_len = 8 + data[pos + 1]
-            else:
-                return None
-            if pos + frame_len > end:
-                return None
-            msg = fast.decode(data[pos : pos + frame_len])
-            if not isinstance(msg, FastMessage):
-                return None
-            out.append(msg)
-            pos += frame_len
-        return out
+        return None if self._fast is None else decode_whole_datagram(self._fast, data)
 
     def _is_good(self, msg: MAVLink_message) -> bool:
         if isinstance(msg, MAVLink_bad_data):
             if msg.reason == "Invalid signature":
                 data = msg.data
-                signed = len(data) > 2 and data[0] == _PROTOCOL_MARKER_V2 and data[2] & _IFLAG_SIGNED
+                signed = is_signed_frame(data)
                 self.count("bad_signature" if signed else "unsigned_rejected")
             else:
                 self.count("bad_data")
@@ -656,30 +625,9 @@ class Link:
             if decoder.buf_len() > 0:
                 self.count("truncated")
                 reset_decoder(decoder)
-        if messages and self._url.kind == "udpin":
-            self._mark_heard(peer)
-        self._deliver(messages, peer)
-
-    def _mark_heard(self, peer: Peer) -> None:
-        now = time.monotonic()
-        is_new = peer not in self._heard
-        self._heard[peer] = now
-        self._heard.move_to_end(peer)
-        self._expire_peers(now)
-        while len(self._heard) > self._max_peers:
-            self._heard.popitem(last=False)
-            self.count("peer_evicted")
-        if is_new:
+        if messages and self._url.kind == "udpin" and self._heard.heard(peer, time.monotonic()):
             self._peers_changed.set()
-
-    def _expire_peers(self, now: float) -> None:
-        # Ordered by last heard, so the stale ones are at the front.
-        while self._heard:
-            peer, heard_at = next(iter(self._heard.items()))
-            if now - heard_at <= self._peer_timeout_s:
-                break
-            del self._heard[peer]
-            self.count("peer_expired")
+        self._deliver(messages, peer)
 
     def on_stream_open(self, conn: StreamProtocol) -> None:
         transport = conn.transport
