@@ -40,9 +40,9 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.errors import ConfigError
-from fdi_monitor.mavlink.link import Link, Peer
+from fdi_monitor.mavlink.link import Peer
+from fdi_monitor.mavlink.linkset import LinkSet
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
-from fdi_monitor.mavlink.tlog import TlogWriter
 from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 from sim_bridge.messages import MessageEncoder
@@ -230,8 +230,7 @@ class SitlServer:
         self._codec = mavlink2.MAVLink(None, SITL_SYSID, SITL_COMPID)
         self._encoder = MessageEncoder(self.sim.model, self._codec)
         self._texts = StatusTextEncoder(self._codec)
-        self._links: list[Link] = []
-        self._tlog: TlogWriter | None = None
+        self._links: LinkSet | None = None
         self._external: _External | None = None
         self._pending: list[mavlink2.MAVLink_message] = []
         self._stop = asyncio.Event()
@@ -246,32 +245,22 @@ class SitlServer:
 
     def link_counters(self) -> dict[str, int]:
         """The links' counters summed (bad data, unsigned_rejected, ...)."""
-        out: dict[str, int] = {}
-        for link in self._links:
-            for k, v in link.counters.items():
-                out[k] = out.get(k, 0) + v
-        return out
+        return {} if self._links is None else self._links.link_counters()
 
     async def serve(self, urls: Sequence[str]) -> None:
         """Open the links, run until the scenario ends or :meth:`stop` / SIGINT / SIGTERM, close."""
         installed = install_stop_handlers(self.stop)
         try:
-            if self.options.tlog is not None:
-                self._tlog = TlogWriter(self.options.tlog)
-            for url in urls:
-                link = await Link.open(
-                    url, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message
-                )
-                if self.options.signing_key is not None:
-                    link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
-                self._links.append(link)
+            # every link answers its peers; the link set records the tlog of all of them
+            self._links = await LinkSet.open(
+                urls, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message,
+                tlog=self.options.tlog, signing_key=self.options.signing_key,
+            )
             await self._run()
         finally:
             remove_stop_handlers(installed)
-            for link in self._links:
-                await link.close()
-            if self._tlog is not None:
-                self._tlog.close()
+            if self._links is not None:
+                await self._links.close()
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -313,14 +302,8 @@ class SitlServer:
 
     def _send(self, messages: list[mavlink2.MAVLink_message]) -> None:
         """One tick's messages, batched into as few datagrams as fit (as autopilots do)."""
-        packets: list[bytes] = []
-        for link in self._links:
-            packets = link.send_batch(messages)
-        if not self._links:
-            packets = [bytes(m.pack(self._codec)) for m in messages]
-        if self._tlog is not None:
-            for packet in packets:
-                self._tlog.write(packet)
+        if self._links is not None:
+            self._links.send(messages)
 
     def _status(self, severity: int, text: str) -> None:
         self._pending.extend(self._texts.encode(severity, text))
@@ -328,8 +311,6 @@ class SitlServer:
     # ------------------------------------------------------------------ input
     def _on_message(self, msg: mavlink2.MAVLink_message, peer: Peer) -> None:
         try:
-            if self._tlog is not None:
-                self._tlog.write(bytes(msg.get_msgbuf()))
             msg_id = msg.get_msgId()
             if msg_id == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
                 self._on_command(msg)

@@ -19,11 +19,13 @@ from typing import Any
 import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.dialects.v20.common import MAVLink
 
 from fdi_monitor.config import load_monitor_config
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.live.service import MonitorService, ServiceOptions
 from fdi_monitor.mavlink.link import Link
+from fdi_monitor.mavlink.linkset import LinkSet, PinPolicy
 from fdi_monitor.mavlink.sensor_map import parse_sensor_map
 from fdi_monitor.mavlink.url import parse_url
 from fdi_monitor.model.monitor_config import MonitorConfig
@@ -43,10 +45,12 @@ class Harness:
     def __init__(self, model: VehicleModel, config: MonitorConfig) -> None:
         smap = parse_sensor_map(None, source="<defaults>", model=model)
         self.service = MonitorService(model, config, smap, ServiceOptions(link="udpin:127.0.0.1:0"))
+        links = LinkSet(self.service._on_message, tlog=None, pin=PinPolicy(1, 1), codec=MAVLink(None, 1, 191),
+                        counters=self.service.counters)
         self.link = Link(parse_url("udpin:127.0.0.1:0"), src_system=1, src_component=191,
-                            on_message=self.service._on_message, peer_filter=None, peer_timeout_s=5.0,
-                            max_peers=8)
-        self.service._link = self.link
+                         on_message=links._received, peer_filter=None, peer_timeout_s=5.0, max_peers=8)
+        links.links.append(self.link)
+        self.service._links = links
         self.bad_samples: list[Sample] = []
         pipe = self.service.pipeline
         inner: Callable[[Sample], Any] = pipe.on_sample

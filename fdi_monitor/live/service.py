@@ -44,9 +44,9 @@ from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.mavlink.link import Link, Peer
+from fdi_monitor.mavlink.linkset import LinkSet, PinPolicy
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
-from fdi_monitor.mavlink.tlog import TlogWriter
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre
 from fdi_monitor.model.vehicle import VehicleModel
@@ -115,11 +115,8 @@ class MonitorService:
         self._stop = asyncio.Event()
         #: Set once the links are open and every task runs: ``await service.ready.wait()``.
         self.ready = asyncio.Event()
-        self._link: Link | None = None
-        self._mirrors: list[Link] = []
-        self._tlog: TlogWriter | None = None
+        self._links: LinkSet | None = None
         self._mqtt: Any = None
-        self._pinned_at = 0.0
         self.ftc: MultipleModelController | None = None
         if o.ftc:
             self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
@@ -152,20 +149,14 @@ class MonitorService:
         installed = install_stop_handlers(self.stop, on_signal=self._stopped_by)
         self.started_monotonic = time.monotonic()
         try:
-            if self.options.tlog is not None:
-                self._tlog = TlogWriter(self.options.tlog)
-            # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input)
-            self._link = await Link.open(self.options.link, src_system=self.options.vehicle_sysid,
-                                            src_component=MONITOR_COMPID, on_message=self._on_message,
-                                            fast_types=self.sensor_map.messages)
-            if self.options.signing_key is not None:
-                self._link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
-            for url in self.options.mirrors:
-                mirror = await Link.open(url, src_system=self.options.vehicle_sysid, src_component=MONITOR_COMPID,
-                                            on_message=self._on_mirror_message)
-                if self.options.signing_key is not None:
-                    mirror.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
-                self._mirrors.append(mirror)
+            o = self.options
+            # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input); the
+            # link set records the tlog, fans out to the mirrors and pins replies to the vehicle
+            self._links = await LinkSet.open(
+                [o.link], src_system=o.vehicle_sysid, src_component=MONITOR_COMPID, on_message=self._on_message,
+                mirrors=o.mirrors, tlog=o.tlog, signing_key=o.signing_key, fast_types=self.sensor_map.messages,
+                pin=PinPolicy(o.vehicle_sysid, o.vehicle_compid, o.repin_after_s), counters=self.counters,
+            )
             async with asyncio.TaskGroup() as tg:
                 tg.create_task(self._ingest(), name="ingest")
                 tg.create_task(self._every(self.options.heartbeat_period_s, self._heartbeat), name="heartbeat")
@@ -193,12 +184,8 @@ class MonitorService:
             remove_stop_handlers(installed)
             with contextlib.suppress(Exception):
                 self._log_status(final=True)
-            if self._link is not None:
-                await self._link.close()
-            for mirror in self._mirrors:
-                await mirror.close()
-            if self._tlog is not None:
-                self._tlog.close()
+            if self._links is not None:
+                await self._links.close()
 
     async def _every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn`` every ``period_s`` on a fixed schedule (monotonic clock), so the heartbeat stays
@@ -220,9 +207,6 @@ class MonitorService:
 
     # ------------------------------------------------------------------ input
     def _on_message(self, msg: Any, peer: Peer) -> None:
-        if self._tlog is not None:
-            with contextlib.suppress(Exception):
-                self._tlog.write(bytes(msg.get_msgbuf()))
         if len(self._queue) >= self.options.queue_size:
             self._queue.popleft()
             self.counters["queue_dropped"] += 1
@@ -249,8 +233,6 @@ class MonitorService:
                     await asyncio.sleep(0)
 
     def _handle(self, msg: Any, peer: Peer) -> None:
-        if msg.get_srcSystem() == self.options.vehicle_sysid and msg.get_srcComponent() == self.options.vehicle_compid:
-            self._pin(peer)
         for item in self.decoder.decode(msg):
             try:
                 if isinstance(item, TimelineRestart):
@@ -300,23 +282,6 @@ class MonitorService:
             self.ftc = MultipleModelController(self.model, self.ftc.gains,
                                                blend_rate_per_s=self.config.ftc.blend_rate_per_s)
 
-    def _pin(self, peer: Peer) -> None:
-        link = self._link
-        if link is None or link.url.kind != "udpin":
-            return
-        now = time.monotonic()
-        stale = link.pinned_peer is None or now - self._pinned_at > self.options.repin_after_s
-        if link.pinned_peer != peer and stale:
-            link.pin_peer(peer)
-            logger.info("monitor: replying to the vehicle at %s:%d", *peer)
-        if link.pinned_peer == peer:
-            self._pinned_at = now
-
-    # ------------------------------------------------------------------ output
-    def _on_mirror_message(self, msg: Any, peer: Peer) -> None:
-        """Mirrors are output only: what a GCS sends there is counted, not acted on."""
-        self.counters["mirror_input_ignored"] += 1
-
     def _send(self, msg: Any, *, mirror: bool = True) -> None:
         self._send_all([msg], mirror=mirror)
 
@@ -324,21 +289,8 @@ class MonitorService:
         """Several messages at once, packed into as few datagrams as fit (one syscall instead of one
         per message: on loopback the sender pays for the delivery), to the link, its tlog and (unless
         ``mirror`` is False) the mirrors. A failure is counted, never raised."""
-        if self._link is None or not msgs:
-            return
-        try:
-            packets = self._link.send_batch(msgs)
-        except Exception:
-            self.counters["send_error"] += 1
-            return
-        if self._tlog is not None:
-            for packet in packets:
-                self._tlog.write(packet)
-        for link in self._mirrors if mirror else ():
-            try:
-                link.send_batch(msgs)
-            except Exception:
-                self.counters["mirror_send_error"] += 1
+        if self._links is not None:
+            self._links.send(msgs, mirror=mirror)
 
     def _emit(self, events: list[Event]) -> None:
         for e in events:
@@ -400,8 +352,8 @@ class MonitorService:
 
     @property
     def link(self) -> Link | None:
-        """The vehicle link (None before :meth:`run` opened it, or after it closed)."""
-        return self._link
+        """The vehicle link (None before :meth:`run` opened it)."""
+        return None if self._links is None else self._links.primary
 
     @property
     def backlog(self) -> int:
@@ -412,15 +364,15 @@ class MonitorService:
         """Lengths of every container that grows with the run (for leak checks of long runs)."""
         out = {"MonitorService.events": len(self.events), "MonitorService.counters": len(self.counters),
                "MavlinkDecoder.counters": len(self.decoder.counters), **self.pipeline.sizes()}
-        if self._link is not None:
-            out.update(self._link.sizes())
+        if self._links is not None:
+            out.update(self._links.sizes())
         return out
 
     def total_drops(self) -> int:
         dropped = sum(v for k, v in self.counters.items() if k not in _NOT_DROPS)
         dropped += sum(v for k, v in self.decoder.counters.items() if not k.startswith("ignored"))
-        if self._link is not None:
-            c = self._link.counters
+        if self._links is not None:
+            c = self._links.link_counters()
             dropped += sum(c.get(k, 0) for k in ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid",
                                                  "truncated", "decode_error"))
         return dropped
@@ -428,7 +380,7 @@ class MonitorService:
     def _log_status(self, *, final: bool = False) -> None:
         if not final and time.monotonic() - self.started_monotonic < 1e-3:
             return
-        link = dict(self._link.counters) if self._link is not None else {}
+        link = self._links.link_counters() if self._links is not None else {}
         logger.info(
             "monitor%s: t=%.2f s, events %d, drops %d (service %s, decoder %s, link bad_data %d unsigned %d "
             "bad_signature %d)",
