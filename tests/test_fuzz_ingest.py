@@ -45,7 +45,7 @@ class Harness:
     def __init__(self, model: VehicleModel, config: MonitorConfig) -> None:
         smap = parse_sensor_map(None, source="<defaults>", model=model)
         self.service = MonitorService(model, config, smap, ServiceOptions(link="udpin:127.0.0.1:0"))
-        links = LinkSet(self.service._on_message, tlog=None, pin=PinPolicy(1, 1), codec=MAVLink(None, 1, 191),
+        links = LinkSet(self.service.inbox.put, tlog=None, pin=PinPolicy(1, 1), codec=MAVLink(None, 1, 191),
                         counters=self.service.counters)
         self.link = Link(parse_url("udpin:127.0.0.1:0"), src_system=1, src_component=191,
                          on_message=links._received, peer_filter=None, peer_timeout_s=5.0, max_peers=8)
@@ -66,9 +66,7 @@ class Harness:
         """One datagram through the link and the handler; returns how many good messages it gave."""
         before = self.link.counters.get("rx_messages", 0)
         self.link.on_datagram(data, peer)
-        while self.service._queue:
-            msg, p = self.service._queue.popleft()
-            self.service._handle(msg, p)  # raises if anything inside does: the test fails
+        self.service.inbox.take_all(self.service._handle)  # raises if anything inside does: the test fails
         return int(self.link.counters.get("rx_messages", 0) - before)
 
     def rejections(self) -> int:

@@ -1,25 +1,28 @@
 """The live monitor: an asyncio MAVLink service around the FDI pipeline (and, with ``ftc``, the MM-FTC).
 
-Tasks (one :class:`asyncio.TaskGroup`, each named): ``ingest`` (decode -> pipeline -> events and
-control), ``heartbeat`` (1 Hz), ``indicators`` (NAMED_VALUE_FLOAT at ``indicator_rate_hz``),
-``status`` (a periodic log line with the drop counters), ``mqtt`` (optional) and ``stop``.
+Lifecycle, as uvicorn's server has it: :meth:`MonitorService.startup` opens the links (and the tlog,
+the mirrors), :meth:`~MonitorService.serve` runs the tasks until :meth:`~MonitorService.stop`, SIGINT or
+SIGTERM, :meth:`~MonitorService.shutdown` lets MQTT drain and closes everything within bounded times
+(:class:`ServiceOptions` ``mqtt_drain_s``, ``shutdown_timeout_s``); :meth:`~MonitorService.run` is the
+three in order, and :attr:`~MonitorService.ready` is set once serving.
 
-Input path: the link's callback puts each decoded message on a bounded queue (``queue_size``); when
-it is full the **oldest** message is dropped and counted (``queue_dropped``): for a monitor the newest
-data matters most, and the callback never blocks the socket. Nothing a peer sends stops the service:
-decoder rejections, pipeline :class:`~fdi_monitor.errors.InputError` and handler failures are
-counted by reason (:attr:`MonitorService.counters`, logged every ``status_period_s`` and sent as the
-``fdi_drops`` NAMED_VALUE_FLOAT).
+The parts: an :class:`~fdi_monitor.live.inbox.Inbox` (the link's callback puts each decoded message on
+a bounded drop-oldest queue), the decoder and the one drive step
+(:class:`~fdi_monitor.runs.trace.PipelineDriver`), a
+:class:`~fdi_monitor.live.watchdog.SilenceWatchdog` (stale sensors by wall clock when the link is
+down), the outputs (:class:`~fdi_monitor.live.outputs.MonitorOutputs`: STATUSTEXT, NAMED_VALUE_FLOAT,
+HEARTBEAT, SET_ACTUATOR_CONTROL_TARGET, MQTT), and the node's links
+(:class:`~fdi_monitor.mavlink.linkset.LinkSet`: tlog, mirrors, replies pinned to the vehicle's
+address). Tasks (one :class:`asyncio.TaskGroup`, each named): ``ingest``, ``heartbeat`` (1 Hz),
+``indicators`` (``indicator_rate_hz``), ``status`` (a periodic log line with the drop counters),
+``watchdog`` and ``mqtt`` (optional).
 
-Output (system = the vehicle's sysid, component 191 MAV_COMP_ID_ONBOARD_COMPUTER, MAVLink 2):
-HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) at 1 Hz; a STATUSTEXT per event
-(declared: MAV_SEVERITY_CRITICAL, cleared: MAV_SEVERITY_NOTICE, ``FDI <target> <mode> p=<p>``);
-NAMED_VALUE_FLOAT indicators (:data:`INDICATOR_NAMES`; until the first sample is processed only
-``fdi_drops``, since the posteriors are then only the prior); with ``ftc``, SET_ACTUATOR_CONTROL_TARGET
-(group 0, controls[0..6] normalised) once per vehicle tick, computed when the vehicle's
-ACTUATOR_OUTPUT_STATUS for that tick arrives (the SITL sends it after that tick's sensor messages).
-On ``udpin`` the replies go to the address the vehicle's own messages come from (pinned on its first
-message, re-pinned only after that address has been silent for ``repin_after_s``).
+Nothing a peer sends stops the service: decoder rejections, pipeline
+:class:`~fdi_monitor.errors.InputError` and handler failures are counted by reason
+(:attr:`MonitorService.counters`, logged every ``status_period_s`` and sent as the ``fdi_drops``
+NAMED_VALUE_FLOAT). The messages and their contents are contracts: docs/mavlink.md. With ``ftc`` the
+MM-FTC's command goes out once per vehicle tick, computed when the vehicle's ACTUATOR_OUTPUT_STATUS
+for that tick arrives (the SITL sends it after that tick's sensor messages).
 """
 
 from __future__ import annotations
@@ -29,13 +32,11 @@ import contextlib
 import logging
 import signal
 import time
-from collections import Counter, deque
-from collections.abc import Callable
+from collections import Counter
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.control.ftc import MultipleModelController, design_gains
 from fdi_monitor.control.reference import climb_rate_command
@@ -43,10 +44,18 @@ from fdi_monitor.errors import InputError
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
+from fdi_monitor.live.inbox import Inbox
+from fdi_monitor.live.outputs import (
+    ACTUATOR_INDICATORS,
+    DROPS_INDICATOR,
+    MONITOR_COMPID,
+    SENSOR_INDICATORS,
+    MonitorOutputs,
+)
+from fdi_monitor.live.watchdog import SilenceWatchdog
 from fdi_monitor.mavlink.link import Link, Peer
 from fdi_monitor.mavlink.linkset import LinkSet, PinPolicy
 from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
-from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre
 from fdi_monitor.model.vehicle import VehicleModel
@@ -55,19 +64,8 @@ from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 
 logger = logging.getLogger(__name__)
 
-MONITOR_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
-MQTT_DRAIN_S = 1.2  # at shutdown, time the MQTT publisher gets to deliver its buffer
 WATCHDOG_PERIOD_S = 0.1  # how often silent sensors are looked for (wall clock)
 _NOT_DROPS = frozenset({"control_sent", "mirror_input_ignored", "restarts", "stale_by_wall_clock"})
-
-#: NAMED_VALUE_FLOAT names (<= 10 characters): per sensor, the posterior that it has failed (sum over its
-#: failure modes); per actuator, the posterior that it floats; and the count of dropped inputs.
-SENSOR_INDICATORS = {"gyro": "gyro_fail", "accel": "accel_fail", "ahrs": "ahrs_fail", "gps": "gps_fail",
-                     "air_data": "air_fail"}
-ACTUATOR_INDICATORS = {"coll_L": "collL_flt", "coll_R": "collR_flt", "lon_L": "lonL_flt", "lon_R": "lonR_flt",
-                       "flap_L": "flapL_flt", "flap_R": "flapR_flt", "elev": "elev_flt"}
-DROPS_INDICATOR = "fdi_drops"
-INDICATOR_NAMES = (*SENSOR_INDICATORS.values(), *ACTUATOR_INDICATORS.values(), DROPS_INDICATOR)
 
 
 @dataclass(frozen=True)
@@ -87,6 +85,8 @@ class ServiceOptions:
     mqtt: Any = None                       # fdi_monitor.live.mqtt.MqttOptions, imported only when used
     mirrors: tuple[str, ...] = ()          # extra links (a GCS) that get a copy of events, indicators, heartbeats
     record_trace: bool = False             # keep the run's trace (MonitorService.driver.trace()): memory grows
+    mqtt_drain_s: float = 1.2              # at shutdown, time MQTT gets to deliver its buffer and say offline
+    shutdown_timeout_s: float = 2.0        # shutdown closes everything within this (links, tlog), then gives up
 
 
 @dataclass
@@ -108,15 +108,14 @@ class MonitorService:
         self.driver = PipelineDriver(self.pipeline, record=o.record_trace)
         self.decoder = MavlinkDecoder(self.model, self.sensor_map, vehicle_sysid=o.vehicle_sysid,
                                       vehicle_compid=o.vehicle_compid)
-        self._codec = mavlink2.MAVLink(None, o.vehicle_sysid, MONITOR_COMPID)
-        self._texts = StatusTextEncoder(self._codec)
-        self._queue: deque[tuple[Any, Peer]] = deque()
-        self._wake = asyncio.Event()
+        self.inbox = Inbox(o.queue_size, self.counters, vehicle=(o.vehicle_sysid, o.vehicle_compid))
+        self.outputs = MonitorOutputs(vehicle_sysid=o.vehicle_sysid, vehicle_compid=o.vehicle_compid,
+                                      send=self._send)
+        self.watchdog = SilenceWatchdog(self.pipeline.stale_limit_s)
         self._stop = asyncio.Event()
         #: Set once the links are open and every task runs: ``await service.ready.wait()``.
         self.ready = asyncio.Event()
         self._links: LinkSet | None = None
-        self._mqtt: Any = None
         self.ftc: MultipleModelController | None = None
         if o.ftc:
             self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
@@ -125,16 +124,15 @@ class MonitorService:
         warm_up(self.model, self.config)
         self.started_monotonic = 0.0
         self.events: list[Event] = []
-        self._heard_wall: dict[str, float] = {}   # sensor -> monotonic time of its latest sample
-        self._link_heard = 0.0                    # monotonic time the vehicle was last heard on the link
-        self._vehicle_ids = (self.options.vehicle_sysid, self.options.vehicle_compid)
+        self._installed: list[signal.Signals] = []
+        self._mqtt_task: asyncio.Task[None] | None = None
         #: The signal (SIGINT / SIGTERM) that stopped :meth:`run`, or None (not stopped, or by :meth:`stop`).
         self.stop_signal: signal.Signals | None = None
 
     # ------------------------------------------------------------------ lifecycle
     def stop(self) -> None:
         self._stop.set()
-        self._wake.set()
+        self.inbox.wake()
 
     @property
     def stopping(self) -> bool:
@@ -146,46 +144,73 @@ class MonitorService:
             self.stop_signal = sig
 
     async def run(self) -> None:
-        installed = install_stop_handlers(self.stop, on_signal=self._stopped_by)
-        self.started_monotonic = time.monotonic()
+        """:meth:`startup`, :meth:`serve` until stopped, then :meth:`shutdown` (also after a failure)."""
         try:
-            o = self.options
-            # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input); the
-            # link set records the tlog, fans out to the mirrors and pins replies to the vehicle
-            self._links = await LinkSet.open(
-                [o.link], src_system=o.vehicle_sysid, src_component=MONITOR_COMPID, on_message=self._on_message,
-                mirrors=o.mirrors, tlog=o.tlog, signing_key=o.signing_key, fast_types=self.sensor_map.messages,
-                pin=PinPolicy(o.vehicle_sysid, o.vehicle_compid, o.repin_after_s), counters=self.counters,
-            )
+            await self.startup()
+            await self.serve()
+        finally:
+            await self.shutdown()
+
+    async def startup(self) -> None:
+        """Take SIGINT/SIGTERM (restored by :meth:`shutdown`) and open the links, the mirrors and the
+        tlog. Raises :class:`~fdi_monitor.errors.LinkError` for an address that cannot be opened."""
+        self._installed = install_stop_handlers(self.stop, on_signal=self._stopped_by)
+        self.started_monotonic = time.monotonic()
+        o = self.options
+        # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input); the
+        # link set records the tlog, fans out to the mirrors and pins replies to the vehicle
+        self._links = await LinkSet.open(
+            [o.link], src_system=o.vehicle_sysid, src_component=MONITOR_COMPID, on_message=self.inbox.put,
+            mirrors=o.mirrors, tlog=o.tlog, signing_key=o.signing_key, fast_types=self.sensor_map.messages,
+            pin=PinPolicy(o.vehicle_sysid, o.vehicle_compid, o.repin_after_s), counters=self.counters,
+        )
+
+    async def serve(self) -> None:
+        """Run every task until a stop is asked for; :attr:`ready` is set once they run."""
+        o = self.options
+        try:
             async with asyncio.TaskGroup() as tg:
-                tg.create_task(self._ingest(), name="ingest")
-                tg.create_task(self._every(self.options.heartbeat_period_s, self._heartbeat), name="heartbeat")
-                tg.create_task(self._every(1.0 / self.options.indicator_rate_hz, self._indicators), name="indicators")
-                tg.create_task(self._every(self.options.status_period_s, self._log_status), name="status")
+                tg.create_task(self.inbox.consume(self._handle_safely), name="ingest")
+                tg.create_task(self._every(o.heartbeat_period_s, self.outputs.heartbeat), name="heartbeat")
+                tg.create_task(self._every(1.0 / o.indicator_rate_hz, self._indicators), name="indicators")
+                tg.create_task(self._every(o.status_period_s, self._log_status), name="status")
                 tg.create_task(self._every(WATCHDOG_PERIOD_S, self._watch_link), name="watchdog")
-                mqtt_task = None
-                if self.options.mqtt is not None:
+                if o.mqtt is not None:
                     from fdi_monitor.live.mqtt import MqttPublisher
 
-                    self._mqtt = MqttPublisher(self.options.mqtt)
-                    mqtt_task = tg.create_task(self._mqtt.run(), name="mqtt")
+                    self.outputs.mqtt = MqttPublisher(o.mqtt)
+                    # not in the group: it must outlive it, to drain at shutdown
+                    self._mqtt_task = asyncio.create_task(self.outputs.mqtt.run(), name="mqtt")
                 self.ready.set()
                 await self._stop.wait()
-                if self._mqtt is not None and mqtt_task is not None:
-                    # let the publisher deliver what is buffered and say "offline", within the 2 s
-                    # shutdown budget; what is left after that is lost (counted by the publisher)
-                    self._mqtt.stop()
-                    with contextlib.suppress(TimeoutError):
-                        await asyncio.wait_for(asyncio.shield(mqtt_task), MQTT_DRAIN_S)
                 raise _Stopped
         except* _Stopped:
             pass
-        finally:
-            remove_stop_handlers(installed)
-            with contextlib.suppress(Exception):
-                self._log_status(final=True)
-            if self._links is not None:
-                await self._links.close()
+
+    async def shutdown(self) -> None:
+        """Let MQTT deliver what is buffered and say "offline" (at most ``mqtt_drain_s``; what is left
+        is lost, counted by the publisher), close the links and the tlog (at most
+        ``shutdown_timeout_s``), restore the signal handlers. Idempotent."""
+        remove_stop_handlers(self._installed)
+        self._installed = []
+        mqtt, task = self.outputs.mqtt, self._mqtt_task
+        if mqtt is not None and task is not None:
+            mqtt.stop()
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(asyncio.shield(task), self.options.mqtt_drain_s)
+            if not task.done():
+                task.cancel()
+                with contextlib.suppress(asyncio.CancelledError, Exception):
+                    await task
+            self._mqtt_task = None
+        with contextlib.suppress(Exception):
+            self._log_status(final=True)
+        if self._links is not None:
+            try:
+                async with asyncio.timeout(self.options.shutdown_timeout_s):
+                    await self._links.close()
+            except TimeoutError:
+                logger.warning("monitor: links not closed within %.1f s", self.options.shutdown_timeout_s)
 
     async def _every(self, period_s: float, fn: Callable[[], None]) -> None:
         """Call ``fn`` every ``period_s`` on a fixed schedule (monotonic clock), so the heartbeat stays
@@ -206,31 +231,12 @@ class MonitorService:
             await asyncio.sleep(next_at - now)
 
     # ------------------------------------------------------------------ input
-    def _on_message(self, msg: Any, peer: Peer) -> None:
-        if len(self._queue) >= self.options.queue_size:
-            self._queue.popleft()
-            self.counters["queue_dropped"] += 1
-        self._queue.append((msg, peer))
-        with contextlib.suppress(Exception):
-            if (msg.get_srcSystem(), msg.get_srcComponent()) == self._vehicle_ids:
-                self._link_heard = time.monotonic()
-        self._wake.set()
-
-    async def _ingest(self) -> None:
-        while True:
-            await self._wake.wait()
-            self._wake.clear()
-            n = 0
-            while self._queue:
-                msg, peer = self._queue.popleft()
-                try:
-                    self._handle(msg, peer)
-                except Exception:  # never die on a packet
-                    self.counters["handler_error"] += 1
-                    logger.exception("monitor: handler failed on %s", msg.get_type())
-                n += 1
-                if n % 256 == 0:
-                    await asyncio.sleep(0)
+    def _handle_safely(self, msg: Any, peer: Peer) -> None:
+        try:
+            self._handle(msg, peer)
+        except Exception:  # never die on a packet
+            self.counters["handler_error"] += 1
+            logger.exception("monitor: handler failed on %s", msg.get_type())
 
     def _handle(self, msg: Any, peer: Peer) -> None:
         for item in self.decoder.decode(msg):
@@ -238,7 +244,7 @@ class MonitorService:
                 if isinstance(item, TimelineRestart):
                     self._restart(item)
                 elif isinstance(item, Sample):
-                    self._heard_wall[item.sensor] = time.monotonic()
+                    self.watchdog.heard(item.sensor, time.monotonic())
                     events = self.driver.feed(item)
                     if self.on_sample is not None:
                         self.on_sample(item)
@@ -252,56 +258,36 @@ class MonitorService:
                 logger.debug("dropped %s: %s", type(item).__name__, exc)
 
     def _watch_link(self) -> None:
-        """With the link down no vehicle time arrives, so the pipeline cannot find its sensors stale by
-        vehicle time: a sensor silent for its stale limit in wall-clock time is reported stale here
-        (not failed; nothing else changes), and cleared by its next sample as usual. Only while nothing
-        arrives from the vehicle and nothing waits in the queue: a link that is alive but slow to be processed
-        (a busy machine) is not a silent one, and per-sensor silence on a live link is the pipeline's
-        to find by vehicle time."""
-        now = time.monotonic()
-        if self._queue:
-            return
-        for sensor, heard in self._heard_wall.items():
-            limit = self.pipeline.stale_limit_s(sensor)
-            if now - heard > limit and now - self._link_heard > limit:
-                events = self.pipeline.mark_stale(sensor)
-                if events:
-                    self.counters["stale_by_wall_clock"] += 1
-                    self._emit(events)
+        """Stale sensors by wall clock while the link is silent (:mod:`fdi_monitor.live.watchdog`)."""
+        for sensor in self.watchdog.silent(time.monotonic(), vehicle_heard=self.inbox.vehicle_heard,
+                                           backlog=len(self.inbox)):
+            events = self.pipeline.mark_stale(sensor)
+            if events:
+                self.counters["stale_by_wall_clock"] += 1
+                self._emit(events)
 
     def _restart(self, restart: TimelineRestart) -> None:
         """The vehicle rebooted or the link was down too long: say so, clear what was declared, and
         start the filter (and the MM-FTC's blend and integrator) afresh on the new timeline."""
         self.counters["restarts"] += 1
         logger.warning("monitor: %s: re-initialising the filter", restart.reason)
-        for m in self._texts.encode(mavlink2.MAV_SEVERITY_NOTICE, f"FDI restart: {restart.reason}"):
-            self._send(m)
+        self.outputs.restart(restart.reason)
         self._emit(self.driver.feed(restart))
-        self._heard_wall.clear()  # the new timeline's sensors are watched from their first sample on
+        self.watchdog.forget()  # the new timeline's sensors are watched from their first sample on
         if self.ftc is not None:
             self.ftc = MultipleModelController(self.model, self.ftc.gains,
                                                blend_rate_per_s=self.config.ftc.blend_rate_per_s)
 
-    def _send(self, msg: Any, *, mirror: bool = True) -> None:
-        self._send_all([msg], mirror=mirror)
-
-    def _send_all(self, msgs: list[Any], *, mirror: bool = True) -> None:
-        """Several messages at once, packed into as few datagrams as fit (one syscall instead of one
-        per message: on loopback the sender pays for the delivery), to the link, its tlog and (unless
-        ``mirror`` is False) the mirrors. A failure is counted, never raised."""
+    def _send(self, msgs: Sequence[Any], mirror: bool) -> None:
+        """To the vehicle's link, its tlog and (unless ``mirror`` is False) the mirrors, packed into as
+        few datagrams as fit. A failure is counted, never raised."""
         if self._links is not None:
             self._links.send(msgs, mirror=mirror)
 
     def _emit(self, events: list[Event]) -> None:
         for e in events:
             self.events.append(e)
-            severity = mavlink2.MAV_SEVERITY_CRITICAL if e.action == "declared" else mavlink2.MAV_SEVERITY_NOTICE
-            verb = "" if e.action == "declared" else " cleared"
-            for m in self._texts.encode(severity, f"FDI {e.target} {e.mode}{verb} p={e.probability:.2f}"):
-                self._send(m)
-            if self._mqtt is not None:
-                self._mqtt.publish_event(e.as_dict())
-                self._mqtt.set_faults(e.t_s, self.pipeline.active_failures())
+            self.outputs.event(e, self.pipeline.active_failures())
             if self.on_event is not None:
                 self.on_event(e)
 
@@ -315,14 +301,8 @@ class MonitorService:
         climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp)
         weights = self.pipeline.imm.probabilities(len(self.pipeline.imm.banks) - 1)
         u = ftc.step(self.pipeline.estimate(), climb, weights)
-        controls = [float(v) for v in self.model.actuators.normalise(u)] + [0.0]
-        self._send(self._codec.set_actuator_control_target_encode(
-            round(t * 1e6), 0, self.options.vehicle_sysid, self.options.vehicle_compid, controls), mirror=False)
+        self.outputs.control(t, self.model.actuators.normalise(u))
         self.counters["control_sent"] += 1
-
-    def _heartbeat(self) -> None:
-        self._send(self._codec.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID,
-                                                0, 0, mavlink2.MAV_STATE_ACTIVE))
 
     def indicator_values(self) -> dict[str, float]:
         imm = self.pipeline.imm
@@ -338,17 +318,13 @@ class MonitorService:
         return out
 
     def _indicators(self) -> None:
-        t_ms = max(0, round(self.pipeline.t_s * 1e3))
         values = self.indicator_values()
         if self.pipeline.k == 0:
             # No sample processed yet: the posteriors are only the prior and would read "healthy", so
             # only the drop counter goes out (a link that rejects everything, e.g. unsigned input to
             # a signing monitor, must still show that it is dropping it).
             values = {DROPS_INDICATOR: values[DROPS_INDICATOR]}
-        self._send_all([self._codec.named_value_float_encode(t_ms, name.encode(), value)
-                        for name, value in values.items()])
-        if self._mqtt is not None:
-            self._mqtt.set_indicators(self.pipeline.t_s, values)
+        self.outputs.indicators(self.pipeline.t_s, values)
 
     @property
     def link(self) -> Link | None:
@@ -358,7 +334,7 @@ class MonitorService:
     @property
     def backlog(self) -> int:
         """Decoded messages waiting to be processed."""
-        return len(self._queue)
+        return len(self.inbox)
 
     def sizes(self) -> dict[str, int]:
         """Lengths of every container that grows with the run (for leak checks of long runs)."""
