@@ -48,13 +48,10 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
-import json
 import logging
 import math
-import numbers
 import random
 import time
-from collections import deque
 from collections.abc import Awaitable, Iterable, Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
@@ -63,6 +60,7 @@ from typing import TYPE_CHECKING, Final, Literal, TypeVar
 import aiomqtt
 
 from fdi_monitor.errors import ConfigError
+from fdi_monitor.live.outbox import MqttOutbox
 
 if TYPE_CHECKING:
     from fdi_monitor.fdi.decision import Event
@@ -199,23 +197,10 @@ class MqttPublisher:
         #: Live read-only view of the counters (see :data:`COUNTER_NAMES`).
         self.counters: Final[Mapping[str, int]] = MappingProxyType(self._counters)
 
-        # Events are numbered in production order; the head of the buffer has number
-        # _next_seq - len(_events) (removals only ever happen at the head), which identifies the
-        # in-flight event even if it is evicted while its publish is waiting for the PUBACK.
-        # A buffered event is the Event itself (it is frozen) or a private copy of the caller's mapping,
-        # serialised only when sent: publish_event allocates nothing for an Event, evictions cost nothing.
-        self._events: deque[Event | dict[str, object]] = deque()
-        self._next_seq = 0
-        self._inflight_seq: int | None = None
-        self._inflight_evicted = False
-
-        self._faults_t_s: float | None = None
-        self._faults: tuple[tuple[str, str], ...] = ()
-        self._faults_version = 0
-        self._faults_sent_version = -1
-
-        self._indicators: tuple[float, dict[str, float]] | None = None
-        self._indicators_sent_at = -math.inf
+        #: The buffered events, fault set and indicators (pure state: fdi_monitor.live.outbox).
+        self.outbox = MqttOutbox(event_buffer=options.event_buffer,
+                                 indicator_min_interval_s=options.indicator_min_interval_s,
+                                 counters=self._counters, on_change=lambda: self._wake.set())
 
         self._wake = asyncio.Event()      # something to send (set by the API, cleared by the sender)
         self._stop = asyncio.Event()
@@ -233,53 +218,19 @@ class MqttPublisher:
     @property
     def events_pending(self) -> int:
         """Events buffered and not yet acknowledged by the broker."""
-        return len(self._events)
+        return self.outbox.events_pending
 
     def publish_event(self, event: Event | Mapping[str, object]) -> None:
         """Queue one event (an :class:`Event` or its ``as_dict()``) for QoS 1 delivery. Never blocks or raises."""
-        if isinstance(event, Mapping):
-            try:
-                event = dict(event)  # the caller may reuse its dict
-            except Exception:  # the FDI loop must never see an exception from here
-                self._counters["events_invalid"] += 1
-                log.exception("MQTT: unusable event %r dropped", event)
-                return
-        if len(self._events) >= self.options.event_buffer:
-            if self._next_seq - len(self._events) == self._inflight_seq:
-                self._inflight_evicted = True  # counted as dropped only if its publish then fails
-            else:
-                self._counters["events_dropped"] += 1
-            self._events.popleft()
-        self._events.append(event)
-        self._next_seq += 1
-        self._wake.set()
+        self.outbox.publish_event(event)
 
     def set_faults(self, t_s: float, active: Iterable[tuple[str, str]]) -> None:
         """Record the active fault set, ``(target, mode)`` pairs; it is published (retained) if it changed."""
-        try:
-            faults = tuple((str(target), str(mode)) for target, mode in active)
-            t = float(t_s)
-        except Exception:  # never raise into the FDI loop
-            self._counters["events_invalid"] += 1
-            log.exception("MQTT: unusable fault set %r dropped", active)
-            return
-        if faults != self._faults:
-            self._faults_t_s, self._faults = t, faults
-            self._faults_version += 1
-            self._wake.set()
+        self.outbox.set_faults(t_s, active)
 
     def set_indicators(self, t_s: float, values: Mapping[str, float]) -> None:
         """Offer the latest indicator values; replaces any unsent older set. Never blocks or raises."""
-        try:
-            latest = (float(t_s), dict(values))
-        except Exception:
-            self._counters["events_invalid"] += 1
-            log.exception("MQTT: unusable indicators %r dropped", values)
-            return
-        was_pending = self._indicators is not None
-        self._indicators = latest
-        if not was_pending:  # an already pending set means the sender already has a timer running
-            self._wake.set()
+        self.outbox.set_indicators(t_s, values)
 
     def stop(self) -> None:
         """Ask :meth:`run` to drain (at most ``shutdown_timeout_s``), publish "offline", disconnect and return.
@@ -354,7 +305,7 @@ class MqttPublisher:
         try:
             self._status = "connected"
             self._counters["connects"] += 1
-            self._faults_sent_version = -1  # the broker may have lost the retained set
+            self.outbox.faults_resend()  # the broker may have lost the retained set
             log.info("MQTT: connected to %s:%d", self.options.host, self.options.port)
             try:
                 await self._serve(client)
@@ -406,70 +357,46 @@ class MqttPublisher:
             watch.cancel()
 
     async def _send_forever(self, client: aiomqtt.Client) -> None:
+        box = self.outbox
         while True:
             self._wake.clear()  # before sending, so anything queued meanwhile wakes the next round
             await self._send_events(client)
             await self._send_faults(client)
             if self._draining:
-                if not self._events and self._faults_sent_version == self._faults_version:
+                if box.drained:
                     return
                 continue
             await self._send_indicators(client)
             with contextlib.suppress(TimeoutError):
-                async with asyncio.timeout(self._indicator_delay_s()):
+                async with asyncio.timeout(box.indicator_delay_s(time.monotonic())):
                     await self._wake.wait()
 
     async def _send_events(self, client: aiomqtt.Client) -> None:
-        while self._events:
-            event, seq = self._events[0], self._next_seq - len(self._events)
-            try:
-                payload = _dumps(event if isinstance(event, dict) else event.as_dict())
-            except Exception:  # a bad event must not end the session; drop it and say so
-                log.exception("MQTT: event %r is not serialisable; dropped", event)
-                self._counters["events_invalid"] += 1
-                self._events.popleft()
-                continue
-            self._inflight_seq, self._inflight_evicted = seq, False
+        box = self.outbox
+        while (head := box.next_event()) is not None:
+            seq, payload = head
+            box.sending(seq)
             delivered = False
             try:
                 await self._publish(client, self.topic_events, payload, qos=1)
                 delivered = True
             finally:
-                if self._inflight_evicted and not delivered:
-                    self._counters["events_dropped"] += 1
-                self._inflight_seq, self._inflight_evicted = None, False
-            self._counters["events_published"] += 1
-            if self._events and self._next_seq - len(self._events) == seq:  # unless evicted meanwhile
-                self._events.popleft()
+                box.sent(seq, delivered=delivered)
 
     async def _send_faults(self, client: aiomqtt.Client) -> None:
-        if self._faults_sent_version == self._faults_version:
+        due = self.outbox.faults_due()
+        if due is None:
             return
-        version = self._faults_version
-        payload = _dumps({
-            "t_s": None if self._faults_t_s is None else round(self._faults_t_s, 6),
-            "active": [{"target": target, "mode": mode} for target, mode in self._faults],
-        })
+        version, payload = due
         await self._publish(client, self.topic_faults, payload, qos=1, retain=True)
-        self._faults_sent_version = version
-        self._counters["faults_published"] += 1
+        self.outbox.faults_sent(version)
 
     async def _send_indicators(self, client: aiomqtt.Client) -> None:
-        if self._indicators is None or self._indicator_delay_s() != 0.0:
+        payload = self.outbox.indicators_due(time.monotonic())
+        if payload is None:
             return
-        t_s, values = self._indicators
-        self._indicators = None
-        self._indicators_sent_at = time.monotonic()
-        payload = _dumps({"t_s": t_s, "values": values})
         await self._publish(client, self.topic_indicators, payload, qos=0)
-        self._counters["indicators_published"] += 1
-
-    def _indicator_delay_s(self) -> float | None:
-        """Seconds until the pending indicators may go out; None when none are pending."""
-        if self._indicators is None:
-            return None
-        wait = self._indicators_sent_at + self.options.indicator_min_interval_s - time.monotonic()
-        return max(wait, 0.0)
+        self.outbox.indicators_sent()
 
     async def _publish(
         self, client: aiomqtt.Client, topic: str, payload: bytes, *, qos: int, retain: bool = False
@@ -537,25 +464,3 @@ def _close_attempt(client: aiomqtt.Client, attempt: asyncio.Task[aiomqtt.Client]
 def _first_mqtt_error(group: BaseExceptionGroup[aiomqtt.MqttError]) -> aiomqtt.MqttError:
     first = group.exceptions[0]
     return _first_mqtt_error(first) if isinstance(first, BaseExceptionGroup) else first
-
-
-def _json_value(value: object) -> object:
-    """A JSON-safe scalar: non-finite floats become None, numpy scalars plain numbers, others stay."""
-    if value is None or isinstance(value, str | bool | int):
-        return value
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, numbers.Integral):
-        return int(value)
-    if isinstance(value, numbers.Real):
-        f = float(value)
-        return f if math.isfinite(f) else None
-    if isinstance(value, Mapping):
-        return {str(k): _json_value(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_json_value(v) for v in value]
-    return value  # json.dumps will reject it, and the caller counts it as invalid
-
-
-def _dumps(fields: Mapping[str, object]) -> bytes:
-    return json.dumps(_json_value(fields), separators=(",", ":"), allow_nan=False).encode()
