@@ -15,7 +15,8 @@ from fdi_monitor.config import load_monitor_config
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.fdi.timeline import Timeline, TimelinePolicy
-from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, parse_sensor_map
+from fdi_monitor.mavlink.sensor_map import parse_sensor_map
+from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Scenario, parse_scenario
 from fdi_monitor.model.vehicle import VehicleModel
@@ -112,7 +113,7 @@ def test_policy_rejects_nonsense() -> None:
 
 
 def test_decoder_reports_a_reboot_once_and_counts_what_it_held(model: VehicleModel) -> None:
-    decoder = MavlinkDecoder(model, parse_sensor_map(None, source="<defaults>", model=model),
+    decoder = TelemetryReader(model, parse_sensor_map(None, source="<defaults>", model=model),
                              timeline=TimelinePolicy(confirm=3, min_span_s=0.05))
     codec = mavlink2.MAVLink(None, 1, 1)
 

@@ -55,7 +55,8 @@ from fdi_monitor.live.outputs import (
 from fdi_monitor.live.watchdog import SilenceWatchdog
 from fdi_monitor.mavlink.link import Link, Peer
 from fdi_monitor.mavlink.linkset import LinkSet, PinPolicy
-from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap
+from fdi_monitor.mavlink.sensor_map import SensorMap
+from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre
 from fdi_monitor.model.vehicle import VehicleModel
@@ -106,7 +107,7 @@ class MonitorService:
         self.pipeline = FdiPipeline(self.model, self.config)
         # the one drive step every run uses; a trace is kept only when asked for (the demo's report)
         self.driver = PipelineDriver(self.pipeline, record=o.record_trace)
-        self.decoder = MavlinkDecoder(self.model, self.sensor_map, vehicle_sysid=o.vehicle_sysid,
+        self.decoder = TelemetryReader(self.model, self.sensor_map, vehicle_sysid=o.vehicle_sysid,
                                       vehicle_compid=o.vehicle_compid)
         self.inbox = Inbox(o.queue_size, self.counters, vehicle=(o.vehicle_sysid, o.vehicle_compid))
         self.outputs = MonitorOutputs(vehicle_sysid=o.vehicle_sysid, vehicle_compid=o.vehicle_compid,
@@ -339,7 +340,7 @@ class MonitorService:
     def sizes(self) -> dict[str, int]:
         """Lengths of every container that grows with the run (for leak checks of long runs)."""
         out = {"MonitorService.events": len(self.events), "MonitorService.counters": len(self.counters),
-               "MavlinkDecoder.counters": len(self.decoder.counters), **self.pipeline.sizes()}
+               "TelemetryReader.counters": len(self.decoder.counters), **self.pipeline.sizes()}
         if self._links is not None:
             out.update(self._links.sizes())
         return out

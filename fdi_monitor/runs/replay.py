@@ -1,7 +1,7 @@
 """``fdi-monitor replay``: a recorded ``.tlog`` through the same pipeline as live, then the same report.
 
 The log is read with :func:`~fdi_monitor.mavlink.tlog.read_tlog` (damaged stretches and a truncated
-tail are skipped and counted), decoded by :class:`~fdi_monitor.mavlink.sensor_map.MavlinkDecoder`
+tail are skipped and counted), decoded by :class:`~fdi_monitor.mavlink.sensor_map.TelemetryReader`
 (only the vehicle's own messages: a ground station's, and the monitor's own compid-191 traffic that
 MAVProxy logs too, are ignored) and fed to :class:`~fdi_monitor.fdi.pipeline.FdiPipeline` in file
 order, on vehicle time. Items the pipeline refuses (:class:`~fdi_monitor.errors.InputError`) are
@@ -27,7 +27,8 @@ from fdi_monitor.errors import FdiError, InputError
 from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.mavlink.fastframe import FrameDecoder
-from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
+from fdi_monitor.mavlink.sensor_map import SensorMap, parse_sensor_map
+from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.mavlink.tlog import TlogStats, read_tlog
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.vehicle import VehicleModel
@@ -167,7 +168,7 @@ def _check_file(path: Path) -> int:
     return size
 
 
-def _missing(path: Path, model: VehicleModel, sensor_map: SensorMap, decoder: MavlinkDecoder) -> list[str]:
+def _missing(path: Path, model: VehicleModel, sensor_map: SensorMap, decoder: TelemetryReader) -> list[str]:
     """One phrase per sensor (and the actuator stream) the log yielded nothing usable for."""
     vehicle = f"system {decoder.vehicle_sysid} component {decoder.vehicle_compid}"
     out = []
@@ -226,7 +227,7 @@ def replay(
     p = Path(path)
     size = _check_file(p)
     smap = sensor_map if sensor_map is not None else parse_sensor_map(None, source="<defaults>", model=model)
-    decoder = MavlinkDecoder(model, smap, vehicle_sysid=vehicle_sysid, vehicle_compid=vehicle_compid)
+    decoder = TelemetryReader(model, smap, vehicle_sysid=vehicle_sysid, vehicle_compid=vehicle_compid)
     warm_up(model, config)  # load the compiled kernels before the clock starts, as the live service does
     pipe = FdiPipeline(model, config)
     driver = PipelineDriver(pipe)

@@ -17,7 +17,8 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fdi_monitor.config import load_scenario
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
-from fdi_monitor.mavlink.sensor_map import MavlinkDecoder, SensorMap, parse_sensor_map
+from fdi_monitor.mavlink.sensor_map import SensorMap, parse_sensor_map
+from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.messages import HIGHRES_GYRO, HIGHRES_YACC, HIGHRES_ZACC, MessageEncoder
 from sim_bridge.sim import Simulation
@@ -92,7 +93,7 @@ def imu(codec: mavlink2.MAVLink, t_us: int, gyro: tuple[float, float, float] = (
     return codec.highres_imu_encode(t_us, 0.0, acc[0], acc[1], *gyro, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, bits)
 
 
-def decode_all(decoder: MavlinkDecoder, messages: list[Any]) -> list[Sample | ActuatorCommand]:
+def decode_all(decoder: TelemetryReader, messages: list[Any]) -> list[Sample | ActuatorCommand]:
     return [item for m in messages for item in decoder.decode(m)]
 
 
@@ -212,7 +213,7 @@ def test_another_vehicles_messages_map_without_code_changes(model: VehicleModel)
         codec.scaled_imu_encode(1230, 0, 0, 0, 12, -5, 3, 0, 0, 0),
         codec.servo_output_raw_encode(1_230_000, 0, *pwm, 0),
     )
-    items = decode_all(MavlinkDecoder(model, smap), msgs)
+    items = decode_all(TelemetryReader(model, smap), msgs)
     gyro, command = items
     assert isinstance(gyro, Sample) and gyro.sensor == "gyro" and gyro.t_s == 1.23
     np.testing.assert_allclose(gyro.z, [0.012, -0.005, 0.003], rtol=0, atol=1e-15)
@@ -233,7 +234,7 @@ def test_sitl_encoding_decodes_back_to_its_samples(model: VehicleModel, smap: Se
     sim = Simulation(model, replace(scenario, duration_s=4.5))
     codec = vehicle_codec()
     encoder = MessageEncoder(model, codec)
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     atol = {"gyro": 1e-7, "accel": 2e-6, "ahrs": 1e-6, "gps": 0.005 + 1e-9, "air_data": 2e-5}
     psi = model.sensor("ahrs").c0[2]
     yaw_seen = {"healthy": 0, "dead": 0}
@@ -270,7 +271,7 @@ def test_yaw_unwraps_to_the_branch_nearest_the_trim_heading(model: VehicleModel,
                                                             offset_rad: float) -> None:
     c0 = model.sensor("ahrs").c0[2]
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     true_psi = c0 + offset_rad                 # up to 3 rad from trim: beyond +-pi for the wire format
     wrapped = math.remainder(true_psi, 2 * math.pi)
     (msg,) = wire(codec, codec.attitude_encode(40, 0.01, -0.02, wrapped, 0.0, 0.0, 0.0))
@@ -286,7 +287,7 @@ def test_yaw_unwraps_to_the_branch_nearest_the_trim_heading(model: VehicleModel,
 
 
 def test_only_the_vehicles_own_messages_are_used(model: VehicleModel, smap: SensorMap) -> None:
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     monitor, gcs, other = vehicle_codec(1, 191), vehicle_codec(255, 190), vehicle_codec(2, 1)
     msgs = [
         *wire(monitor, imu(monitor, 10_000), monitor.heartbeat_encode(18, 8, 0, 0, 4),
@@ -303,13 +304,13 @@ def test_only_the_vehicles_own_messages_are_used(model: VehicleModel, smap: Sens
     items = decode_all(decoder, wire(own, imu(own, 40_000), own.heartbeat_encode(21, 0, 0, 0, 4)))
     assert [s.sensor for s in items if isinstance(s, Sample)] == ["gyro", "accel"]
     assert decoder.counters["ignored_unmapped"] == 1
-    custom = MavlinkDecoder(model, smap, vehicle_sysid=2, vehicle_compid=1)
+    custom = TelemetryReader(model, smap, vehicle_sysid=2, vehicle_compid=1)
     assert [s.sensor for s in decode_all(custom, msgs) if isinstance(s, Sample)] == ["gyro", "accel", "air_data"]
 
 
 def test_highres_imu_carries_a_sensor_only_when_its_bits_are_set(model: VehicleModel, smap: SensorMap) -> None:
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     cases = [
         (HIGHRES_GYRO, ["gyro"]),
         (HIGHRES_YACC | HIGHRES_ZACC, ["accel"]),
@@ -325,7 +326,7 @@ def test_highres_imu_carries_a_sensor_only_when_its_bits_are_set(model: VehicleM
 
 def test_vfr_hud_takes_the_latest_vehicle_time(model: VehicleModel, smap: SensorMap) -> None:
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     hud = codec.vfr_hud_encode(0.3, 0.2, 40, 0, 100.5, 0.1)
     assert decode_all(decoder, wire(codec, hud)) == []          # nothing timed from the vehicle yet
     assert decoder.counters == {"no_vehicle_time:air_data": 1}
@@ -350,7 +351,7 @@ def test_vfr_hud_takes_the_latest_vehicle_time(model: VehicleModel, smap: Sensor
 
 def test_non_finite_values_are_dropped_and_counted(model: VehicleModel, smap: SensorMap) -> None:
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     nan = math.nan
     msgs = wire(
         codec,
@@ -368,7 +369,7 @@ def test_non_finite_values_are_dropped_and_counted(model: VehicleModel, smap: Se
 
 def test_time_going_backwards_is_dropped_per_sensor(model: VehicleModel, smap: SensorMap) -> None:
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     msgs = wire(
         codec,
         imu(codec, 20_000), imu(codec, 10_000), imu(codec, 20_000), imu(codec, 30_000, bits=HIGHRES_GYRO),
@@ -386,7 +387,7 @@ def test_time_going_backwards_is_dropped_per_sensor(model: VehicleModel, smap: S
 
 
 def test_actuator_outputs_wrong_length_or_inactive_are_dropped(model: VehicleModel, smap: SensorMap) -> None:
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     short = mavlink2.MAVLink_actuator_output_status_message(10_000, 127, [0.0] * 5)
     short._header = mavlink2.MAVLink_header(short.id, srcSystem=1, srcComponent=1)
     codec = vehicle_codec()
@@ -399,7 +400,7 @@ def test_actuator_outputs_wrong_length_or_inactive_are_dropped(model: VehicleMod
 
 
 def test_garbage_and_malformed_objects_never_raise(model: VehicleModel, smap: SensorMap) -> None:
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     rx = mavlink2.MAVLink(None)
     rx.robust_parsing = True
     junk = rx.parse_buffer(bytes(np.random.default_rng(3).integers(0, 256, 2000, dtype=np.uint8))) or []
@@ -422,7 +423,7 @@ def test_garbage_and_malformed_objects_never_raise(model: VehicleModel, smap: Se
 
 def test_implausible_readings_and_actuators_out_of_range_are_refused(model: VehicleModel, smap: SensorMap) -> None:
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     items = decode_all(decoder, wire(
         codec,
         imu(codec, 10_000, gyro=(1.0e5, 0.0, 0.0)),                            # beyond 1e6 sigma
@@ -446,7 +447,7 @@ def test_decoded_commands_equal_the_array_denormalisation_bit_for_bit(
     """The decoder computes per actuator in Python floats; it must give exactly the numbers that
     ``ActuatorRanges.denormalise`` gives on the clipped array."""
     codec = vehicle_codec()
-    decoder = MavlinkDecoder(model, smap)
+    decoder = TelemetryReader(model, smap)
     (cmd,) = decode_all(decoder, wire(codec, codec.actuator_output_status_encode(10_000, 127, [*command, *[0.0] * 25])))
     assert isinstance(cmd, ActuatorCommand)
     expected = model.actuators.denormalise(np.clip(np.array(command, dtype=np.float64), -1.0, 1.0))
