@@ -1,4 +1,4 @@
-"""The sensor map and MAVLink decoder: defaults = docs/mavlink.md, the SITL's encoding decodes back to its
+"""The sensor map and the telemetry reader: defaults = docs/mavlink.md, the SITL's encoding decodes back to its
 samples, foreign traffic and bad readings are ignored and counted, bad maps fail with clear errors."""
 
 from __future__ import annotations
