@@ -44,6 +44,7 @@ from fdi_monitor.mavlink.link import Peer
 from fdi_monitor.mavlink.linkset import LinkSet
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
 from fdi_monitor.model.scenario import FaultSpec
+from fdi_monitor.model.schema import Problems
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 from sim_bridge.messages import MessageEncoder
 from sim_bridge.sim import Simulation
@@ -153,9 +154,9 @@ class AllowPolicy:
 ALLOW_ANYONE = AllowPolicy(Senders(anyone=True), Senders(anyone=True))
 
 
-def _parse_senders(value: Any, where: str, source: str, problems: list[str]) -> Senders | None:
+def _parse_senders(value: Any, where: str, p: Problems) -> Senders | None:
     if not isinstance(value, list):
-        problems.append(f"{source}: {where}: expected a list of {_ENTRY_FORM}, got {value!r}")
+        p.expected(where, f"a list of {_ENTRY_FORM}", value)
         return None
     entries: list[tuple[int, int | None]] = []
     anyone = False
@@ -165,7 +166,7 @@ def _parse_senders(value: Any, where: str, source: str, problems: list[str]) -> 
         if item == "*":
             anyone = True
         elif ids is None or not 1 <= ids[0] <= 255 or not (ids[1] is None or 1 <= ids[1] <= 255):
-            problems.append(f"{source}: {where}[{i}]: expected {_ENTRY_FORM}, got {item!r}")
+            p.expected(f"{where}[{i}]", _ENTRY_FORM, item)
         else:
             entries.append(ids)
     return Senders(tuple(entries), anyone)
@@ -178,25 +179,18 @@ def parse_sitl_config(data: Mapping[str, Any], *, source: str) -> AllowPolicy:
 
     Raises :class:`~fdi_monitor.errors.ConfigError`.
     """
-    problems: list[str] = []
-    for key in data:
-        if key != "allow":
-            problems.append(f"{source}: {key}: unknown key; expected allow")
-    allow = data.get("allow", {})
+    p = Problems(source)
+    p.unknown_keys(data, "", ("allow",))
     policy = AllowPolicy()
-    if not isinstance(allow, Mapping):
-        problems.append(f"{source}: allow: expected a table ([allow]), got {allow!r}")
-        allow = {}
+    allow = p.table(data.get("allow", {}), "allow") or {}
+    p.unknown_keys(allow, "allow", ("control", "commands"))
     parsed: dict[str, Senders] = {}
-    for key, value in allow.items():
-        if key not in ("control", "commands"):
-            problems.append(f"{source}: allow.{key}: unknown key; expected control or commands")
-            continue
-        senders = _parse_senders(value, f"allow.{key}", source, problems)
-        if senders is not None:
-            parsed[key] = senders
-    if problems:
-        raise ConfigError("\n".join(problems))
+    for key in ("control", "commands"):
+        if key in allow:
+            senders = _parse_senders(allow[key], f"allow.{key}", p)
+            if senders is not None:
+                parsed[key] = senders
+    p.raise_if_any()
     return AllowPolicy(control=parsed.get("control", policy.control), commands=parsed.get("commands", policy.commands))
 
 

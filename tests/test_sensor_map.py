@@ -130,18 +130,18 @@ def test_proposed_toml_section_equals_the_defaults(model: VehicleModel, smap: Se
 @pytest.mark.parametrize(
     ("section", "expected"),
     [
-        ({"sensors": {"gyr": {}}}, ["sensor_map.sensors.gyr: unknown sensor 'gyr' (did you mean gyro?)"]),
+        ({"sensors": {"gyr": {}}}, ["sensor_map.sensors.gyr: unknown sensor 'gyr' (did you mean 'gyro'?)"]),
         (
             {"sensors": {"gps": {"message": "GLOBAL_POSITION_INT", "channels": {"vn": "vxx", "vz": "vz"}}}},
             [
                 "sensor_map.sensors.gps.channels.vz: unknown channel of gps",
                 "sensor_map.sensors.gps.channels.ve: channel 've' of gps is not mapped",
-                "sensor_map.sensors.gps.channels.vn.field: GLOBAL_POSITION_INT has no field 'vxx' (did you mean vx?)",
+                "sensor_map.sensors.gps.channels.vn.field: GLOBAL_POSITION_INT has no field 'vxx' (did you mean 'vx'?)",
             ],
         ),
         (
             {"sensors": {"air_data": {"message": "VFR_HUDD", "channels": {"h": "alt", "hdot": "climb", "tas": "x"}}}},
-            ["sensor_map.sensors.air_data.message: unknown MAVLink message 'VFR_HUDD'", "did you mean VFR_HUD"],
+            ["sensor_map.sensors.air_data.message: unknown MAVLink message 'VFR_HUDD'", "did you mean 'VFR_HUD'"],
         ),
         (
             {"sensors": {"gps": {"message": "GLOBAL_POSITION_INT",

@@ -35,15 +35,15 @@ the actuator binding. :class:`~fdi_monitor.mavlink.telemetry.TelemetryReader` tu
 
 from __future__ import annotations
 
-import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.schema import Problems, is_number, suggest
 from fdi_monitor.model.vehicle import VehicleModel
 
 __all__ = [
@@ -218,42 +218,20 @@ def _int_bits(ftype: str) -> int:
     return int(digits) if digits else 0
 
 
-def _is_number(value: object) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+class _Parser(Problems):
+    """The file's problems, and the MAVLink message definitions field names are checked against."""
 
-
-def _suggest(name: str, options: Sequence[str]) -> str:
-    close = difflib.get_close_matches(name, options, n=3)
-    return f" (did you mean {', '.join(close)}?)" if close else ""
-
-
-class _Parser:
     def __init__(self, source: str) -> None:
-        self.source = source
-        self.problems: list[str] = []
+        super().__init__(source)
         self.classes = _message_classes()
         self._field_cache: dict[str, dict[str, _Field]] = {}
-
-    def add(self, key: str, message: str) -> None:
-        self.problems.append(f"{self.source}: {key}: {message}")
-
-    def table(self, value: object, key: str) -> Mapping[str, object] | None:
-        if not isinstance(value, Mapping):
-            self.add(key, f"expected a table, got {type(value).__name__}")
-            return None
-        return value
-
-    def unknown_keys(self, table: Mapping[str, object], key: str, allowed: Sequence[str]) -> None:
-        for k in table:
-            if k not in allowed:
-                self.add(f"{key}.{k}", f"unknown key; expected one of {', '.join(allowed)}")
 
     def message(self, value: object, key: str) -> str | None:
         if not isinstance(value, str) or not value:
             self.add(key, f"expected a MAVLink message name such as HIGHRES_IMU, got {value!r}")
             return None
         if value not in self.classes:
-            hint = _suggest(value, list(self.classes))
+            hint = suggest(value, list(self.classes))
             self.add(key, f"unknown MAVLink message {value!r} in the common dialect{hint}")
             return None
         return value
@@ -272,7 +250,7 @@ class _Parser:
         if value not in fields:
             self.add(
                 key,
-                f"{message} has no field {value!r}{_suggest(value, list(fields))}; its fields are {', '.join(fields)}",
+                f"{message} has no field {value!r}{suggest(value, list(fields))}; its fields are {', '.join(fields)}",
             )
             return None
         f = fields[value]
@@ -288,10 +266,10 @@ class _Parser:
             return None
         return value
 
-    def number(self, table: Mapping[str, object], key: str, name: str, default: float, *, nonzero: bool = False,
+    def table_number(self, table: Mapping[str, object], key: str, name: str, default: float, *, nonzero: bool = False,
                positive: bool = False) -> float:
         value = table.get(name, default)
-        if not _is_number(value):
+        if not is_number(value):
             self.add(f"{key}.{name}", f"expected a finite number, got {value!r}")
             return default
         number = float(value)  # type: ignore[arg-type]
@@ -303,9 +281,6 @@ class _Parser:
             return default
         return number
 
-    def raise_if_any(self) -> None:
-        if self.problems:
-            raise ConfigError("\n".join(self.problems))
 
 
 def _parse_time(p: _Parser, name: str, value: object) -> MessageTime | None:
@@ -325,7 +300,7 @@ def _parse_time(p: _Parser, name: str, value: object) -> MessageTime | None:
     if "time_per_s" not in table and math.isnan(default):
         p.add(f"{key}.time_per_s", f"expected a number (units of {time_field} per second), it is missing")
         return None
-    per_s = p.number(table, key, "time_per_s", default, positive=True)
+    per_s = p.table_number(table, key, "time_per_s", default, positive=True)
     return MessageTime(message, time_field, per_s)
 
 
@@ -337,8 +312,8 @@ def _parse_channel(p: _Parser, key: str, channel: str, value: object, message: s
         return None
     p.unknown_keys(table, key, ("field", "scale", "offset", "wrap"))
     field = p.field(table.get("field"), f"{key}.field", message, kind="number")
-    scale = p.number(table, key, "scale", 1.0, nonzero=True)
-    offset = p.number(table, key, "offset", 0.0)
+    scale = p.table_number(table, key, "scale", 1.0, nonzero=True)
+    offset = p.table_number(table, key, "offset", 0.0)
     wrap = table.get("wrap", False)
     if not isinstance(wrap, bool):
         p.add(f"{key}.wrap", f"expected true or false, got {wrap!r}")
@@ -356,7 +331,7 @@ def _parse_sensor(p: _Parser, name: str, value: object, model: VehicleModel, *, 
     p.unknown_keys(table, key, ("message", "channels", "fresh_field", "fresh_bits"))
     known = {s.name: s for s in model.sensors}
     if name not in known:
-        p.add(key, f"unknown sensor {name!r}{_suggest(name, list(known))}; the model has {', '.join(known)}")
+        p.add(key, f"unknown sensor {name!r}{suggest(name, list(known))}; the model has {', '.join(known)}")
         return None
     sensor = known[name]
     message = p.message(table.get("message"), f"{key}.message")
@@ -403,8 +378,8 @@ def _parse_actuators(p: _Parser, value: object, model: VehicleModel) -> Actuator
     if message is None:
         return None
     n = model.n_actuators
-    scale = p.number(table, key, "scale", 1.0, nonzero=True)
-    offset = p.number(table, key, "offset", 0.0)
+    scale = p.table_number(table, key, "scale", 1.0, nonzero=True)
+    offset = p.table_number(table, key, "offset", 0.0)
     if ("field" in table) == ("fields" in table):
         p.add(key, f"expected either field (an array) or fields (a list of {n} scalar fields), not "
                    f"{'both' if 'field' in table else 'neither'}")
