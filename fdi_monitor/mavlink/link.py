@@ -460,19 +460,7 @@ class Link:
         and :class:`~fdi_monitor.errors.InputError` if the message cannot be encoded (a field out
         of range for its wire type).
         """
-        if self._closing:
-            raise LinkError(f"{self._url} is closed")
-        codec = self._codec
-        self._advance_signing_clock()
-        try:
-            packet = bytes(msg.pack(codec))
-        except Exception as exc:  # pymavlink raises struct.error, TypeError, ... for bad field values
-            raise InputError(f"cannot encode {msg.get_type()}: {exc}") from exc
-        codec.seq = (codec.seq + 1) % 256
-        codec.total_packets_sent += 1
-        codec.total_bytes_sent += len(packet)
-        self._counters["tx_messages"] += 1
-        self._counters["tx_bytes"] += len(packet)
+        packet = self._encode_all([msg])[0]
         targets = self.targets
         if not targets:
             self.count("send_no_peer")
@@ -485,22 +473,7 @@ class Link:
         ``max_datagram_bytes`` (several MAVLink packets per datagram, as autopilots do; a receiver
         decodes them in order), on TCP as one write. Returns each message's packed bytes, in order.
         Same errors as :meth:`send`."""
-        if self._closing:
-            raise LinkError(f"{self._url} is closed")
-        codec = self._codec
-        self._advance_signing_clock()
-        packets: list[bytes] = []
-        for msg in messages:
-            try:
-                packet = bytes(msg.pack(codec))
-            except Exception as exc:
-                raise InputError(f"cannot encode {msg.get_type()}: {exc}") from exc
-            codec.seq = (codec.seq + 1) % 256
-            codec.total_packets_sent += 1
-            codec.total_bytes_sent += len(packet)
-            self._counters["tx_messages"] += 1
-            self._counters["tx_bytes"] += len(packet)
-            packets.append(packet)
+        packets = self._encode_all(messages)
         if not packets:
             return packets
         chunks = pack_datagrams(packets, max_datagram_bytes)
@@ -510,6 +483,26 @@ class Link:
         for peer in targets:
             for chunk in chunks:
                 self._write(peer, chunk)
+        return packets
+
+    def _encode_all(self, messages: Iterable[MAVLink_message]) -> list[bytes]:
+        """Pack each message with the link's codec (sequence numbers advance, signed if signing is on)."""
+        if self._closing:
+            raise LinkError(f"{self._url} is closed")
+        codec = self._codec
+        self._advance_signing_clock()
+        packets: list[bytes] = []
+        for msg in messages:
+            try:
+                packet = bytes(msg.pack(codec))
+            except Exception as exc:  # pymavlink raises struct.error, TypeError, ... for bad field values
+                raise InputError(f"cannot encode {msg.get_type()}: {exc}") from exc
+            codec.seq = (codec.seq + 1) % 256
+            codec.total_packets_sent += 1
+            codec.total_bytes_sent += len(packet)
+            self._counters["tx_messages"] += 1
+            self._counters["tx_bytes"] += len(packet)
+            packets.append(packet)
         return packets
 
     def _write(self, peer: Peer, packet: bytes) -> None:
