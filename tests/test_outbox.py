@@ -121,8 +121,11 @@ def test_bad_input_is_counted_never_raised() -> None:
                        max_size=6))
 def test_payloads_are_standard_json_whatever_the_floats(values: dict[str, object]) -> None:
     payload = dumps({"t_s": np.float64("nan"), "values": values})
-    decoded = json.loads(payload)  # the standard parser: NaN and Infinity would be refused by others
-    assert b"NaN" not in payload and b"Infinity" not in payload
+
+    def refuse(constant: str) -> object:
+        raise AssertionError(f"non-standard JSON constant {constant} in {payload!r}")
+
+    decoded = json.loads(payload, parse_constant=refuse)  # NaN / Infinity are not JSON: other parsers refuse them
     assert decoded["t_s"] is None
     for k, v in values.items():
         assert decoded["values"][k] == (None if isinstance(v, float) and not math.isfinite(v) else v)
