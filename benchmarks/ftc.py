@@ -5,7 +5,7 @@ controller over several seeds; stuck actuators (which the FDI does not model) as
 
 Controllers: ``mm-ftc`` (posterior-blended LQRs on the FDI estimate), ``nominal`` (the no-failure LQR on
 the same estimate), ``oracle`` (the true failure's LQR from onset; for a stuck actuator its floating
-model). Metrics per run (fdi_monitor.runs.simulate.control_metrics): climb-rate RMS error from onset to the
+model). Metrics per run (fdi_monitor.runs.metrics.control_metrics): climb-rate RMS error from onset to the
 end, max attitude, max altitude error against the commanded profile, stable (attitude < 30 deg and body
 speeds < 20 m/s throughout).
 """
@@ -19,10 +19,11 @@ import time
 from dataclasses import replace
 from pathlib import Path
 
-from fdi_monitor.config import DEFAULT_VEHICLE, load_monitor_config, load_scenario, load_vehicle
+from fdi_monitor.config import DEFAULT_SCENARIOS, load_monitor_config, load_scenario, load_vehicle
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import ACTUATORS
-from fdi_monitor.runs.simulate import control_metrics, run_simulation
+from fdi_monitor.runs.metrics import control_metrics
+from fdi_monitor.runs.simulate import run_simulation
 
 CONTROLLERS = ("mm-ftc", "nominal", "oracle")
 RESULTS = Path(__file__).resolve().parent / "results" / "ftc.md"
@@ -38,7 +39,7 @@ def cases(duration_s: float) -> list[tuple[str, Scenario]]:
         source="benchmarks/ftc.py",
     )
     out = [(f"{a} floating", replace(base, faults=(FaultSpec(f"actuator:{a}", "floating", 3.0),))) for a in ACTUATORS]
-    combined = load_scenario(DEFAULT_VEHICLE.parent / "scenarios" / "paper-combined.toml",
+    combined = load_scenario(DEFAULT_SCENARIOS / "paper-combined.toml",
                              {"gyro": ("p", "q", "r"), "accel": ("ay", "az"), "ahrs": ("phi", "theta", "psi"),
                               "gps": ("vn", "ve"), "air_data": ("h", "hdot", "tas")}, ACTUATORS)
     out.append(("paper-combined", replace(combined, plant=PlantOptions(derivative_scatter=0.05))))

@@ -17,7 +17,8 @@ from pathlib import Path
 
 from fdi_monitor.config import load_monitor_config, load_vehicle
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
-from fdi_monitor.runs.simulate import control_metrics, run_simulation
+from fdi_monitor.runs.metrics import control_metrics
+from fdi_monitor.runs.simulate import run_simulation
 
 ROOT = Path(__file__).resolve().parent.parent
 VEHICLE = ROOT / "config" / "vehicles" / "c172x.toml"

@@ -6,7 +6,7 @@ HIGHRES_IMU 100 Hz, ATTITUDE 25 Hz, GLOBAL_POSITION_INT 12.5 Hz, VFR_HUD 3 Hz (s
 1 Hz, STATUSTEXT for injected faults and refused commands, COMMAND_ACK for every COMMAND_LONG to us.
 
 In:
-* COMMAND_LONG MAV_CMD_INJECT_FAILURE (420): param1 unit, param2 type, param3 instance (DESIGN §4).
+* COMMAND_LONG MAV_CMD_INJECT_FAILURE (420): param1 unit, param2 type, param3 instance (docs/mavlink.md).
   Answered ACCEPTED, or DENIED (bad parameters, no such instance) / UNSUPPORTED (unit or type the
   SITL does not simulate) with a STATUSTEXT saying why. Other commands: UNSUPPORTED.
 * SET_ACTUATOR_CONTROL_TARGET group 0, controls[0..6] normalised: an external controller flies the
@@ -15,10 +15,11 @@ In:
 
 Who may send what (:class:`AllowPolicy`, ``[allow]`` of ``config/sitl.toml``, :func:`parse_sitl_config`):
 by default external control only from the monitor (the vehicle's sysid, component 191) and commands
-only from ground stations (system 255, any component). Input of either kind from anyone else is
-ignored (no effect, no COMMAND_ACK), counted (``ignored_foreign_control`` / ``ignored_foreign_command``)
-and logged. The lists apply with signing too: a valid signature proves the sender holds the key, the
-lists say which role may do what (and a key holder can write any ids, so they are no authentication).
+only from ground stations (system 255, any component). A command from anyone else has no effect and
+is answered COMMAND_ACK MAV_RESULT_DENIED, so its sender knows why (``denied_foreign_command``);
+external control from anyone else is ignored (``ignored_foreign_control``); both are logged. The
+lists apply with signing too: a valid signature proves the sender holds the key, the lists say which
+role may do what (and a key holder can write any ids, so they are no authentication).
 
 Nothing a peer sends can stop the loop: every handler failure is caught and counted in ``counters``.
 """
@@ -39,10 +40,11 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.errors import ConfigError
+from fdi_monitor.mavlink.link import Peer
+from fdi_monitor.mavlink.linkset import LinkSet
 from fdi_monitor.mavlink.statustext import StatusTextEncoder
-from fdi_monitor.mavlink.tlog import TlogWriter
-from fdi_monitor.mavlink.transport import MavLink, Peer
 from fdi_monitor.model.scenario import FaultSpec
+from fdi_monitor.model.schema import Problems
 from fdi_monitor.signals import install_stop_handlers, remove_stop_handlers
 from sim_bridge.messages import MessageEncoder
 from sim_bridge.sim import Simulation
@@ -52,7 +54,7 @@ logger = logging.getLogger(__name__)
 SITL_SYSID = 1
 SITL_COMPID = 1
 
-# MAV_CMD_INJECT_FAILURE mapping (DESIGN §4)
+# MAV_CMD_INJECT_FAILURE mapping (docs/mavlink.md)
 _SENSOR_UNITS = {
     mavlink2.FAILURE_UNIT_SENSOR_GYRO: "gyro",
     mavlink2.FAILURE_UNIT_SENSOR_ACCEL: "accel",
@@ -152,9 +154,9 @@ class AllowPolicy:
 ALLOW_ANYONE = AllowPolicy(Senders(anyone=True), Senders(anyone=True))
 
 
-def _parse_senders(value: Any, where: str, source: str, problems: list[str]) -> Senders | None:
+def _parse_senders(value: Any, where: str, p: Problems) -> Senders | None:
     if not isinstance(value, list):
-        problems.append(f"{source}: {where}: expected a list of {_ENTRY_FORM}, got {value!r}")
+        p.expected(where, f"a list of {_ENTRY_FORM}", value)
         return None
     entries: list[tuple[int, int | None]] = []
     anyone = False
@@ -164,7 +166,7 @@ def _parse_senders(value: Any, where: str, source: str, problems: list[str]) -> 
         if item == "*":
             anyone = True
         elif ids is None or not 1 <= ids[0] <= 255 or not (ids[1] is None or 1 <= ids[1] <= 255):
-            problems.append(f"{source}: {where}[{i}]: expected {_ENTRY_FORM}, got {item!r}")
+            p.expected(f"{where}[{i}]", _ENTRY_FORM, item)
         else:
             entries.append(ids)
     return Senders(tuple(entries), anyone)
@@ -177,25 +179,18 @@ def parse_sitl_config(data: Mapping[str, Any], *, source: str) -> AllowPolicy:
 
     Raises :class:`~fdi_monitor.errors.ConfigError`.
     """
-    problems: list[str] = []
-    for key in data:
-        if key != "allow":
-            problems.append(f"{source}: {key}: unknown key; expected allow")
-    allow = data.get("allow", {})
+    p = Problems(source)
+    p.unknown_keys(data, "", ("allow",))
     policy = AllowPolicy()
-    if not isinstance(allow, Mapping):
-        problems.append(f"{source}: allow: expected a table ([allow]), got {allow!r}")
-        allow = {}
+    allow = p.table(data.get("allow", {}), "allow") or {}
+    p.unknown_keys(allow, "allow", ("control", "commands"))
     parsed: dict[str, Senders] = {}
-    for key, value in allow.items():
-        if key not in ("control", "commands"):
-            problems.append(f"{source}: allow.{key}: unknown key; expected control or commands")
-            continue
-        senders = _parse_senders(value, f"allow.{key}", source, problems)
-        if senders is not None:
-            parsed[key] = senders
-    if problems:
-        raise ConfigError("\n".join(problems))
+    for key in ("control", "commands"):
+        if key in allow:
+            senders = _parse_senders(allow[key], f"allow.{key}", p)
+            if senders is not None:
+                parsed[key] = senders
+    p.raise_if_any()
     return AllowPolicy(control=parsed.get("control", policy.control), commands=parsed.get("commands", policy.commands))
 
 
@@ -229,14 +224,13 @@ class SitlServer:
         self._codec = mavlink2.MAVLink(None, SITL_SYSID, SITL_COMPID)
         self._encoder = MessageEncoder(self.sim.model, self._codec)
         self._texts = StatusTextEncoder(self._codec)
-        self._links: list[MavLink] = []
-        self._tlog: TlogWriter | None = None
+        self._links: LinkSet | None = None
         self._external: _External | None = None
         self._pending: list[mavlink2.MAVLink_message] = []
         self._stop = asyncio.Event()
         self._logged_senders: set[tuple[str, int, int]] = set()
         for key in ("commands", "injections", "refused", "external_commands", "bad_external", "handler_errors",
-                    "ignored_foreign_control", "ignored_foreign_command"):
+                    "ignored_foreign_control", "denied_foreign_command"):
             self.counters.setdefault(key, 0)
 
     # ------------------------------------------------------------------ lifecycle
@@ -245,32 +239,22 @@ class SitlServer:
 
     def link_counters(self) -> dict[str, int]:
         """The links' counters summed (bad data, unsigned_rejected, ...)."""
-        out: dict[str, int] = {}
-        for link in self._links:
-            for k, v in link.counters.items():
-                out[k] = out.get(k, 0) + v
-        return out
+        return {} if self._links is None else self._links.link_counters()
 
     async def serve(self, urls: Sequence[str]) -> None:
         """Open the links, run until the scenario ends or :meth:`stop` / SIGINT / SIGTERM, close."""
         installed = install_stop_handlers(self.stop)
         try:
-            if self.options.tlog is not None:
-                self._tlog = TlogWriter(self.options.tlog)
-            for url in urls:
-                link = await MavLink.open(
-                    url, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message
-                )
-                if self.options.signing_key is not None:
-                    link.setup_signing(self.options.signing_key, sign_outgoing=True, allow_unsigned=None)
-                self._links.append(link)
+            # every link answers its peers; the link set records the tlog of all of them
+            self._links = await LinkSet.open(
+                urls, src_system=SITL_SYSID, src_component=SITL_COMPID, on_message=self._on_message,
+                tlog=self.options.tlog, signing_key=self.options.signing_key,
+            )
             await self._run()
         finally:
             remove_stop_handlers(installed)
-            for link in self._links:
-                await link.close()
-            if self._tlog is not None:
-                self._tlog.close()
+            if self._links is not None:
+                await self._links.close()
 
     async def _run(self) -> None:
         loop = asyncio.get_running_loop()
@@ -312,14 +296,8 @@ class SitlServer:
 
     def _send(self, messages: list[mavlink2.MAVLink_message]) -> None:
         """One tick's messages, batched into as few datagrams as fit (as autopilots do)."""
-        packets: list[bytes] = []
-        for link in self._links:
-            packets = link.send_batch(messages)
-        if not self._links:
-            packets = [bytes(m.pack(self._codec)) for m in messages]
-        if self._tlog is not None:
-            for packet in packets:
-                self._tlog.write(packet)
+        if self._links is not None:
+            self._links.send(messages)
 
     def _status(self, severity: int, text: str) -> None:
         self._pending.extend(self._texts.encode(severity, text))
@@ -327,8 +305,6 @@ class SitlServer:
     # ------------------------------------------------------------------ input
     def _on_message(self, msg: mavlink2.MAVLink_message, peer: Peer) -> None:
         try:
-            if self._tlog is not None:
-                self._tlog.write(bytes(msg.get_msgbuf()))
             msg_id = msg.get_msgId()
             if msg_id == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
                 self._on_command(msg)
@@ -338,28 +314,35 @@ class SitlServer:
             self.counters["handler_errors"] += 1
             logger.exception("SITL: handler failed on %s from %s", msg.get_type(), peer)
 
-    def _for_us(self, msg: mavlink2.MAVLink_message, target_system: int, kind: str) -> bool:
-        """Addressed to us (or broadcast) and from a sender the allow-list permits for ``kind``
-        ("control" or "command"); a foreign sender is counted and logged (loudly the first time per
-        sender and kind, for at most 64 senders, then quietly: a flood must not flood the log)."""
-        if target_system not in (0, SITL_SYSID):
-            return False
+    def _permitted(self, msg: mavlink2.MAVLink_message, kind: str) -> bool:
+        """From a sender the allow-list permits for ``kind`` ("control" or "command"); a foreign sender is
+        counted (``denied_foreign_command`` / ``ignored_foreign_control``) and logged (loudly the first
+        time per sender and kind, for at most 64 senders, then quietly: a flood must not flood the log)."""
         allow = self.options.allow
         system, component = msg.get_srcSystem(), msg.get_srcComponent()
         if (allow.control if kind == "control" else allow.commands).permits(system, component):
             return True
-        self.counters[f"ignored_foreign_{kind}"] += 1
+        verb = "denied" if kind == "command" else "ignored"
+        self.counters[f"{verb}_foreign_{kind}"] += 1
         sender = (kind, system, component)
         first = sender not in self._logged_senders and len(self._logged_senders) < 64
         if first:
             self._logged_senders.add(sender)
         logger.log(logging.WARNING if first else logging.DEBUG,
-                   "SITL: ignored %s from %d:%d (not in the allow-list: %s)%s", msg.get_type(), system, component,
+                   "SITL: %s %s from %d:%d (not in the allow-list: %s)%s", verb, msg.get_type(), system, component,
                    allow, "; further ones from it are only counted" if first else "")
         return False
 
+    def _ack(self, msg: mavlink2.MAVLink_message, result: int) -> None:
+        self._pending.append(
+            self._codec.command_ack_encode(msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())
+        )
+
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
-        if not self._for_us(msg, msg.target_system, "command"):
+        if msg.target_system not in (0, SITL_SYSID):
+            return
+        if not self._permitted(msg, "command"):
+            self._ack(msg, mavlink2.MAV_RESULT_DENIED)
             return
         self.counters["commands"] += 1
         result = mavlink2.MAV_RESULT_ACCEPTED
@@ -386,14 +369,10 @@ class SitlServer:
                     result = mavlink2.MAV_RESULT_FAILED
                     self.counters["handler_errors"] += 1
                     logger.exception("SITL: inject failed")
-        self._pending.append(
-            self._codec.command_ack_encode(
-                msg.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-            )
-        )
+        self._ack(msg, result)
 
     def _on_actuator_target(self, msg: mavlink2.MAVLink_message) -> None:
-        if not self._for_us(msg, msg.target_system, "control") or msg.group_mlx != 0:
+        if msg.target_system not in (0, SITL_SYSID) or msg.group_mlx != 0 or not self._permitted(msg, "control"):
             return
         n = self.sim.model.n_actuators
         controls = np.asarray(msg.controls[:n], dtype=float)

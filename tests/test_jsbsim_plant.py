@@ -12,7 +12,8 @@ from fdi_monitor import cli
 from fdi_monitor.config import load_monitor_config, load_scenario, load_vehicle
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, parse_scenario
-from fdi_monitor.runs.simulate import metrics, run_simulation
+from fdi_monitor.runs.metrics import metrics
+from fdi_monitor.runs.simulate import run_simulation
 from sim_bridge.jsbsim_plant import JsbsimSimulation
 from sim_bridge.plants import make_simulation, plant_kind
 from sim_bridge.sim import Simulation

@@ -1,4 +1,4 @@
-"""Report files of a run (DESIGN §4 contract): result.json, indicators.csv and paper-style figures.
+"""Report files of a run (the contract of docs/files.md): result.json, indicators.csv and paper-style figures.
 
 Figures (in the style of Rago et al. 1998):
 
@@ -23,7 +23,7 @@ import numpy as np
 
 from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.model.vehicle import VehicleModel
-from fdi_monitor.runs.simulate import RunTrace
+from fdi_monitor.runs.trace import RunTrace
 
 
 def fault_dicts(faults: tuple[FaultSpec, ...]) -> list[dict[str, object]]:
