@@ -46,11 +46,11 @@ from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample, TimelineRestart
 from fdi_monitor.live.inbox import Inbox
 from fdi_monitor.live.outputs import (
-    ACTUATOR_INDICATORS,
     DROPS_INDICATOR,
     MONITOR_COMPID,
     SENSOR_INDICATORS,
     MonitorOutputs,
+    actuator_indicator,
 )
 from fdi_monitor.live.watchdog import SilenceWatchdog
 from fdi_monitor.mavlink.link import Link, Peer
@@ -314,7 +314,7 @@ class MonitorService:
                 out[label] = float(1.0 - imm.probabilities(i)[0])
         act = imm.probabilities(len(imm.banks) - 1)
         for j, name in enumerate(self.model.actuators.names):
-            out[ACTUATOR_INDICATORS[name]] = float(act[j + 1])
+            out[actuator_indicator(name)] = float(act[j + 1])
         out[DROPS_INDICATOR] = float(self.total_drops())
         return out
 
