@@ -67,7 +67,10 @@ _SENSOR_TYPES = {
     mavlink2.FAILURE_TYPE_GARBAGE: "noisy",
     mavlink2.FAILURE_TYPE_WRONG: "bias",
 }
-_ACTUATOR_TYPES = {mavlink2.FAILURE_TYPE_OFF: "floating", mavlink2.FAILURE_TYPE_STUCK: "stuck"}
+_ACTUATOR_TYPES = {mavlink2.FAILURE_TYPE_OFF: "floating", mavlink2.FAILURE_TYPE_STUCK: "stuck",
+                   mavlink2.FAILURE_TYPE_WRONG: "loss"}
+#: Remaining effectiveness of an injected WRONG (loss) servo failure.
+INJECTED_LOSS_SCALE = 0.5
 #: Offset of an injected WRONG (bias) failure, per sensor, in each channel's unit: about 10-20 sigma.
 INJECTED_BIAS = {"gyro": 0.05, "accel": 0.5, "ahrs": 0.1, "gps": 1.0, "air_data": 3.0}
 
@@ -108,7 +111,8 @@ def fault_from_inject(sim: Simulation, unit: float, ftype: float, instance: floa
         raise CommandRefused(mavlink2.MAV_RESULT_UNSUPPORTED, f"failure type {t} is not simulated for {target}")
     mode = modes[t]
     value = INJECTED_BIAS[target.partition(":")[2]] if mode == "bias" else None
-    return FaultSpec(target=target, mode=mode, start_s=sim.t_s, value=value), target
+    scale = INJECTED_LOSS_SCALE if mode == "loss" else None
+    return FaultSpec(target=target, mode=mode, start_s=sim.t_s, value=value, scale=scale), target
 
 
 # ---------------------------------------------------------------------- who may command the vehicle

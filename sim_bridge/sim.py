@@ -8,7 +8,7 @@ One :meth:`Simulation.tick` advances vehicle time by one base period (10 ms):
    otherwise the built-in FCS's (an LQR on the no-failure model using the **true** state: it stands
    in for the vehicle's own autopilot);
 3. apply actuator faults (floating: no effect, i.e. the column of B is zero; stuck: held at its value
-   at onset) and step ``x_{k+1} = Ad x_k + Bd u_eff + w_k`` with turbulence ``w_k ~ N(0, Qd)``.
+   at onset; loss: the command scaled by the remaining effectiveness ``scale``) and step ``x_{k+1} = Ad x_k + Bd u_eff + w_k`` with turbulence ``w_k ~ N(0, Qd)``.
 
 The plant may run a scattered copy of the model (``plant.derivative_scatter``) while the monitor keeps
 the nominal one. Random streams are independent per purpose (scatter, turbulence, each sensor), derived
@@ -191,6 +191,8 @@ class Simulation:
                 held = self._stuck_actuators.get(f.target, float(self._u_prev[j]))
                 stuck_now[f.target] = held
                 effective[j] = held
+            elif f.mode == "loss" and f.scale is not None:
+                effective[j] = f.scale * command[j]
             else:
                 raise ConfigError(f"{self.scenario.source}: {f.target}: actuator mode {f.mode!r} is not simulated")
         self._stuck_actuators = stuck_now

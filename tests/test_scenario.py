@@ -123,7 +123,7 @@ def test_nominal() -> None:
 def test_all_modes_exercises_every_mode_on_disjoint_windows() -> None:
     scenario = load(SCENARIO_DIR / "all-modes.toml")
     assert scenario.name == "all-modes"
-    assert scenario.duration_s == 60.0
+    assert scenario.duration_s == 67.0
     sensor_modes = {f.mode for f in scenario.faults if f.kind == "sensor"}
     actuator_modes = {f.mode for f in scenario.faults if f.kind == "actuator"}
     assert sensor_modes == set(SENSOR_MODES)
@@ -187,7 +187,7 @@ BAD_FILES: dict[str, tuple[str, str, str]] = {
     "sensor mode on an actuator": (
         with_fault('target = "actuator:lon_L"\nmode = "no_signal"\nstart_s = 1.0\n'),
         "faults[0].mode",
-        "expected one of 'floating', 'stuck' for an actuator, got 'no_signal'",
+        "expected one of 'floating', 'stuck', 'loss' for an actuator, got 'no_signal'",
     ),
     "actuator mode on a sensor": (
         with_fault('target = "sensor:gps"\nmode = "floating"\nstart_s = 1.0\n'),
@@ -408,12 +408,32 @@ BAD_FILES: dict[str, tuple[str, str, str]] = {
     "scale for a non-noisy mode": (
         with_fault('target = "sensor:gps"\nmode = "stuck"\nscale = 10.0\nstart_s = 1.0\n'),
         "faults[0].scale",
-        "expected no scale for mode 'stuck' (only mode 'noisy' takes one), got float 10.0",
+        "expected no scale for mode 'stuck' (only modes 'noisy' and 'loss' take one), got float 10.0",
     ),
     "scale for an actuator": (
         with_fault('target = "actuator:coll_R"\nmode = "floating"\nscale = 10.0\nstart_s = 1.0\n'),
         "faults[0].scale",
         "expected no scale for mode 'floating'",
+    ),
+    "loss without scale": (
+        with_fault('target = "actuator:coll_R"\nmode = "loss"\nstart_s = 1.0\n'),
+        "faults[0].scale",
+        "expected a number in (0, 1) (the remaining effectiveness) for mode 'loss', got nothing",
+    ),
+    "loss scale not below one": (
+        with_fault('target = "actuator:coll_R"\nmode = "loss"\nscale = 1.0\nstart_s = 1.0\n'),
+        "faults[0].scale",
+        "expected a number in (0, 1) (the remaining effectiveness), got 1.0",
+    ),
+    "loss scale zero": (
+        with_fault('target = "actuator:lon_L"\nmode = "loss"\nscale = 0\nstart_s = 1.0\n'),
+        "faults[0].scale",
+        "expected a number in (0, 1) (the remaining effectiveness), got 0",
+    ),
+    "loss on a sensor": (
+        with_fault('target = "sensor:gps"\nmode = "loss"\nscale = 0.5\nstart_s = 1.0\n'),
+        "faults[0].mode",
+        "expected one of",
     ),
     "scale not above one": (
         with_fault('target = "sensor:gps"\nmode = "noisy"\nscale = 1.0\nstart_s = 1.0\n'),
@@ -576,6 +596,9 @@ def test_adjacent_windows_on_one_target_are_allowed() -> None:
         ({"target": "sensor:gps", "mode": "bias", "start_s": 0.0}, "value"),
         ({"target": "sensor:gps", "mode": "stuck", "start_s": 0.0, "scale": 3.0}, "scale"),
         ({"target": "sensor:gps", "mode": "noisy", "start_s": 0.0, "scale": 0.5}, "scale"),
+        ({"target": "actuator:elev", "mode": "loss", "start_s": 0.0}, "scale"),
+        ({"target": "actuator:elev", "mode": "loss", "start_s": 0.0, "scale": 1.5}, "scale"),
+        ({"target": "actuator:elev", "mode": "floating", "start_s": 0.0, "scale": 0.5}, "scale"),
         ({"target": "sensor:gps", "mode": "bias", "start_s": 0.0, "value": math.inf}, "value"),
     ],
 )
@@ -622,6 +645,8 @@ def valid_documents(draw: st.DrawFn) -> tuple[dict[str, Any], float]:
         fault: dict[str, Any] = {"target": target}
         if kind == "actuator":
             fault["mode"] = draw(st.sampled_from(ACTUATOR_MODES))
+            if fault["mode"] == "loss":
+                fault["scale"] = draw(st.floats(min_value=0.0, max_value=1.0, exclude_min=True, exclude_max=True))
         else:
             mode = draw(st.sampled_from(SENSOR_MODES))
             fault["mode"] = mode

@@ -158,6 +158,40 @@ def test_stuck_actuator_holds_its_value_at_onset(model: VehicleModel) -> None:
     assert outs[250].effective_rad[j] == outs[250].command_rad[j]
 
 
+def test_loss_of_effectiveness_scales_the_actuator(model: VehicleModel) -> None:
+    j = ACTUATORS.index("coll_L")
+    kick = np.zeros(7)
+    kick[j] = 0.02
+    half = np.zeros(7)
+    half[j] = 0.01
+    weak = Simulation(model, scenario(2.0, (FaultSpec("actuator:coll_L", "loss", 0.5, scale=0.5),)))
+    ref = Simulation(model, scenario(2.0))
+    for k in range(100):
+        a = weak.tick(kick)
+        b = ref.tick(half if k >= 50 else kick)
+        if k < 50:
+            assert a.effective_rad[j] == kick[j]
+        else:
+            assert a.effective_rad[j] == 0.5 * kick[j] and a.command_rad[j] == kick[j]
+    # same turbulence, and half the command from the onset on: the same flight
+    np.testing.assert_allclose(a.x_true, b.x_true, rtol=0, atol=1e-12)
+
+
+def test_inject_failure_servo_wrong_is_loss_at_half(model: VehicleModel) -> None:
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from sim_bridge.endpoint import fault_from_inject
+
+    sim = Simulation(model, scenario(5.0))
+    fault, target = fault_from_inject(sim, mavlink2.FAILURE_UNIT_SYSTEM_SERVO, mavlink2.FAILURE_TYPE_WRONG, 3)
+    assert target == "actuator:lon_L"
+    assert fault is not None and fault.mode == "loss" and fault.scale == 0.5
+    stuck, _ = fault_from_inject(sim, mavlink2.FAILURE_UNIT_SYSTEM_SERVO, mavlink2.FAILURE_TYPE_STUCK, 1)
+    assert stuck is not None and stuck.mode == "stuck" and stuck.scale is None
+    bias, _ = fault_from_inject(sim, mavlink2.FAILURE_UNIT_SENSOR_GPS, mavlink2.FAILURE_TYPE_WRONG, 0)
+    assert bias is not None and bias.mode == "bias" and bias.value == 1.0
+
+
 def test_runtime_injection_and_recovery(model: VehicleModel) -> None:
     sim = Simulation(model, scenario(5.0))
     for _ in range(100):

@@ -56,8 +56,9 @@ FaultKind = Literal["sensor", "actuator"]
 #: when the fault starts; ``bias``: ``value`` is added to the output.
 SENSOR_MODES: Final[tuple[str, ...]] = ("no_signal", "channel", "noisy", "stuck", "bias")
 #: Injectable actuator modes. ``floating``: the actuator produces no moment (zero column of B and D);
-#: ``stuck``: the actuator freezes at its position when the fault starts.
-ACTUATOR_MODES: Final[tuple[str, ...]] = ("floating", "stuck")
+#: ``stuck``: the actuator freezes at its position when the fault starts; ``loss``: loss of
+#: effectiveness, the actuator's effect scaled by ``scale`` (the remaining effectiveness, 0 < scale < 1).
+ACTUATOR_MODES: Final[tuple[str, ...]] = ("floating", "stuck", "loss")
 
 #: Sigma factor of a ``noisy`` fault whose file does not give ``scale``.
 DEFAULT_NOISE_SCALE: Final[float] = 10.0
@@ -160,7 +161,8 @@ class FaultSpec:
         Mode ``channel``: the failed channel (required). Modes ``noisy``, ``stuck``, ``bias``: restricts
         the fault to that channel (``None`` = every channel of the sensor). Not used otherwise.
     scale
-        Mode ``noisy`` only: factor (> 1) on the sensor's noise sigma.
+        Mode ``noisy``: factor (> 1) on the sensor's noise sigma. Mode ``loss`` (required): the
+        actuator's remaining effectiveness, 0 < scale < 1. Not used otherwise.
     value
         Mode ``bias`` only: the offset added to the output, in the channel's units.
     """
@@ -204,9 +206,8 @@ class FaultSpec:
         for key, expected in _option_rules(kind, self.mode, self.channel, self.scale, self.value):
             _require(False, f"FaultSpec.{key}", expected, getattr(self, key))
         if self.scale is not None:
-            _require(
-                self.scale > 1.0 and math.isfinite(self.scale), "FaultSpec.scale", "a number > 1", self.scale
-            )
+            expected, ok = _scale_rule(self.mode)
+            _require(math.isfinite(self.scale) and ok(self.scale), "FaultSpec.scale", expected, self.scale)
         if self.value is not None:
             _require(math.isfinite(self.value), "FaultSpec.value", "a finite number", self.value)
 
@@ -558,9 +559,8 @@ class _Parser:
 
         scale: float | None = None
         if "scale" in table:
-            scale = self.number(
-                f"{path}.scale", table["scale"], "a number > 1 (sigma factor)", lambda x: x > 1.0
-            )
+            scale_expected, scale_ok = _scale_rule(mode)
+            scale = self.number(f"{path}.scale", table["scale"], scale_expected, scale_ok)
 
         value: float | None = None
         if "value" in table:
@@ -632,13 +632,23 @@ def _option_rules(
         violations.append(
             ("channel", f"no channel for mode {mode!r} (only modes {_quoted(_CHANNEL_MODES)} take one)")
         )
-    if mode != "noisy" and scale is not None:
-        violations.append(("scale", f"no scale for mode {mode!r} (only mode 'noisy' takes one)"))
+    if mode == "loss" and scale is None:
+        violations.append(("scale", "a number in (0, 1) (the remaining effectiveness) for mode 'loss'"))
+    elif mode not in ("noisy", "loss") and scale is not None:
+        violations.append(("scale", f"no scale for mode {mode!r} (only modes 'noisy' and 'loss' take one)"))
     if mode == "bias" and value is None:
         violations.append(("value", "a finite number (the bias) for mode 'bias'"))
     elif mode != "bias" and value is not None:
         violations.append(("value", f"no value for mode {mode!r} (only mode 'bias' takes one)"))
     return violations
+
+
+def _scale_rule(mode: str | None) -> tuple[str, Callable[[float], bool]]:
+    """What ``scale`` must be: a sigma factor > 1 (``noisy``), a remaining effectiveness in (0, 1)
+    (``loss``)."""
+    if mode == "loss":
+        return "a number in (0, 1) (the remaining effectiveness)", lambda x: 0.0 < x < 1.0
+    return "a number > 1 (sigma factor)", lambda x: x > 1.0
 
 
 def _require(condition: bool, path: str, expected: str, got: object) -> None:
