@@ -8,7 +8,8 @@ One :meth:`Simulation.tick` advances vehicle time by one base period (10 ms):
    otherwise the built-in FCS's (an LQR on the no-failure model using the **true** state: it stands
    in for the vehicle's own autopilot);
 3. apply actuator faults (floating: no effect, i.e. the column of B is zero; stuck: held at its value
-   at onset; loss: the command scaled by the remaining effectiveness ``scale``) and step ``x_{k+1} = Ad x_k + Bd u_eff + w_k`` with turbulence ``w_k ~ N(0, Qd)``.
+   at onset; loss: the command scaled by the remaining effectiveness ``scale``) and step
+   ``x_{k+1} = Ad x_k + Bd u_eff + w_k`` with turbulence ``w_k ~ N(0, Qd)``.
 
 The plant may run a scattered copy of the model (``plant.derivative_scatter``) while the monitor keeps
 the nominal one. Random streams are independent per purpose (scatter, turbulence, each sensor), derived
