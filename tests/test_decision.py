@@ -129,12 +129,30 @@ def test_below_the_threshold_nothing_is_declared(ahrs: Bank) -> None:
 
 def test_belief_split_over_two_modes_of_one_sensor_still_declares_it(ahrs: Bank) -> None:
     """E.g. a dead accelerometer whose y channel reads about zero anyway: no_signal and channel:az
-    share the belief; the sensor has failed either way, reported with the more probable mode."""
+    share the belief and never settle; the sensor has failed either way, so after ``mode_wait_s`` it
+    is reported with the more probable mode."""
     d = BankDecision(ahrs, CONFIG)
-    events = feed(d, 3.0, [probs(ahrs, no_signal=0.5, channel_psi=0.45)] * 10)
+    events = feed(d, 3.0, [probs(ahrs, no_signal=0.5, channel_psi=0.45)] * 60)
     assert [(e.action, e.mode) for e in events] == [("declared", "no_signal")]
     assert events[0].probability == pytest.approx(0.95)
-    assert events[0].t_s == pytest.approx(3.04)
+    assert events[0].t_s == pytest.approx(3.0 + CONFIG.mode_wait_s)
+
+
+def test_the_mode_is_named_only_once_settled(ahrs: Bank) -> None:
+    """The AHRS onset case: the target is confirmed while channel:psi leads with 60-77 % of the mass
+    (a total failure whose roll and pitch have not shown yet); nothing is declared until no_signal
+    holds mode_share of it, and then no_signal is named, not channel:psi first."""
+    d = BankDecision(ahrs, CONFIG)
+    early = [probs(ahrs, channel_psi=0.6 + 0.01 * i, no_signal=0.39 - 0.01 * i) for i in range(15)]
+    late = [probs(ahrs, channel_psi=0.05, no_signal=0.95)] * 5
+    events = feed(d, 4.0, early + late)
+    assert [(e.t_s, e.action, e.mode) for e in events] == [(4.15, "declared", "no_signal")]
+
+
+def test_a_settled_mode_is_named_after_the_usual_confirmation(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, CONFIG)
+    events = feed(d, 4.0, [probs(ahrs, no_signal=0.9, channel_psi=0.095)] * 6)
+    assert [(e.t_s, e.mode) for e in events] == [(4.04, "no_signal")]
 
 
 # ================================================================================================= clear
@@ -188,23 +206,26 @@ def test_can_be_declared_again_after_clearing(ahrs: Bank) -> None:
 # ============================================================================================= switching
 
 
+SWITCH = DecisionConfig(0.9, 0.04, 0.5, 0.5, mode_switch_share=0.99, mode_switch_confirm_s=1.0, max_mode_changes=1)
+
+
 def test_switching_mode_clears_then_declares_at_the_same_time(ahrs: Bank) -> None:
     d = declared_decision(ahrs, channel_theta=0.97)
-    theta_then = probs(ahrs, channel_theta=0.02, no_signal=0.96)
-    events = feed(d, 2.0, [theta_then] * 5)
+    theta_then = probs(ahrs, channel_theta=0.005, no_signal=0.985)
+    events = feed(d, 2.0, [theta_then] * 101)
     assert events == [
-        Event(2.04, "cleared", "sensor:ahrs", "channel:theta", 0.02),
-        Event(2.04, "declared", "sensor:ahrs", "no_signal", 0.96),
+        Event(3.0, "cleared", "sensor:ahrs", "channel:theta", 0.005),
+        Event(3.0, "declared", "sensor:ahrs", "no_signal", 0.985),
     ]
     assert ahrs.hypotheses[d.declared if d.declared is not None else 0].label == "no_signal"
     # the old mode's clear timer does not fire later on its own
-    assert feed(d, 2.05, [theta_then] * 100) == []
+    assert feed(d, 3.01, [theta_then] * 100) == []
 
 
 def test_a_mode_change_is_a_switch_not_a_clear(ahrs: Bank) -> None:
-    """While the target stays failed a new mode is a cleared + declared pair once the new mode alone
-    has held the threshold for the confirmation time, even if clearing would be quicker."""
-    d = BankDecision(ahrs, DecisionConfig(0.9, 0.1, 0.5, 0.02))
+    """While the target stays failed a new mode is a cleared + declared pair once the new mode has
+    held mode_switch_share of the mass for mode_switch_confirm_s, even if clearing would be quicker."""
+    d = BankDecision(ahrs, DecisionConfig(0.9, 0.1, 0.5, 0.02, mode_switch_confirm_s=0.1))
     feed(d, 0.0, [probs(ahrs, channel_theta=0.97)] * 11)
     assert d.declared is not None
     events = feed(d, 1.0, [probs(ahrs, no_signal=0.96)] * 11)
@@ -212,6 +233,31 @@ def test_a_mode_change_is_a_switch_not_a_clear(ahrs: Bank) -> None:
         (1.1, "cleared", "channel:theta"),
         (1.1, "declared", "no_signal"),
     ]
+
+
+def test_a_near_tie_between_modes_does_not_switch(ahrs: Bank) -> None:
+    """A noisy accelerometer's belief wandering between two modes (98 % / 2 %) keeps the named mode."""
+    d = declared_decision(ahrs, noisy=0.97)
+    wander = [probs(ahrs, noisy=0.02, channel_phi=0.96), probs(ahrs, noisy=0.96, channel_phi=0.02)]
+    assert feed(d, 1.0, [wander[(i // 30) % 2] for i in range(600)]) == []
+    assert d.mode == "noisy"
+
+
+def test_at_most_one_mode_change_per_declaration(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, SWITCH)
+    modes = ["channel_theta", "no_signal", "noisy", "channel_phi"]
+    mus = [probs(ahrs, **{modes[(i // 200) % 4]: 0.999}) for i in range(1000)]
+    events = feed(d, 0.0, mus)
+    assert [(e.action, e.mode) for e in events] == [
+        ("declared", "channel:theta"), ("cleared", "channel:theta"), ("declared", "no_signal")
+    ]
+    assert d.mode_changes == 1
+    # a new declaration (after clearing) may change its mode once again
+    feed(d, 10.0, [probs(ahrs, noisy=0.01)] * 60)
+    assert d.declared is None
+    events = feed(d, 11.0, [probs(ahrs, noisy=0.99)] * 10 + [probs(ahrs, channel_psi=0.995)] * 110)
+    assert [(e.action, e.mode) for e in events] == [("declared", "noisy"), ("cleared", "noisy"),
+                                                    ("declared", "channel:psi")]
 
 
 # ================================================================================================ events
@@ -252,6 +298,15 @@ def test_event_labels_of_every_sensor_mode(banks: dict[str, Bank]) -> None:
         assert f"{e.target}:{e.mode}" == bank.hypotheses[index].column
 
 
+def test_statustext_names_target_mode_and_probability() -> None:
+    assert Event(1.0, "declared", "sensor:ahrs", "no_signal", 0.994).text == "FDI sensor:ahrs no_signal p=0.99"
+    assert Event(1.0, "cleared", "sensor:ahrs", "no_signal", 0.0).text == "FDI sensor:ahrs no_signal cleared p=0.00"
+    e = Event(1.0, "declared", "actuator:lon_L", "loss", 0.97, effectiveness=0.4987)
+    assert e.text == "FDI actuator:lon_L loss p=0.97 eff=0.50"
+    assert e.as_dict()["effectiveness"] == 0.4987
+    assert "effectiveness" not in Event(1.0, "declared", "sensor:gps", "noisy", 0.97).as_dict()
+
+
 def test_as_dict_rounds_to_microseconds_and_millionths() -> None:
     e = Event(1.23456789, "cleared", "sensor:gps", "channel:ve", 0.123456789)
     assert e.as_dict() == {
@@ -289,7 +344,7 @@ def test_a_hold_still_clears_and_changes_modes(ahrs: Bank) -> None:
     assert not d.recovering
     d = declared_decision(ahrs, no_signal=0.99)
     theta = probs(ahrs, channel_theta=0.95)
-    events = [e for i in range(6) for e in d.evaluate(round(1.0 + i * DT, 9), theta, hold=True)]
+    events = [e for i in range(101) for e in d.evaluate(round(1.0 + i * DT, 9), theta, hold=True)]
     assert [(e.action, e.mode) for e in events] == [("cleared", "no_signal"), ("declared", "channel:theta")]
 
 
@@ -312,5 +367,5 @@ def test_evaluate_log_decides_exactly_as_evaluate(banks: dict[str, Bank], steps:
         log_mu = np.log(mu)
         t = round(i * DT, 9)
         assert a.evaluate(t, np.exp(log_mu)) == b.evaluate_log(t, log_mu)
-        assert (a.declared, a._candidate, a._switch, a._clear_since) == (b.declared, b._candidate, b._switch,
-                                                                          b._clear_since)
+        assert (a.declared, a.mode, a._candidate, a._switch, a._clear_since) == (
+            b.declared, b.mode, b._candidate, b._switch, b._clear_since)

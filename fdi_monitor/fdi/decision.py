@@ -2,7 +2,9 @@
 
 Per bank at most one failure is declared at a time (the hypotheses of one bank are mutually
 exclusive); see :class:`BankDecision` for the rules. The two thresholds give hysteresis, the two
-confirmation times (vehicle time, from the first evaluation past the threshold) debounce.
+confirmation times (vehicle time, from the first evaluation past the threshold) debounce, and the mode
+rules make the named mode one a pilot can act on: named once settled, changed at most
+``max_mode_changes`` times per declaration.
 """
 
 from __future__ import annotations
@@ -23,49 +25,83 @@ _EPS = 1e-9  # times and probabilities within this of a threshold count as reach
 
 @dataclass(frozen=True)
 class Event:
-    """A failure event, as result.json, STATUSTEXT and MQTT carry it."""
+    """A failure event, as result.json, STATUSTEXT and MQTT carry it. ``effectiveness``: for mode
+    ``loss``, the estimated remaining effectiveness of the actuator (the probability-weighted grid
+    value); None otherwise (and then absent from :meth:`as_dict`)."""
 
     t_s: float
     action: Action
     target: str         # "sensor:ahrs", "actuator:lon_L"
-    mode: str           # "no_signal", "channel:theta", "noisy", "floating", "stale"
+    mode: str           # "no_signal", "channel:theta", "noisy", "floating", "stuck", "loss", "stale", ...
     probability: float
+    effectiveness: float | None = None
 
     def as_dict(self) -> dict[str, object]:
-        return {
+        out: dict[str, object] = {
             "t_s": round(self.t_s, 6),
             "action": self.action,
             "target": self.target,
             "mode": self.mode,
             "probability": round(self.probability, 6),
         }
+        if self.effectiveness is not None:
+            out["effectiveness"] = round(self.effectiveness, 6)
+        return out
+
+    @property
+    def text(self) -> str:
+        """The STATUSTEXT line: ``FDI sensor:ahrs no_signal p=0.99``, ``FDI actuator:lon_L loss p=0.97
+        eff=0.50``, ``FDI sensor:ahrs no_signal cleared p=0.00``."""
+        verb = "" if self.action == "declared" else " cleared"
+        eff = "" if self.effectiveness is None else f" eff={self.effectiveness:.2f}"
+        return f"FDI {self.target} {self.mode}{verb} p={self.probability:.2f}{eff}"
 
 
 class BankDecision:
     """The declare/clear state machine of one bank.
 
     Hypotheses that fail the same target form a group (a sensor bank: all its failure modes; the
-    actuator bank: one group per actuator). A target is declared when its group's posterior mass stays
-    >= ``declare_probability`` for ``declare_confirm_s``, with the group's most probable mode as the
-    mode: a dead accelerometer whose y channel reads about zero in hover (so ``no_signal`` and
-    ``channel:az`` explain the data equally) is still declared failed. The declared mode changes only
-    when another mode *alone* reaches ``declare_probability`` for the confirmation time (a cleared and
-    a declared event at the same instant), so near-ties do not flip-flop. A declared target is cleared
-    when its group's mass stays below ``clear_probability`` for ``clear_confirm_s``. Event
-    probabilities are the group mass (declared, cleared) or the mode's probability (mode changes).
+    actuator bank: one group per actuator); within a group, hypotheses with the same event mode (the
+    points of a ``loss`` grid) form one mode.
+
+    * **Declare**: a target is declared when its group's posterior mass stays >= ``declare_probability``
+      for ``declare_confirm_s`` *and* its mode has settled: the leading mode holds ``mode_share`` of
+      the group's mass. At the onset of a total AHRS failure ``channel:psi`` leads for about 0.2 s (the
+      heading jumps, roll and pitch read about zero either way) before ``no_signal`` takes over; it is
+      not named meanwhile. Modes the data cannot tell apart (a dead accelerometer: ``no_signal`` and
+      ``channel:az``) never settle: after ``mode_wait_s`` of confirmed mass the leading mode is named.
+    * **Mode change**: the declared mode changes only when another mode holds ``mode_switch_share``
+      of the group's mass for ``mode_switch_confirm_s``, at most ``max_mode_changes`` times per
+      declaration (a cleared and a declared event at the same instant).
+    * **Clear**: when the group's mass stays below ``clear_probability`` for ``clear_confirm_s``.
+
+    Event probabilities are the group mass (declared, cleared) or the mode's mass (mode changes).
     """
 
     def __init__(self, bank: Bank, config: DecisionConfig) -> None:
         self.bank = bank
         self.config = config
-        targets = [h.target for h in bank.hypotheses]
+        hyps = bank.hypotheses
+        targets = [h.target for h in hyps]
         self._group = [
             np.array([j for j in range(1, len(targets)) if targets[j] == targets[i]]) for i in range(len(targets))
         ]
-        self.declared: int | None = None
+        # the modes of each hypothesis's group: (mode name, member indices), in bank order
+        self._modes: list[list[tuple[str, NDArray[np.intp]]]] = []
+        for i in range(len(hyps)):
+            names: list[str] = []
+            for j in self._group[i]:
+                if hyps[j].mode not in names:
+                    names.append(hyps[j].mode)
+            self._modes.append([(m, np.array([j for j in self._group[i] if hyps[j].mode == m], dtype=np.intp))
+                                for m in names])
+        self._grid = np.array([math.nan if h.grid is None else h.grid for h in hyps])
+        self.declared: int | None = None       # a hypothesis of the declared target and mode
+        self.mode: str | None = None           # the declared mode
+        self.mode_changes = 0
         self._candidate: int | None = None      # group representative (a mode index) being confirmed
         self._candidate_since = 0.0
-        self._switch: int | None = None         # a mode of the declared target being confirmed
+        self._switch: str | None = None         # a mode of the declared target being confirmed
         self._switch_since = 0.0
         self._clear_since: float | None = None
         # evaluate's common case ("no target can reach the threshold"), as a bound on log mu[0]; the
@@ -75,6 +111,26 @@ class BankDecision:
     def group_mass(self, mu: NDArray[np.float64], index: int) -> float:
         """The posterior mass of every failure mode of hypothesis ``index``'s target."""
         return float(mu[self._group[index]].sum())
+
+    def _leading_mode(self, mu: NDArray[np.float64], index: int) -> tuple[str, float, int]:
+        """The most probable mode of ``index``'s target: its name, mass and most probable member."""
+        best_name, best_mass, best_member = "", -1.0, index
+        for name, members in self._modes[index]:
+            mass = float(mu[members].sum())
+            if mass > best_mass:
+                best_name, best_mass = name, mass
+                best_member = int(members[int(np.argmax(mu[members]))])
+        return best_name, best_mass, best_member
+
+    def effectiveness(self, mu: NDArray[np.float64], index: int) -> float | None:
+        """For a grid mode (``loss``): the probability-weighted grid value of ``index``'s mode."""
+        if math.isnan(self._grid[index]):
+            return None
+        mode = self.bank.hypotheses[index].mode
+        members = next(m for name, m in self._modes[index] if name == mode)
+        w = mu[members]
+        total = float(w.sum())
+        return float(self._grid[members].mean()) if total <= 0.0 else float(w @ self._grid[members] / total)
 
     @property
     def recovering(self) -> bool:
@@ -107,27 +163,37 @@ class BankDecision:
             # a (new) target
             if hold:
                 self._candidate = None
-            elif self.group_mass(mu, best) >= cfg.declare_probability:
+            elif (mass := self.group_mass(mu, best)) >= cfg.declare_probability - eps:
                 if self._candidate is None or hyps[self._candidate].target != hyps[best].target:
                     self._candidate, self._candidate_since = best, t_s
-                if t_s - self._candidate_since >= cfg.declare_confirm_s - eps:
+                waited = t_s - self._candidate_since
+                mode, mode_mass, member = self._leading_mode(mu, best)
+                settled = mode_mass >= cfg.mode_share * mass - eps or waited >= cfg.mode_wait_s - eps
+                if waited >= cfg.declare_confirm_s - eps and settled:
                     if declared is not None:
-                        events.append(self._event(t_s, "cleared", declared, self.group_mass(mu, declared)))
-                    events.append(self._event(t_s, "declared", best, self.group_mass(mu, best)))
-                    self.declared, self._candidate, self._switch, self._clear_since = best, None, None, None
+                        events.append(self._event(t_s, "cleared", declared, self.group_mass(mu, declared), mu))
+                    events.append(self._event(t_s, "declared", member, mass, mu))
+                    self.declared, self.mode, self.mode_changes = member, mode, 0
+                    self._candidate, self._switch, self._clear_since = None, None, None
                     return events
             else:
                 self._candidate = None
-        else:
+        elif declared is not None:
             self._candidate = None
             # a mode change within the declared target
-            if best != declared and mu[best] >= cfg.declare_probability:
-                if self._switch != best:
-                    self._switch, self._switch_since = best, t_s
-                if t_s - self._switch_since >= cfg.declare_confirm_s - eps:
-                    events.append(self._event(t_s, "cleared", declared, float(mu[declared])))
-                    events.append(self._event(t_s, "declared", best, float(mu[best])))
-                    self.declared, self._switch, self._clear_since = best, None, None
+            mass = self.group_mass(mu, declared)
+            mode, mode_mass, member = self._leading_mode(mu, declared)
+            if (mode != self.mode and self.mode_changes < cfg.max_mode_changes - eps
+                    and mode_mass >= cfg.mode_switch_share * mass - eps and mass >= cfg.declare_probability - eps):
+                if self._switch != mode:
+                    self._switch, self._switch_since = mode, t_s
+                if t_s - self._switch_since >= cfg.mode_switch_confirm_s - eps:
+                    old = self.mode or hyps[declared].mode
+                    old_mass = sum(float(mu[m].sum()) for name, m in self._modes[declared] if name == old)
+                    events.append(self._event(t_s, "cleared", declared, old_mass, mu))
+                    events.append(self._event(t_s, "declared", member, mode_mass, mu))
+                    self.declared, self.mode, self._switch, self._clear_since = member, mode, None, None
+                    self.mode_changes += 1
                     return events
             else:
                 self._switch = None
@@ -137,12 +203,14 @@ class BankDecision:
                 if self._clear_since is None:
                     self._clear_since = t_s
                 if t_s - self._clear_since >= cfg.clear_confirm_s - eps:
-                    events.append(self._event(t_s, "cleared", self.declared, mass))
-                    self.declared, self._clear_since, self._switch = None, None, None
+                    events.append(self._event(t_s, "cleared", self.declared, mass, mu))
+                    self.declared, self.mode, self._clear_since, self._switch = None, None, None, None
             else:
                 self._clear_since = None
         return events
 
-    def _event(self, t_s: float, action: Action, index: int, probability: float) -> Event:
+    def _event(self, t_s: float, action: Action, index: int, probability: float,
+               mu: NDArray[np.float64]) -> Event:
         h = self.bank.hypotheses[index]
-        return Event(t_s, action, h.target, h.label, probability)
+        mode = self.mode if action == "cleared" and self.mode is not None and index == self.declared else h.mode
+        return Event(t_s, action, h.target, mode, probability, self.effectiveness(mu, index))

@@ -40,7 +40,15 @@ class Hypothesis:
 
     bank: str       # "sensor:ahrs" or "actuator"
     target: str     # what fails: "sensor:ahrs", "actuator:lon_L"; the bank's target for nominal
-    label: str      # "nominal", "no_signal", "channel:theta", "noisy", "floating"
+    label: str      # "nominal", "no_signal", "channel:theta", "noisy", "floating", "loss:0.5"
+    #: a point of a grid over a failure's magnitude (``loss``: the remaining effectiveness); the
+    #: hypotheses of one grid share their event mode (the label without the grid value)
+    grid: float | None = None
+
+    @property
+    def mode(self) -> str:
+        """The event mode: the label, without the grid value (``loss:0.5`` -> ``loss``)."""
+        return self.label if self.grid is None else self.label.rpartition(":")[0]
 
     @property
     def column(self) -> str:

@@ -86,8 +86,9 @@ class FdiPipeline:
         for bank_index, d in enumerate(self.decisions):
             if d.declared is not None:
                 h = d.bank.hypotheses[d.declared]
-                mass = d.group_mass(self.imm.probabilities(bank_index), d.declared)
-                out.append(Event(t, "cleared", h.target, h.label, mass))
+                mu = self.imm.probabilities(bank_index)
+                mass = d.group_mass(mu, d.declared)
+                out.append(Event(t, "cleared", h.target, d.mode or h.mode, mass, d.effectiveness(mu, d.declared)))
         out.extend(Event(t, "cleared", f"sensor:{tr.name}", "stale", 0.0) for tr in self._tracks.values() if tr.stale)
         self.events.extend(out)
         self.restarts += 1
@@ -239,7 +240,7 @@ class FdiPipeline:
         for d in self.decisions:
             if d.declared is not None:
                 h = d.bank.hypotheses[d.declared]
-                out.append((h.target, h.label))
+                out.append((h.target, d.mode or h.mode))
         out.extend((f"sensor:{t.name}", "stale") for t in self._tracks.values() if t.stale)
         return out
 

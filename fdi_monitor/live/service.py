@@ -354,8 +354,7 @@ class MonitorService:
         for e in events:
             self.events.append(e)
             severity = mavlink2.MAV_SEVERITY_CRITICAL if e.action == "declared" else mavlink2.MAV_SEVERITY_NOTICE
-            verb = "" if e.action == "declared" else " cleared"
-            for m in self._texts.encode(severity, f"FDI {e.target} {e.mode}{verb} p={e.probability:.2f}"):
+            for m in self._texts.encode(severity, e.text):
                 self._send(m)
             if self._mqtt is not None:
                 self._mqtt.publish_event(e.as_dict())

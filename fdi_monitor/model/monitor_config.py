@@ -41,6 +41,16 @@ class DecisionConfig:
     declare_confirm_s: float = 0.04
     clear_probability: float = 0.5
     clear_confirm_s: float = 0.5
+    #: a target is named with its leading mode once that mode holds this share of the target's mass ...
+    mode_share: float = 0.9
+    #: ... or once the target has been confirmed this long without a settled mode (ties the data cannot
+    #: break, e.g. a dead accelerometer whose y channel reads about zero anyway)
+    mode_wait_s: float = 0.5
+    #: a declared target's mode changes only when another mode holds this share of its mass ...
+    mode_switch_share: float = 0.99
+    #: ... for this long, and at most ``max_mode_changes`` times per declaration
+    mode_switch_confirm_s: float = 1.0
+    max_mode_changes: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -87,6 +97,11 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "declare_confirm_s": (0.0, math.inf, True),
     "clear_probability": (0.0, 1.0, True),
     "clear_confirm_s": (0.0, math.inf, True),
+    "mode_share": (0.0, 1.0, True),
+    "mode_wait_s": (0.0, math.inf, True),
+    "mode_switch_share": (0.0, 1.0, True),
+    "mode_switch_confirm_s": (0.0, math.inf, True),
+    "max_mode_changes": (0.0, 1000.0, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
@@ -94,7 +109,8 @@ _STALE_RULES: dict[str, tuple[float, float, bool]] = {
 }
 _FTC_RULES: dict[str, tuple[float, float, bool]] = {"blend_rate_per_s": (0.0, math.inf, False)}
 #: Keys whose value is a probability (the message says so).
-_PROBABILITIES = frozenset({"probability_floor", "declare_probability", "clear_probability"})
+_PROBABILITIES = frozenset({"probability_floor", "declare_probability", "clear_probability", "mode_share",
+                            "mode_switch_share"})
 #: Sections the file may hold that no code reads yet: they must be empty, lest a setting be silently ignored.
 _RESERVED_SECTIONS: dict[str, str] = {
     "service": "the link and MAVLink options are command-line options (--link, --out, --sysid, --tlog)",
