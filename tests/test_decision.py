@@ -274,19 +274,45 @@ def test_actuator_events_name_the_actuator(banks: dict[str, Bank]) -> None:
     assert len(events) == 1
     e = events[0]
     assert (e.action, e.target, e.mode) == ("declared", "actuator:lon_L", "floating")
+    lon_l_modes = targets.count("actuator:lon_L")  # floating, stuck and the loss grid: one group
+    assert lon_l_modes == 2 + len(FdiConfig().loss_effectiveness_grid)
     assert e.as_dict() == {
         "t_s": 3.04,
         "action": "declared",
         "target": "actuator:lon_L",
         "mode": "floating",
-        "probability": 0.95,
+        "probability": round(0.95 + 0.001 * (lon_l_modes - 1), 6),
     }
+
+
+def test_a_loss_is_one_mode_reported_with_its_estimated_effectiveness(banks: dict[str, Bank]) -> None:
+    """The loss grid's hypotheses form one mode, ``loss``; the event carries the probability-weighted
+    remaining effectiveness (here (0.25 * 0.2 + 0.5 * 0.5 + 0.75 * 0.25) / 0.95)."""
+    bank = banks["actuator"]
+    labels = [h.column for h in bank.hypotheses]
+    mu = np.zeros(bank.size)
+    for label, p in (("loss:0.25", 0.2), ("loss:0.5", 0.5), ("loss:0.75", 0.25)):
+        mu[labels.index(f"actuator:coll_L:{label}")] = p
+    mu[0] = 0.05
+    (e,) = feed(BankDecision(bank, CONFIG), 1.0, [mu] * 5)
+    assert (e.target, e.mode) == ("actuator:coll_L", "loss")
+    assert e.effectiveness == pytest.approx((0.25 * 0.2 + 0.5 * 0.5 + 0.75 * 0.25) / 0.95, rel=1e-12)
+    assert e.probability == pytest.approx(0.95)
+    # a mass moving within the grid is not a mode change
+    moved = mu.copy()
+    moved[labels.index("actuator:coll_L:loss:0.25")] = 0.9
+    moved[labels.index("actuator:coll_L:loss:0.5")] = 0.02
+    moved[labels.index("actuator:coll_L:loss:0.75")] = 0.03
+    d = BankDecision(bank, CONFIG)
+    events = feed(d, 1.0, [mu] * 5 + [moved] * 200)
+    assert [(ev.action, ev.mode) for ev in events] == [("declared", "loss")]
 
 
 def test_event_labels_of_every_sensor_mode(banks: dict[str, Bank]) -> None:
     bank = banks["sensor:gyro"]
     assert [h.label for h in bank.hypotheses] == [
         "nominal", "no_signal", "channel:p", "channel:q", "channel:r", "noisy",
+        "stuck", "stuck:p", "stuck:q", "stuck:r", "bias", "bias:p", "bias:q", "bias:r",
     ]
     for index in range(1, bank.size):
         d = BankDecision(bank, CONFIG)

@@ -64,7 +64,7 @@ def test_predict_is_ad_x_plus_bd_au_and_ad_p_ad_plus_q() -> None:
     x_ref = np.stack([Ad @ x[m] + Bd @ (act_health[m] * u) for m in range(n_models)])
     P_ref = np.stack([Ad @ P[m] @ Ad.T + Q for m in range(n_models)])
 
-    kernels.predict(x, P, Ad, Bd, Q, act_health, u)
+    kernels.predict(x, P, Ad, Bd, Q, act_health * u[None, :])  # each model's effective input a_m * u
 
     np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(P, P_ref, rtol=1e-12, atol=1e-13)
@@ -79,7 +79,7 @@ def test_predict_symmetrises_an_unsymmetric_q() -> None:
     Q = spd(rng, n, 1e-3)
     Q_skewed = Q + 1e-4 * np.triu(np.ones((n, n)), 1)
     P_ref = P[0] + 0.5 * (Q_skewed + Q_skewed.T)
-    kernels.predict(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.ones((1, 7)), np.zeros(7))
+    kernels.predict(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.zeros((1, 7)))
     np.testing.assert_allclose(P[0], P_ref, rtol=1e-13, atol=1e-15)
     np.testing.assert_array_equal(P[0], P[0].T)
 
@@ -111,13 +111,14 @@ def channels(rng: np.random.Generator, n: int = 10, n_ch: int = 3, n_act: int = 
 
 
 def vector_update(
-    x: Array, P: Array, ch: Channels, a: Array, h: Array, f: Array
+    x: Array, P: Array, ch: Channels, a: Array, h: Array, f: Array, o: Array | None = None, e: Array | None = None
 ) -> tuple[Array, Array, float]:
-    """Textbook vector Kalman update of ``z = diag(h) (c0 + C x + D (a u)) + v``, ``v ~ N(0, diag(f r))``:
-    ``K = P H' S^-1`` (solve, no inverse), ``x+ = x + K nu``, ``P+ = (I - K H) P``; and ``log N(nu; 0, S)``."""
+    """Textbook vector Kalman update of ``z = diag(h) (c0 + C x + D (a u)) + o + v``,
+    ``v ~ N(0, diag(f r + e))``: ``K = P H' S^-1`` (solve, no inverse), ``x+ = x + K nu``,
+    ``P+ = (I - K H) P``; and ``log N(nu; 0, S)``."""
     H = h[:, None] * ch.C
-    offset = h * (ch.c0 + ch.D @ (a * ch.u))
-    R = np.diag(f * ch.r)
+    offset = h * (ch.c0 + ch.D @ (a * ch.u)) + (0.0 if o is None else o)
+    R = np.diag(f * ch.r + (0.0 if e is None else e))
     S = H @ P @ H.T + R
     nu = ch.z - offset - H @ x
     K = np.linalg.solve(S, H @ P).T  # S symmetric: K' = S^-1 H P
@@ -131,8 +132,10 @@ def run_scalar_updates(
     x: Array, P: Array, lo: int, hi: int, ch: Channels, act: Array, health: Array, variance: Array,
     shared: bool, loglik: Array, gate: float = math.inf,
 ) -> None:
+    zeros = np.zeros_like(health)
     kernels.scalar_updates(
-        x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u, act, health, variance, shared, loglik, gate
+        x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, act * ch.u[None, :], health, zeros, variance, zeros, shared,
+        loglik, gate, False, zeros, zeros.copy(), zeros.copy(),
     )
 
 
@@ -309,7 +312,9 @@ def test_mix_bank_computes_weights_and_predicted_probabilities() -> None:
     x, P, pi, mu = two_model_bank()
     c_ref, _, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
     log_mu = np.log(mu)
-    kernels.mix_bank(x, P, 1, log_mu, pi, math.log(1e-9))
+    w_self = np.zeros(2)
+    kernels.mix_bank(x, P, 1, log_mu, pi, math.log(1e-9), w_self)
+    np.testing.assert_allclose(w_self, [hand_mixed(*two_model_bank())[1][j, j] for j in range(2)], rtol=1e-13)
     np.testing.assert_allclose(np.exp(log_mu), c_ref, rtol=1e-13, atol=0)
     np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(P[1:3], P0_ref, rtol=1e-13, atol=1e-14)
@@ -320,7 +325,7 @@ def test_mix_bank_with_identity_transition_changes_nothing() -> None:
     x, P, _, mu = two_model_bank()
     x0, P0 = x.copy(), P.copy()
     log_mu = np.log(mu)
-    kernels.mix_bank(x, P, 1, log_mu, np.eye(2), math.log(1e-9))
+    kernels.mix_bank(x, P, 1, log_mu, np.eye(2), math.log(1e-9), np.zeros(2))
     np.testing.assert_allclose(np.exp(log_mu), mu, rtol=1e-15)
     np.testing.assert_allclose(x, x0, rtol=1e-15, atol=0)
     np.testing.assert_allclose(P, P0, rtol=1e-15, atol=0)
@@ -518,16 +523,23 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     u = ticks[59].command_rad
     # predict to tick 60 (the last ahrs sample was at 0.56 s), then hand-compute the update at 0.60 s
     imm.predict(u)
-    a_bar = np.broadcast_to(imm.expected_actuator_health(), (bank.stop, model.n_actuators))
-    np.testing.assert_allclose(imm.actuator_health[: bank.stop], a_bar, rtol=1e-13, atol=0)
+    ab = imm.actuator_bank
+    assert ab.actuator_health is not None and ab.actuator_held is not None
+    mu_act = imm.probabilities(len(imm.banks) - 1)
+    own_input = ab.actuator_health * u[None, :] + ab.actuator_held * imm.u_held
+    np.testing.assert_allclose(imm.u_eff[ab.first : ab.stop], own_input, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(imm.u_eff[: bank.stop], np.broadcast_to(mu_act @ own_input, (bank.stop, 7)),
+                               rtol=1e-12, atol=1e-15)
     t_s = 0.60
     z = ahrs.predict(ticks[60].x_true, u) + np.array([0.001, -0.002, 0.004])
     x, P = imm.x.copy(), imm.P.copy()
     mu = imm.probabilities(ahrs.index)
-    mu_act = imm.probabilities(len(imm.banks) - 1)
-    act = imm.actuator_health.copy()
+    u_eff = imm.u_eff.copy()
+    b, pb, z_prev = imm.bias[ahrs.index].copy(), imm.bias_var[ahrs.index].copy(), imm.z_prev[ahrs.index].copy()
+    assert bank.channel_held is not None and bank.channel_biased is not None
+    held, beta = bank.channel_held, bank.channel_biased
 
-    # 1. mixing with Pi(0.04 s)
+    # 1. mixing with Pi(0.04 s); a bias model keeps its bias with weight w_jj, the rest is a new N(0, prior)
     pi = bank.transition(0.04)
     c = pi.T @ mu
     w = pi * mu[:, None] / c[None, :]
@@ -537,38 +549,48 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
         [sum(w[i, j] * (P[sl][i] + np.outer(x[sl][i] - x0[j], x[sl][i] - x0[j])) for i in range(bank.size))
          for j in range(bank.size)]
     )
-    # 2. each hypothesis with its own model
-    ch = Channels(ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, u)
+    r = ahrs.sigma**2
+    prior = config.bias_prior_sigma_factor**2 * r
+    wjj = np.diag(w)[:, None]
+    b0 = np.where(beta > 0, wjj * b, b)
+    pb0 = np.where(beta > 0, wjj * (pb + (b - b0) ** 2) + (1 - wjj) * (prior + b0**2), pb)
+    # 2. each hypothesis with its own model: a frozen channel predicts z_prev, a biased one adds b0 (and
+    #    its variance)
+    ones = Channels(ahrs.C, ahrs.c0, ahrs.D, r, z, np.ones(7))
     post_x, post_ll = [], []
     for j in range(bank.size):
-        xj, _, llj = vector_update(x0[j], P0[j], ch, act[bank.first + j], bank.channel_health[j],
-                                   bank.channel_variance[j])
+        xj, _, llj = vector_update(x0[j], P0[j], ones, u_eff[bank.first + j], bank.channel_health[j],
+                                   bank.channel_variance[j], held[j] * z_prev + beta[j] * b0[j], beta[j] * pb0[j])
         post_x.append(xj)
         post_ll.append(llj)
     log_post = np.log(c) + np.array(post_ll)
     mu_post = np.exp(log_post - scipy.special.logsumexp(log_post))
     mu_post = np.maximum(mu_post, config.probability_floor)
     mu_post /= mu_post.sum()
-    # 3. the posterior-expected model for everybody else
+
+    imm.update(ahrs.index, t_s, z, u)
+
+    np.testing.assert_allclose(imm.probabilities(ahrs.index), mu_post, rtol=1e-8, atol=1e-15)
+    np.testing.assert_allclose(imm.x[sl], np.array(post_x), rtol=1e-9, atol=1e-11)
+    np.testing.assert_array_equal(imm.z_prev[ahrs.index], z)  # the next frozen prediction
+    # 3. the posterior-expected model for everybody else (with the kernel's posterior bias estimates)
+    b_post, pb_post = imm.bias[ahrs.index], imm.bias_var[ahrs.index]
     h_bar, f_bar = mu_post @ bank.channel_health, mu_post @ bank.channel_variance
-    ab = imm.actuator_bank
+    o_bar, e_bar = mu_post @ (held * z_prev + beta * b_post), mu_post @ (beta * pb_post)
+    np.testing.assert_allclose(imm.expected[ahrs.index].health, h_bar, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(imm.expected[ahrs.index].variance, f_bar, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(imm.expected[ahrs.index].offset, o_bar, rtol=1e-9, atol=1e-15)
+    np.testing.assert_allclose(imm.expected[ahrs.index].extra, e_bar, rtol=1e-9, atol=1e-20)
     act_ll = []
     act_x = []
     for m in range(ab.first, ab.stop):
-        xm, _, llm = vector_update(x[m], P[m], ch, act[m], h_bar, f_bar)
+        xm, _, llm = vector_update(x[m], P[m], ones, u_eff[m], h_bar, f_bar, o_bar, e_bar)
         act_x.append(xm)
         act_ll.append(llm)
     log_act = np.log(mu_act) + np.array(act_ll)
     mu_act_post = np.exp(log_act - scipy.special.logsumexp(log_act))
     mu_act_post = np.maximum(mu_act_post, config.probability_floor)
     mu_act_post /= mu_act_post.sum()
-
-    imm.update(ahrs.index, t_s, z, u)
-
-    np.testing.assert_allclose(imm.probabilities(ahrs.index), mu_post, rtol=1e-8, atol=1e-15)
-    np.testing.assert_allclose(imm.x[sl], np.array(post_x), rtol=1e-9, atol=1e-11)
-    np.testing.assert_allclose(imm.expected[ahrs.index].health, h_bar, rtol=1e-9, atol=1e-15)
-    np.testing.assert_allclose(imm.expected[ahrs.index].variance, f_bar, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(imm.x[ab.first : ab.stop], np.array(act_x), rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(imm.probabilities(len(imm.banks) - 1), mu_act_post, rtol=1e-8, atol=1e-15)
 
@@ -593,9 +615,10 @@ def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> No
 
     # what the stale (prior) expected model, health 1, would do to the actuator bank's nominal model
     dragged_x, dragged_P = before_x[ab.first : ab.first + 1].copy(), before_P[ab.first : ab.first + 1].copy()
+    zeros = np.zeros((1, 3))
     kernels.scalar_updates(
-        dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros(7),
-        np.ones((1, 7)), np.ones((1, 3)), np.ones((1, 3)), True, np.zeros(1), math.inf,
+        dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros((1, 7)),
+        np.ones((1, 3)), zeros, np.ones((1, 3)), zeros, True, np.zeros(1), math.inf, False, zeros, zeros, zeros,
     )
     assert abs(dragged_x[0, ipsi] - before_x[ab.first, ipsi]) > math.radians(20.0)
 
@@ -709,6 +732,10 @@ def check_invariants(imm: CoupledImm) -> None:
         mu = np.exp(log_mu)
         np.testing.assert_allclose(mu.sum(), 1.0, rtol=0, atol=1e-12)
         assert np.all(mu >= floor * (1.0 - 1e-9))
+    for b, pb in zip(imm.bias, imm.bias_var, strict=True):
+        assert np.all(np.isfinite(b)) and np.all(np.isfinite(pb)) and np.all(pb >= 0.0)
+    assert np.all(np.isfinite(imm.u_held)) and np.all(np.isfinite(imm.u_eff))
+    np.testing.assert_allclose(imm.controller_weights().sum(), 1.0, rtol=0, atol=1e-12)
 
 
 def run_ticks(model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float], str]]]]) -> None:
@@ -736,3 +763,128 @@ def test_imm_stays_finite_spd_and_normalised_on_arbitrary_readings(
     model: VehicleModel, ticks: list[tuple[list[float], list[tuple[int, list[float], str]]]]
 ) -> None:
     run_ticks(model, ticks)
+
+
+# ======================================================================== partial failures: closed forms
+
+
+def test_a_frozen_channel_scores_its_repeat_by_hand_and_leaves_the_state_alone() -> None:
+    """A stuck channel predicts the previous reading with variance f r (f tiny) and carries no
+    information about the state: log N(z - z_prev; 0, f r), x and P unchanged."""
+    rng = np.random.default_rng(11)
+    ch = channels(rng)
+    x = rng.standard_normal((1, 10))
+    P = stack_spd(rng, 1, 10)
+    x0, P0 = x.copy(), P.copy()
+    z_prev = ch.z + np.array([0.0, 1e-4, 0.0])  # channel 0 and 2 repeat exactly, channel 1 moved a bit
+    f = 1e-6
+    health = np.zeros((1, 3))
+    variance = np.full((1, 3), f)
+    offset = z_prev[None, :]
+    loglik = np.zeros(1)
+    zeros = np.zeros((1, 3))
+    kernels.scalar_updates(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, np.zeros((1, 7)), health, offset, variance,
+                           zeros, False, loglik, math.inf, False, zeros, zeros.copy(), zeros.copy())
+    by_hand = sum(-0.5 * ((ch.z[c] - z_prev[c]) ** 2 / (f * ch.r[c]) + math.log(2 * math.pi * f * ch.r[c]))
+                  for c in range(3))
+    assert loglik[0] == pytest.approx(by_hand, rel=1e-12)
+    np.testing.assert_array_equal(x, x0)
+    np.testing.assert_array_equal(P, P0)
+
+
+def test_a_biased_channel_updates_its_bias_by_hand() -> None:
+    """One channel, bias b with variance pb: s = c P c' + r + pb, nu = z - (c0 + c x + b), the bias
+    gains pb / s, its variance pb - pb^2 / s, the state P c' / s; log N(nu; 0, s)."""
+    rng = np.random.default_rng(12)
+    ch = channels(rng, n_ch=1)
+    x = rng.standard_normal((1, 10))
+    P = stack_spd(rng, 1, 10)
+    b, pb = np.array([[0.3]]), np.array([[2.0]])
+    c = ch.C[0]
+    s = c @ P[0] @ c + ch.r[0] + pb[0, 0]
+    nu = ch.z[0] - (ch.c0[0] + c @ x[0] + ch.D[0] @ ch.u + b[0, 0])
+    x_ref = x[0] + P[0] @ c * nu / s
+    b_ref, pb_ref = b[0, 0] + pb[0, 0] * nu / s, pb[0, 0] - pb[0, 0] ** 2 / s
+    loglik = np.zeros(1)
+    kernels.scalar_updates(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 1)), b.copy(),
+                           np.ones((1, 1)), pb.copy(), False, loglik, math.inf, True, np.ones((1, 1)), b, pb)
+    assert b[0, 0] == pytest.approx(b_ref, rel=1e-12)
+    assert pb[0, 0] == pytest.approx(pb_ref, rel=1e-12)
+    np.testing.assert_allclose(x[0], x_ref, rtol=1e-12, atol=1e-14)
+    assert loglik[0] == pytest.approx(-0.5 * (nu**2 / s + math.log(2 * math.pi * s)), rel=1e-12)
+
+
+def test_mix_fresh_is_the_moment_matched_own_and_new_mixture() -> None:
+    value, var = np.array([[2.0, 5.0]]), np.array([[0.5, 9.0]])
+    mask = np.array([[1.0, 0.0]])
+    kernels.mix_fresh(value, var, mask, np.array([0.8]), np.array([-1.0, 0.0]), np.array([4.0, 4.0]))
+    v0 = 0.8 * 2.0 + 0.2 * -1.0
+    assert value[0, 0] == pytest.approx(v0)
+    assert var[0, 0] == pytest.approx(0.8 * (0.5 + (2.0 - v0) ** 2) + 0.2 * (4.0 + (-1.0 - v0) ** 2))
+    assert (value[0, 1], var[0, 1]) == (5.0, 9.0)  # not masked: untouched
+
+
+def test_a_stuck_actuator_predicts_ad_x_plus_bd_with_its_held_position(model: VehicleModel) -> None:
+    """The stuck-lon_L model predicts ``Ad x + Bd (a * u) + Bd_j u_held`` (its column fed the held
+    position, not the command), and a floored stuck model's held position follows the previous
+    command (a fault starting now would hold it)."""
+    imm = CoupledImm(model, FdiConfig())
+    ab = imm.actuator_bank
+    j = model.actuators.names.index("lon_L")
+    m = next(i for i, h in enumerate(ab.hypotheses) if h.target == "actuator:lon_L" and h.label == "stuck")
+    u_prev = np.linspace(-0.01, 0.01, 7)
+    imm.log_mu[-1][:] = math.log(imm.config.probability_floor)  # every failure on the floor
+    imm.log_mu[-1][0] = 0.0
+    imm.predict(u_prev)
+    # a floored stuck model: its held position is (almost) the command before this tick's
+    np.testing.assert_allclose(imm.u_held[m, j], 0.0, atol=1e-9)  # the command before the first tick: zero
+    imm.log_mu[-1][:] = math.log(imm.config.probability_floor)  # (a sample's likelihoods would floor it)
+    imm.log_mu[-1][0] = 0.0
+    imm.predict(u_prev)
+    np.testing.assert_allclose(imm.u_held[m, j], u_prev[j], rtol=1e-3)
+    # now hand it a held position and make it probable: its prediction by hand
+    imm.u_held[m, j] = 0.05
+    imm.log_mu[-1][:] = math.log(1e-9)
+    imm.log_mu[-1][m] = 0.0
+    x, P = imm.x[ab.first + m].copy(), imm.P[ab.first + m].copy()
+    u = np.full(7, 0.002)
+    a = np.ones(7)
+    a[j] = 0.0
+    held = np.zeros(7)
+    held[j] = imm.u_held[m, j]
+    # mixing with mu_m = 1: the model keeps its own estimate (w_mm = 1 up to the transitions' 1e-9)
+    imm.predict(u)
+    x_ref = model.Ad @ x + model.Bd @ (a * u + held)
+    P_ref = model.Ad @ P @ model.Ad.T + imm.config.process_noise_scale * model.Qd
+    np.testing.assert_allclose(imm.x[ab.first + m], x_ref, rtol=1e-6, atol=1e-9)
+    np.testing.assert_allclose(imm.P[ab.first + m], P_ref, rtol=1e-6, atol=1e-12)
+    assert abs(imm.u_held[m, j] - 0.05) < 1e-4  # a probable stuck model keeps its held position
+
+
+def test_controller_weights_fold_the_actuator_bank_onto_the_ftc_controllers(model: VehicleModel) -> None:
+    imm = CoupledImm(model, FdiConfig())
+    ab = imm.actuator_bank
+    cols = [h.column for h in ab.hypotheses]
+    mu = np.zeros(ab.size)
+    mu[cols.index("actuator:nominal")] = 0.1
+    mu[cols.index("actuator:coll_L:floating")] = 0.2
+    mu[cols.index("actuator:coll_L:stuck")] = 0.3
+    mu[cols.index("actuator:lon_R:loss:0.25")] = 0.4
+    imm.log_mu[-1][:] = np.log(np.maximum(mu, 1e-300))
+    w = imm.controller_weights()
+    names = model.actuators.names
+    assert w[1 + names.index("coll_L")] == pytest.approx(0.5)
+    assert w[1 + names.index("lon_R")] == pytest.approx(0.4 * 0.75)
+    assert w[0] == pytest.approx(0.1 + 0.4 * 0.25)
+    assert w.sum() == pytest.approx(1.0, abs=1e-12)
+
+
+def test_the_bank_sizes_follow_the_vehicle(model: VehicleModel) -> None:
+    """Generated from the vehicle: per sensor of m > 1 channels 5 + 3 m models (nominal, no_signal,
+    noisy, stuck, bias and per channel channel/stuck/bias); the actuator bank 1 + M (2 + grid)."""
+    imm = CoupledImm(model, FdiConfig())
+    for bank, sensor in zip(imm.sensor_banks, model.sensors, strict=True):
+        assert bank.size == 5 + 3 * sensor.size
+    grid = len(FdiConfig().loss_effectiveness_grid)
+    assert imm.actuator_bank.size == 1 + model.n_actuators * (2 + grid)
+    assert imm.n_models == 100

@@ -322,19 +322,29 @@ def bank_posterior_by_hand(pipe: FdiPipeline, sensor: int, sample: Sample, u: Ar
     bank = imm.sensor_banks[sensor]
     assert bank.channel_health is not None and bank.channel_variance is not None
     s = pipe.model.sensors[sensor]
+    a_eff = imm.expected_actuator_health()  # no actuator stuck: every sensor-bank model's input is a_bar * u
     mu = imm.probabilities(sensor)
     pi = bank.transition(dt_s)
     c = pi.T @ mu
     w = pi * mu[:, None] / c[None, :]
     x, P = imm.x[bank.first : bank.stop], imm.P[bank.first : bank.stop]
+    assert bank.channel_held is not None and bank.channel_biased is not None
+    r = s.sigma**2 * imm.config.variance_scale(s.name)
+    prior = imm.config.bias_prior_sigma_factor**2 * r
     loglik = []
     for j in range(bank.size):
         x0 = w[:, j] @ x
         P0 = sum(w[i, j] * (P[i] + np.outer(x[i] - x0, x[i] - x0)) for i in range(bank.size))
         h, f = bank.channel_health[j], bank.channel_variance[j]
+        # a bias model keeps its own estimate with weight w_jj; the rest is a new bias, N(0, prior)
+        b, pb = imm.bias[sensor][j], imm.bias_var[sensor][j]
+        b0 = w[j, j] * b
+        pb0 = w[j, j] * (pb + (b - b0) ** 2) + (1 - w[j, j]) * (prior + b0**2)
+        beta = bank.channel_biased[j]
+        offset = bank.channel_held[j] * imm.z_prev[sensor] + beta * b0
         H = h[:, None] * s.C
-        nu = sample.z - h * (s.c0 + s.D @ (imm.actuator_health[bank.first + j] * u)) - H @ x0
-        S = H @ P0 @ H.T + np.diag(f * s.sigma**2)
+        nu = sample.z - h * (s.c0 + s.D @ (a_eff * u)) - offset - H @ x0
+        S = H @ P0 @ H.T + np.diag(f * r + beta * pb0)
         loglik.append(scipy.stats.multivariate_normal(np.zeros(s.size), S).logpdf(nu))
     post = np.exp(np.log(c) + loglik - scipy.special.logsumexp(np.log(c) + loglik))
     post = np.maximum(post, imm.config.probability_floor)

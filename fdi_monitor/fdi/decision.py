@@ -104,9 +104,16 @@ class BankDecision:
         self._switch: str | None = None         # a mode of the declared target being confirmed
         self._switch_since = 0.0
         self._clear_since: float | None = None
+        #: vehicle time of this bank's latest "cleared" event of a whole failure (not a mode change)
+        self.last_cleared_s = -math.inf
         # evaluate's common case ("no target can reach the threshold"), as a bound on log mu[0]; the
         # margin (far above exp's rounding) makes it imply evaluate's own test, so the result is the same
         self._log_quiet = math.log(1.0 - (config.declare_probability - _EPS)) + 1e-12
+
+    @property
+    def quiet(self) -> float:
+        """A bound on ``log mu[0]`` above which (and with nothing declared) no evaluation can declare."""
+        return self._log_quiet
 
     def group_mass(self, mu: NDArray[np.float64], index: int) -> float:
         """The posterior mass of every failure mode of hypothesis ``index``'s target."""
@@ -205,6 +212,7 @@ class BankDecision:
                 if t_s - self._clear_since >= cfg.clear_confirm_s - eps:
                     events.append(self._event(t_s, "cleared", self.declared, mass, mu))
                     self.declared, self.mode, self._clear_since, self._switch = None, None, None, None
+                    self.last_cleared_s = t_s
             else:
                 self._clear_since = None
         return events

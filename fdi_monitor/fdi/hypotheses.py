@@ -75,7 +75,10 @@ class Bank:
     sensor_index: int | None = None             # sensor banks: which sensor
     channel_health: FloatArray | None = None    # sensor banks: (n, channels) h
     channel_variance: FloatArray | None = None  # sensor banks: (n, channels) f
-    actuator_health: FloatArray | None = None   # actuator bank: (n, actuators) a
+    channel_held: FloatArray | None = None      # sensor banks: (n, channels) 1 = frozen (predicts z_{k-1})
+    channel_biased: FloatArray | None = None    # sensor banks: (n, channels) 1 = offset estimated
+    actuator_health: FloatArray | None = None   # actuator bank: (n, actuators) a (effectiveness)
+    actuator_held: FloatArray | None = None     # actuator bank: (n, actuators) 1 = held at u_held
 
     @property
     def size(self) -> int:
@@ -113,28 +116,56 @@ def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: 
     return G
 
 
+def _sensor_row(
+    m: int, config: FdiConfig, *, dead: FloatArray | None = None, factor: float = 1.0,
+    frozen: FloatArray | None = None, biased: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """One sensor hypothesis's per-channel health, variance factor, frozen flags and bias flags: dead
+    channels (``c0, C, D`` zeroed, noise at ``failed_variance_factor``), frozen ones (health 0, predict
+    the previous reading at ``frozen_variance_factor``), biased ones (health 1, offset estimated)."""
+    h, f = np.ones(m), np.full(m, factor)
+    if dead is not None:
+        h[dead > 0] = 0.0
+        f[dead > 0] = config.failed_variance_factor
+    held = np.zeros(m) if frozen is None else frozen.astype(float)
+    if frozen is not None:
+        h[frozen > 0] = 0.0
+        f[frozen > 0] = config.frozen_variance_factor
+    beta = np.zeros(m) if biased is None else biased.astype(float)
+    return h, f, held, beta
+
+
 def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
-    """The five sensor banks (in the model's sensor order) and the actuator bank, last."""
+    """The sensor banks (in the model's sensor order) and the actuator bank, last.
+
+    A sensor bank of ``m`` channels: ``nominal``, ``no_signal``, ``channel:<c>`` (``m > 1``), ``noisy``,
+    ``stuck``, ``stuck:<c>`` (``m > 1``), ``bias``, ``bias:<c>`` (``m > 1``). The actuator bank:
+    ``nominal``, then per actuator ``floating`` (all of them first, so index ``1 + j`` is actuator
+    ``j`` floating), then ``stuck`` per actuator, then ``loss:<e>`` per actuator and grid point ``e``
+    of ``config.loss_effectiveness_grid``.
+    """
     banks: list[Bank] = []
     first = 0
     for sensor in model.sensors:
         target = f"sensor:{sensor.name}"
         m = sensor.size
-        labels = [NOMINAL, "no_signal"]
-        health = [np.ones(m), np.zeros(m)]
-        variance = [np.ones(m), np.full(m, config.failed_variance_factor)]
-        if m > 1:
-            for i, channel in enumerate(sensor.channels):
-                labels.append(f"channel:{channel}")
-                h = np.ones(m)
-                h[i] = 0.0
-                f = np.ones(m)
-                f[i] = config.failed_variance_factor
-                health.append(h)
-                variance.append(f)
-        labels.append("noisy")
-        health.append(np.ones(m))
-        variance.append(np.full(m, config.noisy_variance_factor))
+        rows: list[tuple[str, FloatArray, FloatArray, FloatArray, FloatArray]] = []
+
+        every = np.ones(m)
+        one = [np.eye(m)[i] for i in range(m)]
+        per_channel = m > 1
+        rows.append((NOMINAL, *_sensor_row(m, config)))
+        rows.append(("no_signal", *_sensor_row(m, config, dead=every)))
+        if per_channel:
+            rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i])) for i, c in enumerate(sensor.channels))
+        rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
+        rows.append(("stuck", *_sensor_row(m, config, frozen=every)))
+        if per_channel:
+            rows.extend((f"stuck:{c}", *_sensor_row(m, config, frozen=one[i])) for i, c in enumerate(sensor.channels))
+        rows.append(("bias", *_sensor_row(m, config, biased=every)))
+        if per_channel:
+            rows.extend((f"bias:{c}", *_sensor_row(m, config, biased=one[i])) for i, c in enumerate(sensor.channels))
+        labels = [r[0] for r in rows]
         banks.append(
             Bank(
                 name=target,
@@ -144,26 +175,44 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
                     len(labels) - 1, config.sensor_failure_rate_per_h, config.sensor_recovery_rate_per_h
                 ),
                 sensor_index=sensor.index,
-                channel_health=np.array(health),
-                channel_variance=np.array(variance),
+                channel_health=np.array([r[1] for r in rows]),
+                channel_variance=np.array([r[2] for r in rows]),
+                channel_held=np.array([r[3] for r in rows]),
+                channel_biased=np.array([r[4] for r in rows]),
             )
         )
         first += len(labels)
     names = model.actuators.names
+    n_act = len(names)
     hyps = [Hypothesis(ACTUATOR_BANK, ACTUATOR_BANK, NOMINAL)]
-    health = [np.ones(len(names))]
+    health = [np.ones(n_act)]
+    held = [np.zeros(n_act)]
+    for kind in ("floating", "stuck"):
+        for j, name in enumerate(names):
+            hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", kind))
+            a = np.ones(n_act)
+            a[j] = 0.0
+            health.append(a)
+            s = np.zeros(n_act)
+            if kind == "stuck":
+                s[j] = 1.0
+            held.append(s)
     for j, name in enumerate(names):
-        hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", "floating"))
-        a = np.ones(len(names))
-        a[j] = 0.0
-        health.append(a)
+        for e in config.loss_effectiveness_grid:
+            hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", f"loss:{e:g}", grid=e))
+            a = np.ones(n_act)
+            a[j] = e
+            health.append(a)
+            held.append(np.zeros(n_act))
     banks.append(
         Bank(
             name=ACTUATOR_BANK,
             first=first,
             hypotheses=tuple(hyps),
-            generator=_generator(len(names), config.actuator_failure_rate_per_h, config.actuator_recovery_rate_per_h),
+            generator=_generator(len(hyps) - 1, config.actuator_failure_rate_per_h,
+                                 config.actuator_recovery_rate_per_h),
             actuator_health=np.array(health),
+            actuator_held=np.array(held),
         )
     )
     return tuple(banks)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,10 +45,37 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 @dataclass(frozen=True)
 class ExpectedSensor:
-    """A sensor bank's posterior-expected measurement model: per-channel health and variance factor."""
+    """A sensor bank's posterior-expected measurement model, per channel: health (gain on the model's
+    reading), variance factor, offset (frozen readings and bias estimates) and extra variance (of the
+    bias estimates)."""
 
     health: FloatArray
     variance: FloatArray
+    offset: FloatArray
+    extra: FloatArray
+
+
+class _SensorArgs(NamedTuple):
+    """What update_step takes for one sensor that never changes (looked up once per sample)."""
+
+    first: int
+    stop: int
+    C: FloatArray
+    c0: FloatArray
+    D: FloatArray
+    r: FloatArray
+    health: FloatArray
+    variance: FloatArray
+    held: FloatArray
+    biased: FloatArray
+    bias: FloatArray
+    bias_var: FloatArray
+    prior_var: FloatArray
+    z_prev: FloatArray
+    offset: FloatArray
+    extra: FloatArray
+    log_mu: FloatArray
+    w_self: FloatArray
 
 
 class CoupledImm:
@@ -77,14 +105,18 @@ class CoupledImm:
             view = self._log_mu_all[bank.first : bank.stop]
             view[:] = np.log(mu)
             self.log_mu.append(view)
-        # per-model actuator health: actuator models fixed, sensor-bank models follow a_bar
         ab = self.actuator_bank
-        own_health = ab.actuator_health
-        if own_health is None:  # built by build_banks; a Bank without it is a programming error
+        if ab.actuator_health is None or ab.actuator_held is None:  # build_banks sets them
             raise RuntimeError("actuator bank without actuator health")
-        self._act_health_own = own_health
-        self.actuator_health = np.ones((self.n_models, model.n_actuators))
-        self.actuator_health[ab.first : ab.stop] = own_health
+        self._act_health_own = ab.actuator_health
+        self._act_held_own = ab.actuator_held
+        #: each stuck model's held actuator positions (rad; only its stuck actuator's entry is used)
+        self.u_held = np.zeros((ab.size, model.n_actuators))
+        self._held_var = np.zeros((ab.size, model.n_actuators))
+        self._u_last = np.zeros(model.n_actuators)
+        #: each model's effective actuator input over the current tick (:func:`kernels.effective_inputs`)
+        self.u_eff = np.zeros((self.n_models, model.n_actuators))
+        self._w_self = np.zeros(max(b.size for b in self.banks))
         # measurement rows per sensor: c0, C, and D taken from the *continuous* B rows (accelerometer)
         self._c0 = [s.c0 for s in model.sensors]
         self._C = [s.C for s in model.sensors]
@@ -93,23 +125,40 @@ class CoupledImm:
         # False: mode probabilities frozen (warm-up) and no validation gate, so the states converge to the
         # measurements however far from trim the vehicle is when the filter (re)starts
         self.learning = True
+        #: False: the bias hypotheses are held at the floor (the pipeline's choice while the actuator bank
+        #: is not confidently nominal: the sensor banks' predictions then lag the vehicle, and a bias
+        #: hypothesis would explain the lag and keep it)
+        self.bias_allowed = True
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
         # each sensor's expected model, written in place by every update of its bank: the kernel
         # takes the (1, channels) arrays, ``expected`` holds 1-D views of them
-        self._expected_rows = [(np.ones((1, s.size)), np.ones((1, s.size))) for s in model.sensors]
-        self.expected = [ExpectedSensor(h[0], f[0]) for h, f in self._expected_rows]
+        self._expected_rows = [(np.ones((1, s.size)), np.ones((1, s.size)), np.zeros((1, s.size)),
+                                np.zeros((1, s.size))) for s in model.sensors]
+        self.expected = [ExpectedSensor(h[0], f[0], o[0], e[0]) for h, f, o, e in self._expected_rows]
+        #: per sensor: each bias model's bias estimates and their variances (bank size, channels)
+        self.bias: list[FloatArray] = []
+        self.bias_var: list[FloatArray] = []
+        #: per sensor: its previous sample (what a frozen channel repeats); the trim reading at first
+        self.z_prev = [s.c0.astype(float).copy() for s in model.sensors]
         self._loglik = np.zeros(self.n_models)
         self._no_mix = np.eye(1)
         # what update_step takes for each sensor that never changes (looked up once per sample)
-        self._update_args: list[tuple[int, int, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-                                      FloatArray, FloatArray, FloatArray, FloatArray]] = []
+        self._update_args: list[_SensorArgs] = []
         for i, bank in enumerate(self.sensor_banks):
-            if bank.channel_health is None or bank.channel_variance is None:
+            if (bank.channel_health is None or bank.channel_variance is None or bank.channel_held is None
+                    or bank.channel_biased is None):
                 raise RuntimeError(f"sensor bank {bank.name} without channel health")  # build_banks sets them
-            self._update_args.append((bank.first, bank.stop, self._C[i], self._c0[i], self._D[i], self._r[i],
-                                      bank.channel_health, bank.channel_variance, self.log_mu[i],
-                                      *self._expected_rows[i]))
+            m = model.sensors[i].size
+            prior_var = np.square(config.bias_prior_sigma_factor) * self._r[i]
+            self.bias.append(np.zeros((bank.size, m)))
+            self.bias_var.append(bank.channel_biased * prior_var[None, :])
+            self._update_args.append(_SensorArgs(
+                bank.first, bank.stop, self._C[i], self._c0[i], self._D[i], self._r[i],
+                bank.channel_health, bank.channel_variance, bank.channel_held, bank.channel_biased,
+                self.bias[i], self.bias_var[i], prior_var, self.z_prev[i],
+                np.zeros((bank.size, m)), np.zeros((bank.size, m)), self.log_mu[i], self._w_self[: bank.size],
+            ))
 
     # ------------------------------------------------------------------ probabilities
     def probabilities(self, bank_index: int) -> FloatArray:
@@ -122,8 +171,32 @@ class CoupledImm:
         return out
 
     def expected_actuator_health(self) -> FloatArray:
-        """``a_bar``: the actuator bank's posterior-weighted actuator health (1 = working)."""
+        """``a_bar``: the actuator bank's posterior-weighted actuator effectiveness (1 = working, 0 =
+        floating or stuck; a loss hypothesis contributes its grid value)."""
         out: FloatArray = self.probabilities(len(self.banks) - 1) @ self._act_health_own
+        return out
+
+    def controller_weights(self) -> FloatArray:
+        """The actuator bank's posteriors folded onto the MM-FTC's controllers (nominal, then one per
+        actuator designed without it): a floating or stuck actuator's mass goes to its controller, a
+        loss hypothesis of effectiveness ``e`` gives ``e`` of its mass to nominal and ``1 - e`` to
+        that actuator's controller. Sums to one."""
+        mu = self.probabilities(len(self.banks) - 1)
+        loss = 1.0 - self._act_health_own  # (hypotheses, actuators): 1 on a floating/stuck actuator
+        w = np.empty(self.model.n_actuators + 1)
+        w[1:] = mu @ loss
+        w[0] = 1.0 - w[1:].sum()
+        return w
+
+    def small_biases(self, sensor: int, min_sigma: float) -> NDArray[np.bool_]:
+        """Which of the sensor's bank hypotheses are bias hypotheses whose every estimated bias is below
+        ``min_sigma`` of its channel's (filter) sigma: an offset too small to call a failure."""
+        bank = self.sensor_banks[sensor]
+        biased = bank.channel_biased
+        if biased is None:  # build_banks sets it
+            raise RuntimeError(f"sensor bank {bank.name} without channel bias flags")
+        size = np.abs(self.bias[sensor]) / np.sqrt(self._r[sensor])[None, :]
+        out: NDArray[np.bool_] = np.asarray(biased.any(axis=1) & ~((size >= min_sigma) & (biased > 0)).any(axis=1))
         return out
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
@@ -154,23 +227,30 @@ class CoupledImm:
         """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
         ab = self.actuator_bank
         kernels.predict_step(
-            self.x, self.P, self._Ad, self._Bd, self._Q, self.actuator_health, np.asarray(u, dtype=np.float64),
+            self.x, self.P, self._Ad, self._Bd, self._Q, self.u_eff, np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
-            self._log_floor,
+            self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
         )
 
     # ------------------------------------------------------------------ update
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
-        """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
-        command applied when it was taken."""
-        first, stop, C, c0, D, r, health, variance, log_mu, exp_health, exp_variance = self._update_args[sensor]
+        """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``. The actuator input its
+        accelerometer-type rows (``D``) see is each model's effective input of the current tick, from
+        the command ``u`` given to the last :meth:`predict` (the pipeline passes that same command as
+        ``u``; it is recomputed here so an update without a predict sees ``u``)."""
+        a = self._update_args[sensor]
+        ab = self.actuator_bank
+        kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1], self._act_health_own,
+                                 self._act_held_own, self.u_held, self.u_eff)
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
+        exp_h, exp_f, exp_o, exp_e = self._expected_rows[sensor]
         kernels.update_step(
-            self.x, self.P, first, stop, self.actuator_bank.first, C, c0, D, r,
-            np.asarray(z, dtype=np.float64), np.asarray(u, dtype=np.float64), self.actuator_health,
-            health, variance, log_mu, self.log_mu[-1],
+            self.x, self.P, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
+            self.u_eff, a.health, a.variance, a.held, a.biased, a.bias, a.bias_var, a.prior_var, a.z_prev,
+            a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
-            self._log_floor, self._gate if self.learning else math.inf, exp_health, exp_variance, self._loglik,
+            self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
+            a.w_self, self.bias_allowed,
         )

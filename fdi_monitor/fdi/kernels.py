@@ -38,14 +38,15 @@ def _jit_contract(f: F) -> F:
 
 
 @_jit_fast
-def predict(x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A) -> None:
-    """``x_m <- Ad x_m + Bd (a_m * u)``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
-    exactly symmetric) for every model ``m``.
+def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A) -> None:
+    """``x_m <- Ad x_m + Bd u_eff_m``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
+    exactly symmetric) for every model ``m``; ``u_eff_m`` is model ``m``'s effective actuator input
+    (:func:`effective_inputs`).
 
     Only the nonzero entries of ``Ad`` enter the products (a hover model's discrete dynamics are
     mostly decoupled: 30 of the Eagle-Eye's 100 entries are nonzero), found once per call."""
     n_models, n = x.shape
-    n_act = u.shape[0]
+    n_act = u_eff.shape[1]
     # row i of Ad as (column, value) pairs
     nz_count = np.zeros(n, dtype=np.int64)
     nz_col = np.empty((n, n), dtype=np.int64)
@@ -59,17 +60,14 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A) -> None:
                 c += 1
         nz_count[i] = c
     xn = np.empty(n)
-    bu = np.empty(n_act)
     T = np.empty((n, n))
     for m in range(n_models):
-        for j in range(n_act):
-            bu[j] = act_health[m, j] * u[j]
         for i in range(n):
             acc = 0.0
             for c in range(nz_count[i]):
                 acc += nz_val[i, c] * x[m, nz_col[i, c]]
             for j in range(n_act):
-                acc += Bd[i, j] * bu[j]
+                acc += Bd[i, j] * u_eff[m, j]
             xn[i] = acc
         x[m, :] = xn
         # T = Ad P: row i of T combines the rows of P that row i of Ad picks
@@ -92,21 +90,49 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A) -> None:
                 P[m, j, i] = v
 
 
+@_jit
+def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_held: A, u_held: A, u_eff: A) -> None:
+    """Each model's effective actuator input: actuator-bank model ``i`` applies
+    ``a_i * u + s_i * u_held_i`` (effectiveness ``a``; a stuck actuator, ``s = 1``, applies its held
+    position, an affine term ``B_j u_held``); every other model (``0..act_first-1``) the actuator
+    bank's posterior-expected input ``sum_i mu_i (a_i * u + s_i * u_held_i)`` (the paper's expected
+    ``B(k)``, extended to the affine term)."""
+    size = act_log_mu.shape[0]
+    n_act = u.shape[0]
+    for j in range(n_act):
+        bar = 0.0
+        for i in range(size):
+            v = own_health[i, j] * u[j] + own_held[i, j] * u_held[i, j]
+            u_eff[act_first + i, j] = v
+            bar += math.exp(act_log_mu[i]) * v
+        for m in range(act_first):
+            u_eff[m, j] = bar
+
+
 @_jit_contract
 def scalar_updates(
-    x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u: A,
-    act_health: A, health: A, variance: A, shared: bool, loglik: A, gate: float,
+    x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u_eff: A,
+    health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A, gate: float,
+    update_bias: bool, biased: A, bias: A, bias_var: A, bias_informs_state: bool = True,
 ) -> None:
     """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample.
 
-    Model ``m`` sees channel ``c`` as ``h (c0_c + C_c x + D_c (a_m * u)) + v``, ``v ~ N(0, f r_c)``,
-    with ``(h, f) = (health, variance)[row, c]`` and ``row = 0`` if ``shared`` else ``m - lo``.
-    Adds each model's log-likelihood to ``loglik[m]``.
+    Model ``m`` sees channel ``c`` as ``h (c0_c + C_c x + D_c u_eff_m) + o + v``,
+    ``v ~ N(0, f r_c + e)``, with ``(h, o, f, e) = (health, offset, variance, extra)[row, c]`` and
+    ``row = 0`` if ``shared`` else ``m - lo``. ``o`` is a frozen channel's previous reading or a
+    biased channel's bias estimate, ``e`` that estimate's variance. Adds each model's log-likelihood to
+    ``loglik[m]``. With ``update_bias``, a channel with ``biased[row, c] = 1`` updates its bias
+    estimate ``bias[row, c]`` (variance ``bias_var``) instead of the state: gain ``bias_var / s``, with
+    ``s = c P c' + f r + bias_var``. The state of a bias hypothesis comes from the other channels and
+    sensors only, so the pair stays honest without a state-bias cross-covariance (updating both from
+    the same innovation without it made both overconfident: a bias model absorbing a transient then
+    passed its wrong state to the nominal model through mixing, and never let go).
 
     ``P <- P - (P c)(P c)' / s`` is computed element by element as ``P_ij - (pc_i pc_j) (1 / s)``: the
     product ``pc_i pc_j`` is the same number for ``(i, j)`` and ``(j, i)``, so a symmetric ``P`` stays
     exactly symmetric while every row is updated whole (contiguous, vectorised). Measurement rows are
-    mostly unit vectors: only the nonzero entries of ``C`` and ``D`` enter the products.
+    mostly unit vectors: only the nonzero entries of ``C`` and ``D`` enter the products. A channel with
+    ``h = 0`` (dead or frozen) carries no information about the state: only its likelihood is taken.
 
     Validation gate: an innovation beyond ``gate`` standard deviations does not update that model's
     state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
@@ -114,7 +140,7 @@ def scalar_updates(
     """
     n = x.shape[1]
     n_ch = C.shape[0]
-    n_act = u.shape[0]
+    n_act = u_eff.shape[1]
     # the nonzero entries of each channel's C and D rows
     c_count = np.zeros(n_ch, dtype=np.int64)
     c_col = np.empty((n_ch, n), dtype=np.int64)
@@ -134,15 +160,20 @@ def scalar_updates(
         row = 0 if shared else m - lo
         for ch in range(n_ch):
             h = health[row, ch]
-            var = variance[row, ch] * r[ch]
+            var = variance[row, ch] * r[ch] + extra[row, ch]
+            if h == 0.0:
+                nu = z[ch] - offset[row, ch]
+                nis = nu * nu / var
+                loglik[m] += -0.5 * (min(nis, gate * gate) + math.log(var) + _LOG_2PI)
+                continue
             pred = c0[ch]
             for q in range(c_count[ch]):
                 k = c_col[ch, q]
                 pred += C[ch, k] * x[m, k]
             for q in range(d_count[ch]):
                 j = d_col[ch, q]
-                pred += D[ch, j] * act_health[m, j] * u[j]
-            nu = z[ch] - h * pred
+                pred += D[ch, j] * u_eff[m, j]
+            nu = z[ch] - h * pred - offset[row, ch]
             # P c from the rows of P that c picks (P is exactly symmetric)
             for i in range(n):
                 pc[i] = 0.0
@@ -163,14 +194,20 @@ def scalar_updates(
                 loglik[m] += -0.5 * (gate * gate + math.log(s) + _LOG_2PI)
                 continue
             g = nu / s
+            inv_s = 1.0 / s
+            loglik[m] += -0.5 * (nis + math.log(s) + _LOG_2PI)
+            if update_bias and biased[row, ch] != 0.0:
+                pb = bias_var[row, ch]
+                bias[row, ch] += pb * g
+                bias_var[row, ch] = pb - pb * pb * inv_s
+                if not bias_informs_state:
+                    continue
             for i in range(n):
                 x[m, i] += pc[i] * g
-            inv_s = 1.0 / s
             for i in range(n):
                 pci = pc[i]
                 for j in range(n):
                     P[m, i, j] -= (pci * pc[j]) * inv_s
-            loglik[m] += -0.5 * (nis + math.log(s) + _LOG_2PI)
 
 
 @_jit
@@ -213,9 +250,11 @@ def log_normalise(log_mu: A, log_floor: float) -> None:
 
 
 @_jit
-def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float) -> None:
+def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self: A) -> None:
     """The IMM interaction step of one bank with transition matrix ``pi``: mixed estimates in place and
-    the predicted mode probabilities ``c_j = sum_i pi_ij mu_i`` written back to ``log_mu``."""
+    the predicted mode probabilities ``c_j = sum_i pi_ij mu_i`` written back to ``log_mu``;
+    ``w_self[j] = mu_{j|j}``, the weight of model ``j``'s own estimate in its mixed one (what its
+    per-model quantities, a held actuator position or a bias estimate, keep)."""
     size = log_mu.shape[0]
     mu = np.exp(log_mu)
     w = np.empty((size, size))
@@ -227,8 +266,30 @@ def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float) -> None
         for i in range(size):
             w[i, j] /= c
         log_mu[j] = math.log(c)
+        w_self[j] = w[j, j]
     log_normalise(log_mu, log_floor)
     mix(x, P, first, w, mu)
+
+
+@_jit
+def mix_fresh(value: A, var: A, mask: A, w_self: A, fresh: A, fresh_var: A) -> None:
+    """Mix a per-model quantity that exists only in its own model (a bias estimate, a held actuator
+    position): model ``j`` keeps its own ``(value, var)`` with weight ``w_self[j]``; the rest of its
+    mixed estimate comes from the other models, which hold no such quantity: there a failure starting
+    now would begin, at ``(fresh, fresh_var)`` (a bias: zero mean and its prior variance; a stuck
+    actuator: the position it is at). Moment-matched, only where ``mask`` is nonzero:
+    ``v0 = w v + (1 - w) v_f``, ``var0 = w (var + (v - v0)^2) + (1 - w) (var_f + (v_f - v0)^2)``."""
+    size, n = value.shape
+    for j in range(size):
+        w = w_self[j]
+        for c in range(n):
+            if mask[j, c] == 0.0:
+                continue
+            v = value[j, c]
+            vf = fresh[c]
+            v0 = w * v + (1.0 - w) * vf
+            var[j, c] = w * (var[j, c] + (v - v0) ** 2) + (1.0 - w) * (fresh_var[c] + (vf - v0) ** 2)
+            value[j, c] = v0
 
 
 @_jit
@@ -297,22 +358,19 @@ def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
 
 @_jit
 def predict_step(
-    x: A, P: A, Ad: A, Bd: A, Q: A, act_health: A, u: A,
-    act_first: int, act_log_mu: A, act_pi: A, own_health: A, log_floor: float,
+    x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, u: A,
+    act_first: int, act_log_mu: A, act_pi: A, own_health: A, own_held: A, u_held: A, held_var: A, u_last: A,
+    log_floor: float, w_self: A,
 ) -> None:
-    """One base tick of the coupled IMM: the actuator bank mixes with ``act_pi``, every sensor-bank
-    model (``0..act_first-1``) takes the actuator bank's posterior-expected health, then every model
-    predicts (:func:`predict`)."""
-    mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor)
-    size = act_log_mu.shape[0]
-    n_act = own_health.shape[1]
-    for j in range(n_act):
-        a_bar = 0.0
-        for i in range(size):
-            a_bar += math.exp(act_log_mu[i]) * own_health[i, j]
-        for m in range(act_first):
-            act_health[m, j] = a_bar
-    predict(x, P, Ad, Bd, Q, act_health, u)
+    """One base tick of the coupled IMM: the actuator bank mixes with ``act_pi`` (and its stuck
+    models' held positions with it: :func:`mix_fresh`, a stuck actuator starting now holds the
+    command of the tick before, ``u_last``); every model's effective input
+    (:func:`effective_inputs`); every model predicts (:func:`predict`); ``u_last <- u``."""
+    mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self)
+    mix_fresh(u_held, held_var, own_held, w_self, u_last, np.zeros(u.shape[0]))
+    effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff)
+    predict(x, P, Ad, Bd, Q, u_eff)
+    u_last[:] = u
 
 
 @_jit
@@ -331,43 +389,69 @@ def _take_likelihoods(log_mu: A, loglik: A, first: int, log_floor: float) -> Non
 @_jit
 def update_step(
     x: A, P: A, first: int, stop: int, act_first: int,
-    C: A, c0: A, D: A, r: A, z: A, u: A, act_health: A,
-    channel_health: A, channel_variance: A, log_mu: A, act_log_mu: A,
+    C: A, c0: A, D: A, r: A, z: A, u_eff: A,
+    channel_health: A, channel_variance: A, channel_held: A, channel_biased: A,
+    bias: A, bias_var: A, bias_prior_var: A, z_prev: A, offset: A, extra: A,
+    log_mu: A, act_log_mu: A,
     pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
-    expected_health: A, expected_variance: A, loglik: A,
+    expected_health: A, expected_variance: A, expected_offset: A, expected_extra: A, loglik: A, w_self: A,
+    bias_allowed: bool,
 ) -> None:
     """One sample of the sensor whose bank is models ``first..stop-1`` (see
-    :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``),
-    update it model by model, update its probabilities (if ``learning``), write its
-    posterior-expected channel health and variance, update every other model with them, and give the
-    actuator bank (models ``act_first..``) its likelihoods."""
-    if do_mix:
-        mix_bank(x, P, first, log_mu, pi, log_floor)
-    loglik[:] = 0.0
-    scalar_updates(x, P, first, stop, C, c0, D, r, z, u, act_health, channel_health, channel_variance,
-                   False, loglik, gate)
+    :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``; its
+    bias estimates with it, :func:`mix_fresh`), update it model by model (a frozen channel predicts
+    ``z_prev``, a biased one adds its bias estimate and updates it), update its probabilities (if
+    ``learning``), write its posterior-expected channel health, variance, offset and extra variance,
+    update every other model with them, give the actuator bank (models ``act_first..``) its
+    likelihoods, and keep ``z`` as the next ``z_prev``. Without ``bias_allowed`` the bias hypotheses
+    are held at the probability floor (their likelihood is taken as nil)."""
     size = stop - first
+    n_ch = channel_health.shape[1]
+    if do_mix:
+        mix_bank(x, P, first, log_mu, pi, log_floor, w_self)
+        mix_fresh(bias, bias_var, channel_biased, w_self, np.zeros(n_ch), bias_prior_var)
+    for i in range(size):
+        for c in range(n_ch):
+            offset[i, c] = channel_held[i, c] * z_prev[c] + channel_biased[i, c] * bias[i, c]
+            extra[i, c] = channel_biased[i, c] * bias_var[i, c]
+    loglik[:] = 0.0
+    scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
+                   False, loglik, gate, True, channel_biased, bias, bias_var)
+    if not bias_allowed:
+        for i in range(size):
+            for c in range(n_ch):
+                if channel_biased[i, c] != 0.0:
+                    loglik[first + i] = -1e300
+                    break
     if learning:
         _take_likelihoods(log_mu, loglik, first, log_floor)
-    n_ch = channel_health.shape[1]
     for c in range(n_ch):
         h = 0.0
         f = 0.0
+        o = 0.0
+        e = 0.0
         for i in range(size):
             mu = math.exp(log_mu[i])
             h += mu * channel_health[i, c]
             f += mu * channel_variance[i, c]
+            o += mu * (channel_held[i, c] * z_prev[c] + channel_biased[i, c] * bias[i, c])
+            e += mu * channel_biased[i, c] * bias_var[i, c]
         expected_health[0, c] = h
         expected_variance[0, c] = f
+        expected_offset[0, c] = o
+        expected_extra[0, c] = e
     n_models = x.shape[0]
     if first > 0:
-        scalar_updates(x, P, 0, first, C, c0, D, r, z, u, act_health, expected_health, expected_variance,
-                       True, loglik, gate)
+        scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
+                       expected_extra, True, loglik, gate, False, expected_extra, expected_extra, expected_extra)
     if stop < n_models:
-        scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u, act_health, expected_health, expected_variance,
-                       True, loglik, gate)
+        scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
+                       expected_variance, expected_extra, True, loglik, gate, False, expected_extra, expected_extra,
+                       expected_extra)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
+    for c in range(n_ch):
+        z_prev[c] = z[c]
 
 
 # ---------------------------------------------------------------------------- MM-FTC

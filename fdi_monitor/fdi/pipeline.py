@@ -70,6 +70,7 @@ class FdiPipeline:
             for s in model.sensors
         }
         self._dt = model.dt_s
+        self._log_bias_nominal = math.log(config.decision.bias_nominal_probability)
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -164,7 +165,20 @@ class FdiPipeline:
         # effect shows in their innovations as a sensor fault (gyro, right after a floating collective
         # comes back)
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
-        events = self.decisions[bank_index].evaluate_log(self.t_s, self.imm.log_mu[bank_index], hold=hold)
+        log_mu = self.imm.log_mu[bank_index]
+        decision = self.decisions[bank_index]
+        if bank_index < len(self.decisions) - 1 and not (decision.declared is None and log_mu[0] > decision.quiet):
+            # a bias hypothesis counts as a failure only once its bias is significant: its mass is the
+            # nominal's while it explains a small offset (a leftover of model error or of a transient)
+            small = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
+            if small.any():
+                mu = np.exp(log_mu)
+                mu[0] += mu[small].sum()
+                mu[small] = 0.0
+                events = decision.evaluate(self.t_s, mu, hold=hold)
+                self.events.extend(events)
+                return events
+        events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
         self.events.extend(events)
         return events
 
@@ -217,6 +231,12 @@ class FdiPipeline:
             events.append(ev)
             self.imm.forget_sample_time(track.index)
         track.last_t = sample.t_s
+        act = self.decisions[-1]
+        self.imm.bias_allowed = (
+            act.declared is None
+            and self.t_s - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
+            and float(self.imm.log_mu[-1][0]) >= self._log_bias_nominal
+        )
         self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index))
         return events

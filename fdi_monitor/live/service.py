@@ -370,7 +370,7 @@ class MonitorService:
         m = self.options.manoeuvre
         ramp = self.model.spec.controller.climb_ramp_s
         climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp)
-        weights = self.pipeline.imm.probabilities(len(self.pipeline.imm.banks) - 1)
+        weights = self.pipeline.imm.controller_weights()
         u = ftc.step(self.pipeline.estimate(), climb, weights)
         controls = [float(v) for v in self.model.actuators.normalise(u)] + [0.0]
         self._send(self._codec.set_actuator_control_target_encode(

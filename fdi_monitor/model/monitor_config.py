@@ -30,6 +30,12 @@ class FdiConfig:
     warmup_s: float = 2.0
     #: innovations beyond this many sigma do not update a model's state (gross-outlier gate)
     innovation_gate_sigma: float = 30.0
+    #: a frozen channel's prediction ``z_{k-1}`` has this variance factor on ``r`` (sigma x 1e-3)
+    frozen_variance_factor: float = 1e-6
+    #: a bias hypothesis's prior on a new bias: zero mean, this many of the channel's (filter) sigma
+    bias_prior_sigma_factor: float = 30.0
+    #: the loss-of-effectiveness hypotheses: remaining effectiveness of each grid point, in (0, 1)
+    loss_effectiveness_grid: tuple[float, ...] = (0.25, 0.5, 0.75)
 
     def variance_scale(self, sensor: str) -> float:
         return dict(self.measurement_variance_scale).get(sensor, 1.0)
@@ -51,6 +57,15 @@ class DecisionConfig:
     #: ... for this long, and at most ``max_mode_changes`` times per declaration
     mode_switch_confirm_s: float = 1.0
     max_mode_changes: float = 1.0
+    #: the bias hypotheses stay on the floor for this long after an actuator failure is cleared (the
+    #: sensor banks' states, predicted with the actuator failed, catch up meanwhile)
+    bias_recovery_grace_s: float = 1.0
+    #: a bias hypothesis is a failure only while its estimated bias is at least this many of the
+    #: channel's (filter) sigma; below, its mass counts as the nominal's for the decisions
+    bias_min_sigma: float = 5.0
+    #: the sensor banks' bias hypotheses learn only while the actuator bank's nominal holds at least this
+    #: probability, no actuator failure is declared and none was cleared within ``bias_recovery_grace_s``
+    bias_nominal_probability: float = 0.99
 
 
 @dataclass(frozen=True)
@@ -91,6 +106,8 @@ _FDI_RULES: dict[str, tuple[float, float, bool]] = {
     "probability_floor": (0.0, 0.01, False),
     "warmup_s": (0.0, 600.0, True),
     "innovation_gate_sigma": (1.0, math.inf, False),
+    "frozen_variance_factor": (0.0, 1.0, False),
+    "bias_prior_sigma_factor": (0.0, math.inf, False),
 }
 _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "declare_probability": (0.0, 1.0, True),
@@ -102,6 +119,9 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "mode_switch_share": (0.0, 1.0, True),
     "mode_switch_confirm_s": (0.0, math.inf, True),
     "max_mode_changes": (0.0, 1000.0, True),
+    "bias_recovery_grace_s": (0.0, 600.0, True),
+    "bias_min_sigma": (0.0, math.inf, True),
+    "bias_nominal_probability": (0.0, 1.0, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
@@ -110,7 +130,7 @@ _STALE_RULES: dict[str, tuple[float, float, bool]] = {
 _FTC_RULES: dict[str, tuple[float, float, bool]] = {"blend_rate_per_s": (0.0, math.inf, False)}
 #: Keys whose value is a probability (the message says so).
 _PROBABILITIES = frozenset({"probability_floor", "declare_probability", "clear_probability", "mode_share",
-                            "mode_switch_share"})
+                            "mode_switch_share", "bias_nominal_probability"})
 #: Sections the file may hold that no code reads yet: they must be empty, lest a setting be silently ignored.
 _RESERVED_SECTIONS: dict[str, str] = {
     "service": "the link and MAVLink options are command-line options (--link, --out, --sysid, --tlog)",
@@ -136,7 +156,7 @@ def _numbers(
         return out
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
-        if key in ("initial_sigma", "measurement_variance_scale") and section == "fdi":
+        if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid") and section == "fdi":
             continue
         if key not in rules:
             problems.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -217,6 +237,21 @@ def parse_monitor_config(
                 f"{source}: fdi.initial_sigma: expected a list of {n_states} positive numbers "
                 f"(one per state), got {raw!r}"
             )
+    grid: tuple[float, ...] = FdiConfig.loss_effectiveness_grid
+    if isinstance(raw_fdi, Mapping) and "loss_effectiveness_grid" in raw_fdi:
+        raw = raw_fdi["loss_effectiveness_grid"]
+        if (
+            isinstance(raw, list)
+            and 1 <= len(raw) <= 8
+            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 < v < 1.0 for v in raw)
+            and len(set(raw)) == len(raw)
+        ):
+            grid = tuple(float(v) for v in raw)
+        else:
+            problems.append(
+                f"{source}: fdi.loss_effectiveness_grid: expected a list of 1 to 8 distinct numbers in (0, 1) "
+                f"(remaining effectiveness), got {raw!r}"
+            )
     scales: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _variance_scales(raw_fdi["measurement_variance_scale"], source, tuple(sensors), problems)
@@ -232,7 +267,7 @@ def parse_monitor_config(
     if problems:
         raise ConfigError("\n".join(problems))
     return MonitorConfig(
-        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales),
+        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid),
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),

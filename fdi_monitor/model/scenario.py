@@ -223,11 +223,13 @@ class FaultSpec:
 
     @property
     def label(self) -> str:
-        """The mode as events and indicator columns name it: ``"channel:theta"`` for a channel fault,
-        the mode itself (``"no_signal"``, ``"noisy"``, ``"stuck"``, ``"bias"``, ``"floating"``) otherwise.
+        """The mode as events name it: ``"channel:theta"`` for a channel fault, ``"stuck:theta"`` and
+        ``"bias:theta"`` for a frozen or biased channel, the mode itself (``"no_signal"``, ``"noisy"``,
+        ``"stuck"``, ``"bias"``, ``"floating"``, ``"loss"``) otherwise (a ``noisy`` fault restricted to
+        one channel is still ``"noisy"``: the monitor has no per-channel noisy mode).
         """
-        if self.mode == "channel":
-            return f"channel:{self.channel}"
+        if self.mode == "channel" or (self.mode in ("stuck", "bias") and self.channel is not None):
+            return f"{self.mode}:{self.channel}"
         return self.mode
 
     def active_at(self, t_s: float) -> bool:

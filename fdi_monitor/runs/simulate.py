@@ -85,7 +85,6 @@ def run_simulation(
     if controller != "fcs":
         ftc = MultipleModelController(model, design_gains(model, model.spec.controller),
                                       blend_rate_per_s=config.ftc.blend_rate_per_s)
-    ab = len(pipe.imm.banks) - 1
     nominal_w = np.zeros(model.n_actuators + 1)
     nominal_w[0] = 1.0
     n_ticks = round(scenario.duration_s * model.spec.base_rate_hz) + 1
@@ -107,7 +106,7 @@ def run_simulation(
             weights[i] = nominal_w
         else:
             if controller == "mm-ftc":
-                target = pipe.imm.probabilities(ab)
+                target = pipe.imm.controller_weights()
             elif controller == "oracle":
                 target = _oracle_weights(model, sim.faults(), sim.t_s)
             else:
