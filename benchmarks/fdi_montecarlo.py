@@ -116,26 +116,52 @@ class FailureCase:
     label: str                  # the IMM's hypothesis label: no_signal | channel:theta | noisy | floating
     channel: str | None = None
     scale: float | None = None
+    value: float | None = None
 
     @property
     def name(self) -> str:
         return f"{self.target} {self.label}"
 
     def fault(self, onset_s: float) -> FaultSpec:
-        return FaultSpec(self.target, self.mode, onset_s, channel=self.channel, scale=self.scale)
+        return FaultSpec(self.target, self.mode, onset_s, channel=self.channel, scale=self.scale, value=self.value)
 
 
-def failure_cases(model: VehicleModel) -> tuple[FailureCase, ...]:
-    """Every single failure the IMM hypothesises, in the model's sensor and actuator order."""
-    cases: list[FailureCase] = []
+#: Which failure cases to fly: the total / noisy / floating ones, the partial ones, or both.
+CASE_SETS = ("total", "partial", "all")
+#: Bias of the injected ``bias`` failures, in the channel's sensor sigma (the issue's "10-sigma bias").
+BIAS_SIGMA = 10.0
+#: Remaining effectiveness of the injected ``loss`` failures (what MAV_CMD_INJECT_FAILURE WRONG injects).
+LOSS_SCALE = 0.5
+
+
+def failure_cases(model: VehicleModel, which: str = "all") -> tuple[FailureCase, ...]:
+    """Every single failure the IMM hypothesises: ``total`` (no_signal, channel, noisy, floating, in the
+    model's sensor and actuator order: the cases, seeds and onsets of the earlier benchmark),
+    ``partial`` (frozen sensor and channel, a 10-sigma bias on one channel and on every channel, a
+    stuck actuator, a loss of effectiveness to 0.5), or ``all`` (total first, then partial)."""
+    total: list[FailureCase] = []
     for s in model.sensors:
         target = f"sensor:{s.name}"
-        cases.append(FailureCase(target, "no_signal", "no_signal"))
+        total.append(FailureCase(target, "no_signal", "no_signal"))
         if s.size > 1:
-            cases.extend(FailureCase(target, "channel", f"channel:{c}", channel=c) for c in s.channels)
-        cases.append(FailureCase(target, "noisy", "noisy", scale=NOISY_SCALE))
-    cases.extend(FailureCase(f"actuator:{a}", "floating", "floating") for a in model.actuators.names)
-    return tuple(cases)
+            total.extend(FailureCase(target, "channel", f"channel:{c}", channel=c) for c in s.channels)
+        total.append(FailureCase(target, "noisy", "noisy", scale=NOISY_SCALE))
+    total.extend(FailureCase(f"actuator:{a}", "floating", "floating") for a in model.actuators.names)
+    partial: list[FailureCase] = []
+    for s in model.sensors:
+        target = f"sensor:{s.name}"
+        partial.append(FailureCase(target, "stuck", "stuck"))
+        if s.size > 1:
+            partial.extend(FailureCase(target, "stuck", f"stuck:{c}", channel=c) for c in s.channels)
+            partial.extend(FailureCase(target, "bias", f"bias:{c}", channel=c, value=BIAS_SIGMA * float(sig))
+                           for c, sig in zip(s.channels, s.sigma, strict=True))
+        # every channel biased (one value for all: 10 of the sensor's largest sigma)
+        partial.append(FailureCase(target, "bias", "bias", value=BIAS_SIGMA * float(max(s.sigma))))
+    for a in model.actuators.names:
+        partial.append(FailureCase(f"actuator:{a}", "stuck", "stuck"))
+        partial.append(FailureCase(f"actuator:{a}", "loss", "loss", scale=LOSS_SCALE))
+    chosen = (total if which in ("total", "all") else []) + (partial if which in ("partial", "all") else [])
+    return tuple(chosen)
 
 
 @dataclass(frozen=True)
@@ -638,6 +664,10 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--filterpy-ticks", type=int, default=None, help="ticks timed for filterpy (default 300)")
     p.add_argument("--out", type=Path, default=None, help=f"Markdown output (default {DEFAULT_OUT})")
     p.add_argument("--quick", action="store_true", help="tiny version for a smoke test (2 failures, 1 seed)")
+    p.add_argument("--cases", choices=CASE_SETS, default="all", help="which failures to fly (default all)")
+    p.add_argument("--only", action="append", default=[],
+                   help="fly only the failures whose name starts with this (repeatable), e.g. 'actuator:coll_L'")
+    p.add_argument("--no-compute", action="store_true", help="skip the compute (timing) table")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--vehicle", default=str(DEFAULT_VEHICLE), help="vehicle model file")
     p.add_argument("--monitor", default=str(DEFAULT_MONITOR), help="monitor configuration file")
@@ -673,12 +703,15 @@ def main(argv: Sequence[str] | None = None) -> str:
         declare_fraction=args.gate_declare_fraction,
         clear_fraction=args.gate_clear_fraction,
     )
-    cases = failure_cases(model)
+    cases = failure_cases(model, args.cases)
+    if args.only:
+        cases = tuple(c for c in cases if any(c.name.startswith(o) for o in args.only))
     if args.quick:
         cases = tuple(c for c in cases if c.name in ("sensor:air_data no_signal", "actuator:lon_L floating"))
     specs = make_runs(cases, args.seeds, args.duration, args.nominal_hours, args.nominal_run_s)
 
-    compute = compute_table(model, config, gate, args.duration, args.filterpy_ticks)
+    compute = "(skipped: --no-compute)" if args.no_compute else compute_table(
+        model, config, gate, args.duration, args.filterpy_ticks)
 
     results: list[RunResult] = []
     iterator = _run_all(specs, args.jobs, (args.vehicle, args.monitor, gate))

@@ -64,7 +64,7 @@ def test_predict_is_ad_x_plus_bd_au_and_ad_p_ad_plus_q() -> None:
     x_ref = np.stack([Ad @ x[m] + Bd @ (act_health[m] * u) for m in range(n_models)])
     P_ref = np.stack([Ad @ P[m] @ Ad.T + Q for m in range(n_models)])
 
-    kernels.predict(x, P, Ad, Bd, Q, act_health * u[None, :])  # each model's effective input a_m * u
+    kernels.predict(x, P, Ad, Bd, Q, act_health * u[None, :], np.arange(n_models))  # each model's effective input a_m * u
 
     np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(P, P_ref, rtol=1e-12, atol=1e-13)
@@ -79,7 +79,7 @@ def test_predict_symmetrises_an_unsymmetric_q() -> None:
     Q = spd(rng, n, 1e-3)
     Q_skewed = Q + 1e-4 * np.triu(np.ones((n, n)), 1)
     P_ref = P[0] + 0.5 * (Q_skewed + Q_skewed.T)
-    kernels.predict(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.zeros((1, 7)))
+    kernels.predict(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.zeros((1, 7)), np.arange(1))
     np.testing.assert_allclose(P[0], P_ref, rtol=1e-13, atol=1e-15)
     np.testing.assert_array_equal(P[0], P[0].T)
 
@@ -135,7 +135,7 @@ def run_scalar_updates(
     zeros = np.zeros_like(health)
     kernels.scalar_updates(
         x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, act * ch.u[None, :], health, zeros, variance, zeros, shared,
-        loglik, gate, False, zeros, zeros.copy(), zeros.copy(),
+        loglik, gate, False, zeros, zeros.copy(), zeros.copy(), np.arange(x.shape[0]), np.zeros((hi - lo, len(ch.z))),
     )
 
 
@@ -300,7 +300,7 @@ def test_mix_is_the_two_model_interaction_by_hand() -> None:
     x, P, pi, mu = two_model_bank()
     _, w, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
     x_before, P_before = x.copy(), P.copy()
-    kernels.mix(x, P, 1, w, mu)
+    kernels.mix(x, P, 1, w, mu, np.arange(4))
     np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(P[1:3], P0_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_array_equal(P, np.transpose(P, (0, 2, 1)))
@@ -313,7 +313,7 @@ def test_mix_bank_computes_weights_and_predicted_probabilities() -> None:
     c_ref, _, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
     log_mu = np.log(mu)
     w_self = np.zeros(2)
-    kernels.mix_bank(x, P, 1, log_mu, pi, math.log(1e-9), w_self)
+    kernels.mix_bank(x, P, 1, log_mu, pi, math.log(1e-9), w_self, np.arange(4))
     np.testing.assert_allclose(w_self, [hand_mixed(*two_model_bank())[1][j, j] for j in range(2)], rtol=1e-13)
     np.testing.assert_allclose(np.exp(log_mu), c_ref, rtol=1e-13, atol=0)
     np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
@@ -325,7 +325,7 @@ def test_mix_bank_with_identity_transition_changes_nothing() -> None:
     x, P, _, mu = two_model_bank()
     x0, P0 = x.copy(), P.copy()
     log_mu = np.log(mu)
-    kernels.mix_bank(x, P, 1, log_mu, np.eye(2), math.log(1e-9), np.zeros(2))
+    kernels.mix_bank(x, P, 1, log_mu, np.eye(2), math.log(1e-9), np.zeros(2), np.arange(4))
     np.testing.assert_allclose(np.exp(log_mu), mu, rtol=1e-15)
     np.testing.assert_allclose(x, x0, rtol=1e-15, atol=0)
     np.testing.assert_allclose(P, P0, rtol=1e-15, atol=0)
@@ -544,11 +544,23 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     c = pi.T @ mu
     w = pi * mu[:, None] / c[None, :]
     sl = slice(bank.first, bank.stop)
-    x0 = np.einsum("ij,ik->jk", w, x[sl])
+    # a frozen sensor's (channel's) model has no state of its own: it is its dead twin's
+    twin = imm.alias[sl] - bank.first
+    own = twin == np.arange(bank.size)
+    assert (~own).sum() == 1 + ahrs.size  # stuck and stuck:<c>
+    xs, Ps = x[sl][twin], P[sl][twin]
+    w_mix = np.where(w >= kernels.MIX_MIN_WEIGHT, w, 0.0)  # the kernel's documented pruning
+    w_mix /= w_mix.sum(axis=0, keepdims=True)
+    for j in range(bank.size):  # a model whose only weight is its own (its twin's) keeps its estimate
+        if np.count_nonzero(w_mix[:, j]) == 1 and twin[np.flatnonzero(w_mix[:, j])[0]] == j:
+            w_mix[:, j] = 0.0
+            w_mix[j, j] = 1.0
+    x0 = np.einsum("ij,ik->jk", w_mix, xs)
     P0 = np.stack(
-        [sum(w[i, j] * (P[sl][i] + np.outer(x[sl][i] - x0[j], x[sl][i] - x0[j])) for i in range(bank.size))
+        [sum(w_mix[i, j] * (Ps[i] + np.outer(xs[i] - x0[j], xs[i] - x0[j])) for i in range(bank.size))
          for j in range(bank.size)]
     )
+    x0, P0 = x0[twin], P0[twin]
     r = ahrs.sigma**2
     prior = config.bias_prior_sigma_factor**2 * r
     wjj = np.diag(w)[:, None]
@@ -571,12 +583,13 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     imm.update(ahrs.index, t_s, z, u)
 
     np.testing.assert_allclose(imm.probabilities(ahrs.index), mu_post, rtol=1e-8, atol=1e-15)
-    np.testing.assert_allclose(imm.x[sl], np.array(post_x), rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(imm.x[sl][own], np.array(post_x)[own], rtol=1e-9, atol=1e-11)
     np.testing.assert_array_equal(imm.z_prev[ahrs.index], z)  # the next frozen prediction
     # 3. the posterior-expected model for everybody else (with the kernel's posterior bias estimates)
     b_post, pb_post = imm.bias[ahrs.index], imm.bias_var[ahrs.index]
-    h_bar, f_bar = mu_post @ bank.channel_health, mu_post @ bank.channel_variance
-    o_bar, e_bar = mu_post @ (held * z_prev + beta * b_post), mu_post @ (beta * pb_post)
+    mu_k = imm.probabilities(ahrs.index)  # (equal to mu_post, checked above, to 1e-8)
+    h_bar, f_bar = mu_k @ bank.channel_health, mu_k @ bank.channel_variance
+    o_bar, e_bar = mu_k @ (held * z_prev + beta * b_post), mu_k @ (beta * pb_post)
     np.testing.assert_allclose(imm.expected[ahrs.index].health, h_bar, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(imm.expected[ahrs.index].variance, f_bar, rtol=1e-9, atol=1e-15)
     np.testing.assert_allclose(imm.expected[ahrs.index].offset, o_bar, rtol=1e-9, atol=1e-15)
@@ -619,6 +632,7 @@ def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> No
     kernels.scalar_updates(
         dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros((1, 7)),
         np.ones((1, 3)), zeros, np.ones((1, 3)), zeros, True, np.zeros(1), math.inf, False, zeros, zeros, zeros,
+        np.arange(1), zeros,
     )
     assert abs(dragged_x[0, ipsi] - before_x[ab.first, ipsi]) > math.radians(20.0)
 
@@ -784,7 +798,8 @@ def test_a_frozen_channel_scores_its_repeat_by_hand_and_leaves_the_state_alone()
     loglik = np.zeros(1)
     zeros = np.zeros((1, 3))
     kernels.scalar_updates(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, np.zeros((1, 7)), health, offset, variance,
-                           zeros, False, loglik, math.inf, False, zeros, zeros.copy(), zeros.copy())
+                           zeros, False, loglik, math.inf, False, zeros, zeros.copy(), zeros.copy(), np.arange(1),
+                           np.zeros((1, 3)))
     by_hand = sum(-0.5 * ((ch.z[c] - z_prev[c]) ** 2 / (f * ch.r[c]) + math.log(2 * math.pi * f * ch.r[c]))
                   for c in range(3))
     assert loglik[0] == pytest.approx(by_hand, rel=1e-12)
@@ -807,7 +822,8 @@ def test_a_biased_channel_updates_its_bias_by_hand() -> None:
     b_ref, pb_ref = b[0, 0] + pb[0, 0] * nu / s, pb[0, 0] - pb[0, 0] ** 2 / s
     loglik = np.zeros(1)
     kernels.scalar_updates(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 1)), b.copy(),
-                           np.ones((1, 1)), pb.copy(), False, loglik, math.inf, True, np.ones((1, 1)), b, pb)
+                           np.ones((1, 1)), pb.copy(), False, loglik, math.inf, True, np.ones((1, 1)), b, pb,
+                           np.arange(1), np.zeros((1, 1)))
     assert b[0, 0] == pytest.approx(b_ref, rel=1e-12)
     assert pb[0, 0] == pytest.approx(pb_ref, rel=1e-12)
     np.testing.assert_allclose(x[0], x_ref, rtol=1e-12, atol=1e-14)

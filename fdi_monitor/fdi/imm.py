@@ -76,6 +76,23 @@ class _SensorArgs(NamedTuple):
     extra: FloatArray
     log_mu: FloatArray
     w_self: FloatArray
+    channel_loglik: FloatArray
+
+
+def _aliases(banks: tuple[Bank, ...], n_models: int) -> NDArray[np.int64]:
+    """Each model's state slot: its own, or its twin's for ``stuck`` (-> ``no_signal``) and
+    ``stuck:<c>`` (-> ``channel:<c>``; a one-channel sensor's ``stuck`` -> ``no_signal``)."""
+    alias = np.arange(n_models, dtype=np.int64)
+    for bank in banks:
+        if bank.sensor_index is None:  # the actuator bank: every model has dynamics of its own
+            continue
+        labels = [h.label for h in bank.hypotheses]
+        for k, label in enumerate(labels):
+            if label == "stuck":
+                alias[bank.first + k] = bank.first + labels.index("no_signal")
+            elif label.startswith("stuck:"):
+                alias[bank.first + k] = bank.first + labels.index("channel:" + label.partition(":")[2])
+    return alias
 
 
 class CoupledImm:
@@ -142,6 +159,10 @@ class CoupledImm:
         #: per sensor: its previous sample (what a frozen channel repeats); the trim reading at first
         self.z_prev = [s.c0.astype(float).copy() for s in model.sensors]
         self._loglik = np.zeros(self.n_models)
+        #: ``alias[m]``: the model whose state model ``m`` uses (itself, or for a frozen sensor's model the
+        #: dead sensor's, for a frozen channel's the dead channel's: they read the same channels and
+        #: their own sensor tells them nothing about the state, so they need no state of their own)
+        self.alias = _aliases(self.banks, self.n_models)
         self._no_mix = np.eye(1)
         # what update_step takes for each sensor that never changes (looked up once per sample)
         self._update_args: list[_SensorArgs] = []
@@ -158,6 +179,7 @@ class CoupledImm:
                 bank.channel_health, bank.channel_variance, bank.channel_held, bank.channel_biased,
                 self.bias[i], self.bias_var[i], prior_var, self.z_prev[i],
                 np.zeros((bank.size, m)), np.zeros((bank.size, m)), self.log_mu[i], self._w_self[: bank.size],
+                np.zeros((bank.size, m)),
             ))
 
     # ------------------------------------------------------------------ probabilities
@@ -230,18 +252,19 @@ class CoupledImm:
             self.x, self.P, self._Ad, self._Bd, self._Q, self.u_eff, np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
             self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
+            self.alias,
         )
 
     # ------------------------------------------------------------------ update
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
-        """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``. The actuator input its
-        accelerometer-type rows (``D``) see is each model's effective input of the current tick, from
-        the command ``u`` given to the last :meth:`predict` (the pipeline passes that same command as
-        ``u``; it is recomputed here so an update without a predict sees ``u``)."""
+        """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
+        command applied when it was taken (the pipeline's: the command of the last :meth:`predict`,
+        whose effective inputs are reused; another ``u`` has them recomputed)."""
         a = self._update_args[sensor]
         ab = self.actuator_bank
-        kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1], self._act_health_own,
-                                 self._act_held_own, self.u_held, self.u_eff)
+        if not np.array_equal(u, self._u_last):  # an update without the predict of its command
+            kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1],
+                                     self._act_health_own, self._act_held_own, self.u_held, self.u_eff)
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
@@ -252,5 +275,5 @@ class CoupledImm:
             a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
-            a.w_self, self.bias_allowed,
+            a.w_self, self.bias_allowed, self.alias, a.channel_loglik,
         )

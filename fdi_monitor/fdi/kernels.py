@@ -21,6 +21,7 @@ from numpy.typing import NDArray
 F = TypeVar("F", bound=Callable[..., Any])
 _LOG_2PI = math.log(2.0 * math.pi)
 A = NDArray[np.float64]
+I = NDArray[np.int64]
 
 
 def _jit(f: F) -> F:
@@ -38,10 +39,11 @@ def _jit_contract(f: F) -> F:
 
 
 @_jit_fast
-def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A) -> None:
+def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, alias: I) -> None:
     """``x_m <- Ad x_m + Bd u_eff_m``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
     exactly symmetric) for every model ``m``; ``u_eff_m`` is model ``m``'s effective actuator input
-    (:func:`effective_inputs`).
+    (:func:`effective_inputs`). Models with ``alias[m] != m`` have no state of their own (they use
+    their twin's) and are skipped.
 
     Only the nonzero entries of ``Ad`` enter the products (a hover model's discrete dynamics are
     mostly decoupled: 30 of the Eagle-Eye's 100 entries are nonzero), found once per call."""
@@ -62,6 +64,8 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A) -> None:
     xn = np.empty(n)
     T = np.empty((n, n))
     for m in range(n_models):
+        if alias[m] != m:
+            continue
         for i in range(n):
             acc = 0.0
             for c in range(nz_count[i]):
@@ -99,21 +103,23 @@ def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_hel
     ``B(k)``, extended to the affine term)."""
     size = act_log_mu.shape[0]
     n_act = u.shape[0]
-    for j in range(n_act):
-        bar = 0.0
-        for i in range(size):
+    bar = np.zeros(n_act)
+    for i in range(size):
+        mu = math.exp(act_log_mu[i])
+        for j in range(n_act):
             v = own_health[i, j] * u[j] + own_held[i, j] * u_held[i, j]
             u_eff[act_first + i, j] = v
-            bar += math.exp(act_log_mu[i]) * v
-        for m in range(act_first):
-            u_eff[m, j] = bar
+            bar[j] += mu * v
+    for m in range(act_first):
+        for j in range(n_act):
+            u_eff[m, j] = bar[j]
 
 
 @_jit_contract
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u_eff: A,
     health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A, gate: float,
-    update_bias: bool, biased: A, bias: A, bias_var: A, bias_informs_state: bool = True,
+    update_bias: bool, biased: A, bias: A, bias_var: A, alias: I, channel_loglik: A,
 ) -> None:
     """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample.
 
@@ -127,6 +133,9 @@ def scalar_updates(
     sensors only, so the pair stays honest without a state-bias cross-covariance (updating both from
     the same innovation without it made both overconfident: a bias model absorbing a transient then
     passed its wrong state to the nominal model through mixing, and never let go).
+    Models with ``alias[m] != m`` (no state of their own) are skipped; ``channel_loglik[m - lo, c]``
+    keeps each updated model's per-channel log-likelihood when not ``shared`` (an aliased model's
+    likelihood is assembled from its twin's, :func:`update_step`).
 
     ``P <- P - (P c)(P c)' / s`` is computed element by element as ``P_ij - (pc_i pc_j) (1 / s)``: the
     product ``pc_i pc_j`` is the same number for ``(i, j)`` and ``(j, i)``, so a symmetric ``P`` stays
@@ -157,6 +166,8 @@ def scalar_updates(
                 d_count[ch] += 1
     pc = np.empty(n)
     for m in range(lo, hi):
+        if alias[m] != m:
+            continue
         row = 0 if shared else m - lo
         for ch in range(n_ch):
             h = health[row, ch]
@@ -164,7 +175,10 @@ def scalar_updates(
             if h == 0.0:
                 nu = z[ch] - offset[row, ch]
                 nis = nu * nu / var
-                loglik[m] += -0.5 * (min(nis, gate * gate) + math.log(var) + _LOG_2PI)
+                ll = -0.5 * (min(nis, gate * gate) + math.log(var) + _LOG_2PI)
+                loglik[m] += ll
+                if not shared:
+                    channel_loglik[row, ch] = ll
                 continue
             pred = c0[ch]
             for q in range(c_count[ch]):
@@ -191,17 +205,21 @@ def scalar_updates(
             s = var + h * cpc
             nis = nu * nu / s
             if nis > gate * gate:
-                loglik[m] += -0.5 * (gate * gate + math.log(s) + _LOG_2PI)
+                ll = -0.5 * (gate * gate + math.log(s) + _LOG_2PI)
+                loglik[m] += ll
+                if not shared:
+                    channel_loglik[row, ch] = ll
                 continue
             g = nu / s
             inv_s = 1.0 / s
-            loglik[m] += -0.5 * (nis + math.log(s) + _LOG_2PI)
+            ll = -0.5 * (nis + math.log(s) + _LOG_2PI)
+            loglik[m] += ll
+            if not shared:
+                channel_loglik[row, ch] = ll
             if update_bias and biased[row, ch] != 0.0:
                 pb = bias_var[row, ch]
                 bias[row, ch] += pb * g
                 bias_var[row, ch] = pb - pb * pb * inv_s
-                if not bias_informs_state:
-                    continue
             for i in range(n):
                 x[m, i] += pc[i] * g
             for i in range(n):
@@ -250,7 +268,7 @@ def log_normalise(log_mu: A, log_floor: float) -> None:
 
 
 @_jit
-def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self: A) -> None:
+def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self: A, alias: I) -> None:
     """The IMM interaction step of one bank with transition matrix ``pi``: mixed estimates in place and
     the predicted mode probabilities ``c_j = sum_i pi_ij mu_i`` written back to ``log_mu``;
     ``w_self[j] = mu_{j|j}``, the weight of model ``j``'s own estimate in its mixed one (what its
@@ -268,7 +286,7 @@ def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self:
         log_mu[j] = math.log(c)
         w_self[j] = w[j, j]
     log_normalise(log_mu, log_floor)
-    mix(x, P, first, w, mu)
+    mix(x, P, first, w, mu, alias)
 
 
 @_jit
@@ -314,36 +332,77 @@ def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
             Pm[b, a] = Pm[a, b]
 
 
+#: mixing weights below this are left out of a mixed estimate (the kept ones renormalised): with 36
+#: models in a bank most weights are 1e-9 to 1e-7 (floored hypotheses), and each term costs an n x n
+#: accumulation; a term of weight 1e-7 moves a mixed estimate by 1e-7 of its spread
+MIX_MIN_WEIGHT = 1e-7
+
+
 @_jit_contract
-def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
+def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
     """IMM interaction for one bank (models ``first..first+len(mu)-1``), in place.
 
     ``w[i, j] = mu_{i|j}`` are the mixing weights. ``x0_j = sum_i w_ij x_i`` and
-    ``P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)')`` (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6).
-    Each term ``w_ij (P_i[a, b] + d_a d_b)`` is the same number for ``(a, b)`` and ``(b, a)``, so the
-    whole rows are accumulated (vectorised) and every ``P0_j`` is exactly symmetric.
+    ``P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)')`` (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6),
+    over the weights of at least :data:`MIX_MIN_WEIGHT` (renormalised); a model whose only such weight
+    is its own keeps its estimate as it is. A model without a state of its own (``alias[m] != m``)
+    contributes its twin's estimate and receives none. Each term ``w_ij (P_i[a, b] + d_a d_b)`` is the same number
+    for ``(a, b)`` and ``(b, a)``, so the whole rows are accumulated (vectorised) and every ``P0_j`` is
+    exactly symmetric.
     """
     size = mu.shape[0]
     n = x.shape[1]
+    keep = np.empty(size, dtype=np.int64)
+    changed = np.zeros(size, dtype=np.bool_)
+    for j in range(size):
+        if alias[first + j] != first + j:
+            continue
+        n_keep = 0
+        for i in range(size):
+            if w[i, j] >= MIX_MIN_WEIGHT:
+                keep[n_keep] = i
+                n_keep += 1
+        if n_keep == 0 or (n_keep == 1 and alias[first + keep[0]] == first + j):
+            continue
+        changed[j] = True
+    n_changed = 0
+    for j in range(size):
+        if changed[j]:
+            n_changed += 1
+    if n_changed == 0:
+        return
     x0 = np.zeros((size, n))
     P0 = np.zeros((size, n, n))
     d = np.empty(n)
     for j in range(size):
+        if not changed[j]:
+            continue
+        n_keep = 0
+        total = 0.0
         for i in range(size):
-            wij = w[i, j]
+            if w[i, j] >= MIX_MIN_WEIGHT:
+                keep[n_keep] = i
+                n_keep += 1
+                total += w[i, j]
+        for q in range(n_keep):
+            i = keep[q]
+            wij = w[i, j] / total
+            src = alias[first + i]
             for k in range(n):
-                x0[j, k] += wij * x[first + i, k]
-        for i in range(size):
-            wij = w[i, j]
-            if wij < 1e-300:
-                continue
+                x0[j, k] += wij * x[src, k]
+        for q in range(n_keep):
+            i = keep[q]
+            wij = w[i, j] / total
+            src = alias[first + i]
             for k in range(n):
-                d[k] = x[first + i, k] - x0[j, k]
+                d[k] = x[src, k] - x0[j, k]
             for a in range(n):
                 da = d[a]
                 for b in range(n):
-                    P0[j, a, b] += wij * (P[first + i, a, b] + da * d[b])
+                    P0[j, a, b] += wij * (P[src, a, b] + da * d[b])
     for j in range(size):
+        if not changed[j]:
+            continue
         for a in range(n):
             x[first + j, a] = x0[j, a]
             for b in range(n):
@@ -360,16 +419,16 @@ def mix(x: A, P: A, first: int, w: A, mu: A) -> None:
 def predict_step(
     x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, u: A,
     act_first: int, act_log_mu: A, act_pi: A, own_health: A, own_held: A, u_held: A, held_var: A, u_last: A,
-    log_floor: float, w_self: A,
+    log_floor: float, w_self: A, alias: I,
 ) -> None:
     """One base tick of the coupled IMM: the actuator bank mixes with ``act_pi`` (and its stuck
     models' held positions with it: :func:`mix_fresh`, a stuck actuator starting now holds the
     command of the tick before, ``u_last``); every model's effective input
     (:func:`effective_inputs`); every model predicts (:func:`predict`); ``u_last <- u``."""
-    mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self)
+    mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self, alias)
     mix_fresh(u_held, held_var, own_held, w_self, u_last, np.zeros(u.shape[0]))
     effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff)
-    predict(x, P, Ad, Bd, Q, u_eff)
+    predict(x, P, Ad, Bd, Q, u_eff, alias)
     u_last[:] = u
 
 
@@ -395,7 +454,7 @@ def update_step(
     log_mu: A, act_log_mu: A,
     pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
     expected_health: A, expected_variance: A, expected_offset: A, expected_extra: A, loglik: A, w_self: A,
-    bias_allowed: bool,
+    bias_allowed: bool, alias: I, channel_loglik: A,
 ) -> None:
     """One sample of the sensor whose bank is models ``first..stop-1`` (see
     :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``; its
@@ -404,11 +463,14 @@ def update_step(
     ``learning``), write its posterior-expected channel health, variance, offset and extra variance,
     update every other model with them, give the actuator bank (models ``act_first..``) its
     likelihoods, and keep ``z`` as the next ``z_prev``. Without ``bias_allowed`` the bias hypotheses
-    are held at the probability floor (their likelihood is taken as nil)."""
+    are held at the probability floor (their likelihood is taken as nil). A model without a state of
+    its own (``alias[m] != m``: a frozen sensor's or channel's, whose twin is the dead sensor's or
+    channel's model) takes its twin's log-likelihood on the channels it reads as its twin does and
+    its own frozen one on the others."""
     size = stop - first
     n_ch = channel_health.shape[1]
     if do_mix:
-        mix_bank(x, P, first, log_mu, pi, log_floor, w_self)
+        mix_bank(x, P, first, log_mu, pi, log_floor, w_self, alias)
         mix_fresh(bias, bias_var, channel_biased, w_self, np.zeros(n_ch), bias_prior_var)
     for i in range(size):
         for c in range(n_ch):
@@ -416,7 +478,20 @@ def update_step(
             extra[i, c] = channel_biased[i, c] * bias_var[i, c]
     loglik[:] = 0.0
     scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
-                   False, loglik, gate, True, channel_biased, bias, bias_var)
+                   False, loglik, gate, True, channel_biased, bias, bias_var, alias, channel_loglik)
+    for i in range(size):
+        twin = alias[first + i] - first
+        if twin == i:
+            continue
+        acc = 0.0
+        for c in range(n_ch):
+            if channel_health[i, c] == 0.0:
+                var = channel_variance[i, c] * r[c]
+                nu = z[c] - offset[i, c]
+                acc += -0.5 * (min(nu * nu / var, gate * gate) + math.log(var) + _LOG_2PI)
+            else:
+                acc += channel_loglik[twin, c]
+        loglik[first + i] = acc
     if not bias_allowed:
         for i in range(size):
             for c in range(n_ch):
@@ -443,11 +518,12 @@ def update_step(
     n_models = x.shape[0]
     if first > 0:
         scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
-                       expected_extra, True, loglik, gate, False, expected_extra, expected_extra, expected_extra)
+                       expected_extra, True, loglik, gate, False, expected_extra, expected_extra, expected_extra,
+                       alias, channel_loglik)
     if stop < n_models:
         scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
                        expected_variance, expected_extra, True, loglik, gate, False, expected_extra, expected_extra,
-                       expected_extra)
+                       expected_extra, alias, channel_loglik)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
     for c in range(n_ch):
