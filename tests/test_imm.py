@@ -64,7 +64,8 @@ def test_predict_is_ad_x_plus_bd_au_and_ad_p_ad_plus_q() -> None:
     x_ref = np.stack([Ad @ x[m] + Bd @ (act_health[m] * u) for m in range(n_models)])
     P_ref = np.stack([Ad @ P[m] @ Ad.T + Q for m in range(n_models)])
 
-    kernels.predict(x, P, Ad, Bd, Q, act_health * u[None, :], np.arange(n_models))  # each model's effective input a_m * u
+    # each model's effective input a_m * u
+    kernels.predict(x, P, Ad, Bd, Q, act_health * u[None, :], np.arange(n_models))
 
     np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(P, P_ref, rtol=1e-12, atol=1e-13)

@@ -17,7 +17,7 @@ from fdi_monitor.errors import FdiError, InputError
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.model.monitor_config import FdiConfig, MonitorConfig
-from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.simulate import run_simulation
 from sim_bridge.sim import Simulation, TickOutput
@@ -414,3 +414,44 @@ def test_a_sensor_failing_right_after_a_recovery_is_declared_once_the_recovery_i
     declared = [e.t_s for e in trace.events if e.action == "declared" and e.target == "sensor:gyro"]
     assert declared and cleared <= declared[0] <= cleared + 2 * config.decision.declare_confirm_s + 1e-9
     assert declared[0] - 15.1 < 0.5 + config.decision.clear_confirm_s
+
+
+# ============================================================================= partial failures
+
+
+def _partial(fault: FaultSpec, seed: int = 1) -> Scenario:
+    return Scenario(name="partial", duration_s=10.0, seed=seed, manoeuvre=Manoeuvre(2.0, 2.5),
+                    plant=PlantOptions(derivative_scatter=0.04), faults=(fault,))
+
+
+@pytest.mark.parametrize(
+    ("fault", "within_s"),
+    [
+        # a frozen sensor within 3 of its samples; the 100 Hz gyro's first frozen sample is already
+        # decisive, then the 0.04 s confirmation (4 of its periods) runs
+        (FaultSpec("sensor:gyro", "stuck", 4.005), 1 / 100 + 0.04),
+        (FaultSpec("sensor:ahrs", "stuck", 4.005), 3 / 25),
+        (FaultSpec("sensor:air_data", "stuck", 4.005), 3 / 3),
+        # a 10-sigma bias within 1 s, on one channel and on all of them
+        (FaultSpec("sensor:air_data", "bias", 4.0, channel="h", value=10 * 0.3), 1.0),
+        (FaultSpec("sensor:gps", "bias", 4.0, value=1.0), 1.0),
+        # stuck and weakened actuators within 1 s during the climb
+        (FaultSpec("actuator:coll_L", "stuck", 4.0), 1.0),
+        (FaultSpec("actuator:coll_R", "loss", 4.0, scale=0.5), 1.0),
+    ],
+    ids=["gyro-stuck", "ahrs-stuck", "air-stuck", "baro-bias-h", "gps-bias", "coll_L-stuck", "coll_R-loss"],
+)
+def test_partial_failures_are_named_on_time_and_nothing_else(
+    model: VehicleModel, config: MonitorConfig, fault: FaultSpec, within_s: float
+) -> None:
+    """The new hypotheses in the loop (MM-FTC, 4 % derivative scatter): the fault is declared with its
+    mode (``FaultSpec.label``), once, within the target delay, and nothing else is declared."""
+    if fault.target == "sensor:air_data" and fault.mode == "bias":
+        assert model.sensor("air_data").sigma[0] == pytest.approx(0.3)  # so that the bias is 10 sigma
+    trace = run_simulation(model, config, _partial(fault), controller="mm-ftc")
+    declared = [e for e in trace.events if e.action == "declared"]
+    assert [(e.target, e.mode) for e in declared] == [(fault.target, fault.label)], declared
+    assert declared[0].t_s - fault.start_s <= within_s + 1e-9
+    if fault.mode == "loss":
+        assert declared[0].effectiveness is not None and abs(declared[0].effectiveness - 0.5) < 0.15
+        assert declared[0].as_dict()["effectiveness"] == pytest.approx(declared[0].effectiveness, abs=1e-6)

@@ -53,7 +53,7 @@ def test_double_sensor_failure_contract_and_paper_targets(tmp_path: Path) -> Non
     header = rows[0]
     assert header[0] == "t_s" and "sensor:ahrs:no_signal" in header and "actuator:lon_L:floating" in header
     assert "sensor:gps:channel:vn" in header and "sensor:air_data:noisy" in header
-    assert len(header) == 1 + 36 and len(rows) == 1 + 2001
+    assert len(header) == 1 + 100 and len(rows) == 1 + 2001  # 64 sensor and 36 actuator hypotheses
     values = [float(v) for v in rows[1500][1:]]
     assert all(0.0 <= v <= 1.0 for v in values)
     assert abs(sum(values) - 6.0) < 1e-6  # six banks, each sums to one
