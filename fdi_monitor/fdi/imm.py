@@ -131,6 +131,7 @@ class CoupledImm:
         self.u_held = np.zeros((ab.size, model.n_actuators))
         self._held_var = np.zeros((ab.size, model.n_actuators))
         self._u_last = np.zeros(model.n_actuators)
+        self._u_predicted: object = None  # the command object of the last predict (updates reuse its inputs)
         #: each model's effective actuator input over the current tick (:func:`kernels.effective_inputs`)
         self.u_eff = np.zeros((self.n_models, model.n_actuators))
         self._w_self = np.zeros(max(b.size for b in self.banks))
@@ -248,6 +249,7 @@ class CoupledImm:
     def predict(self, u: FloatArray) -> None:
         """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
         ab = self.actuator_bank
+        self._u_predicted = u
         kernels.predict_step(
             self.x, self.P, self._Ad, self._Bd, self._Q, self.u_eff, np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
@@ -262,7 +264,7 @@ class CoupledImm:
         whose effective inputs are reused; another ``u`` has them recomputed)."""
         a = self._update_args[sensor]
         ab = self.actuator_bank
-        if not np.array_equal(u, self._u_last):  # an update without the predict of its command
+        if u is not self._u_predicted and not np.array_equal(u, self._u_last):  # not the last predict's command
             kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1],
                                      self._act_health_own, self._act_held_own, self.u_held, self.u_eff)
         last = self._last_sample_t[sensor]
