@@ -242,7 +242,8 @@ class ChiSquareGatedKf:
         # stacked as one "model" so the IMM's compiled predict kernel serves the baseline too
         self._x = np.zeros((1, n))
         self._P = np.diag(np.square(sigma0))[None, :, :].copy()
-        self._health = np.ones((1, model.n_actuators))
+        self._u_eff = np.zeros((1, model.n_actuators))  # the one model's effective input: the command
+        self._own_state = np.zeros(1, dtype=np.int64)  # kernels.predict's alias: the model has its own state
         self._xt = np.empty(n)
         self._Pt = np.empty((n, n))
         self._gates = {s.name: _SensorGate(model, s.index, self.gate) for s in model.sensors}
@@ -274,7 +275,8 @@ class ChiSquareGatedKf:
         target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
         while self.k < target_k:
             self._u = self._u_next
-            kernels.predict(self._x, self._P, self._Ad, self._Bd, self._Q, self._health, self._u)
+            self._u_eff[0] = self._u
+            kernels.predict(self._x, self._P, self._Ad, self._Bd, self._Q, self._u_eff, self._own_state)
             self.k += 1
 
     # ------------------------------------------------------------------ input
