@@ -230,6 +230,21 @@ class CoupledImm:
         kernels.mixture(self.x, self.P, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
         return xm, Pm
 
+    def restart_partial_estimates(self) -> None:
+        """Every bias hypothesis back to the bank's nominal estimate with a new bias from its prior (zero
+        mean, the prior variance), every stuck actuator's held position to the last command: what the
+        warm-up's transient taught them is not a failure (the pipeline calls this as learning starts)."""
+        for i, bank in enumerate(self.sensor_banks):
+            biased = bank.channel_biased
+            if biased is None:  # build_banks sets it
+                raise RuntimeError(f"sensor bank {bank.name} without channel bias flags")
+            rows = np.flatnonzero(biased.any(axis=1))
+            self.bias[i][:] = 0.0
+            self.bias_var[i][:] = biased * self._update_args[i].prior_var[None, :]
+            self.x[bank.first + rows] = self.x[bank.first]
+            self.P[bank.first + rows] = self.P[bank.first]
+        self.u_held[:] = self._u_last[None, :]
+
     def forget_sample_time(self, sensor: int) -> None:
         """After a silence (stale sensor) the next sample mixes over one base period, not the gap."""
         self._last_sample_t[sensor] = None

@@ -472,6 +472,22 @@ def update_step(
     if do_mix:
         mix_bank(x, P, first, log_mu, pi, log_floor, w_self, alias)
         mix_fresh(bias, bias_var, channel_biased, w_self, np.zeros(n_ch), bias_prior_var)
+    # a bias hypothesis on the floor is "a bias appearing now": the nominal model's estimate and a new
+    # bias from the prior (left to itself it would keep a bias it learnt from any old transient, the
+    # sensor banks' transitions being too rare to refresh it through mixing)
+    fresh_below = log_floor + math.log(10.0)
+    for i in range(1, size):
+        if log_mu[i] > fresh_below:
+            continue
+        is_bias = False
+        for c in range(n_ch):
+            if channel_biased[i, c] != 0.0:
+                is_bias = True
+                bias[i, c] = 0.0
+                bias_var[i, c] = bias_prior_var[c]
+        if is_bias:
+            x[first + i, :] = x[first, :]
+            P[first + i, :, :] = P[first, :, :]
     for i in range(size):
         for c in range(n_ch):
             offset[i, c] = channel_held[i, c] * z_prev[c] + channel_biased[i, c] * bias[i, c]

@@ -71,6 +71,9 @@ class FdiPipeline:
         }
         self._dt = model.dt_s
         self._log_bias_nominal = math.log(config.decision.bias_nominal_probability)
+        ab = self.imm.actuator_bank
+        self._tolerated_loss = np.array([h.grid is not None and h.grid > config.decision.loss_max_effectiveness
+                                         for h in ab.hypotheses])
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -160,6 +163,7 @@ class FdiPipeline:
             if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
                 return []
             self.imm.learning = True
+            self.imm.restart_partial_estimates()
         # a sensor is not declared while the actuator bank confirms an actuator's recovery: the sensor
         # banks predicted with that actuator failed until a moment ago, so the recovered actuator's
         # effect shows in their innovations as a sensor fault (gyro, right after a floating collective
@@ -167,20 +171,31 @@ class FdiPipeline:
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
         log_mu = self.imm.log_mu[bank_index]
         decision = self.decisions[bank_index]
-        if bank_index < len(self.decisions) - 1 and not (decision.declared is None and log_mu[0] > decision.quiet):
-            # a bias hypothesis counts as a failure only once its bias is significant: its mass is the
-            # nominal's while it explains a small offset (a leftover of model error or of a transient)
-            small = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
-            if small.any():
-                mu = np.exp(log_mu)
-                mu[0] += mu[small].sum()
-                mu[small] = 0.0
+        if not (decision.declared is None and log_mu[0] > decision.quiet):
+            mu = self._decision_view(bank_index)
+            if mu is not None:
                 events = decision.evaluate(self.t_s, mu, hold=hold)
                 self.events.extend(events)
                 return events
         events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
         self.events.extend(events)
         return events
+
+    def _decision_view(self, bank_index: int) -> FloatArray | None:
+        """The bank's posteriors as the decisions see them, or None when that is the posteriors
+        themselves: a bias hypothesis whose bias is small (< ``bias_min_sigma``), or a loss whose
+        grid effectiveness is above ``loss_max_effectiveness``, is within model error, not a failure,
+        and its mass counts as the nominal's."""
+        if bank_index == len(self.decisions) - 1:
+            tolerated = self._tolerated_loss
+        else:
+            tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
+        if not tolerated.any():
+            return None
+        mu = np.exp(self.imm.log_mu[bank_index])
+        mu[0] += mu[tolerated].sum()
+        mu[tolerated] = 0.0
+        return mu
 
     # ------------------------------------------------------------------ input
     def on_command(self, command: ActuatorCommand) -> None:
@@ -232,10 +247,13 @@ class FdiPipeline:
             self.imm.forget_sample_time(track.index)
         track.last_t = sample.t_s
         act = self.decisions[-1]
+        log_act = self.imm.log_mu[-1]
         self.imm.bias_allowed = (
             act.declared is None
             and self.t_s - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
-            and float(self.imm.log_mu[-1][0]) >= self._log_bias_nominal
+            and (float(log_act[0]) >= self._log_bias_nominal
+                 or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
+                 >= self.config.decision.bias_nominal_probability)
         )
         self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index))

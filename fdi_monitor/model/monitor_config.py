@@ -66,6 +66,9 @@ class DecisionConfig:
     #: the sensor banks' bias hypotheses learn only while the actuator bank's nominal holds at least this
     #: probability, no actuator failure is declared and none was cleared within ``bias_recovery_grace_s``
     bias_nominal_probability: float = 0.99
+    #: a loss hypothesis is a failure only if its remaining effectiveness is at most this; above, it is
+    #: within the model's error (the plant's control derivatives scatter) and counts as nominal
+    loss_max_effectiveness: float = 0.6
 
 
 @dataclass(frozen=True)
@@ -122,6 +125,7 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "bias_recovery_grace_s": (0.0, 600.0, True),
     "bias_min_sigma": (0.0, math.inf, True),
     "bias_nominal_probability": (0.0, 1.0, True),
+    "loss_max_effectiveness": (0.0, 1.0, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
