@@ -74,6 +74,13 @@ class FdiPipeline:
         ab = self.imm.actuator_bank
         self._tolerated_loss = np.array([h.grid is not None and h.grid > config.decision.loss_max_effectiveness
                                          for h in ab.hypotheses])
+        columns = [h.column for h in ab.hypotheses]
+        names = model.actuators.names
+        self._stuck_rows = np.array([columns.index(f"actuator:{a}:stuck") for a in names])
+        self._floating_rows = np.array([columns.index(f"actuator:{a}:floating") for a in names])
+        self._stuck_actuator = np.arange(len(names))
+        half_range = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
+        self._stuck_near_rad = config.decision.stuck_near_trim_fraction * half_range
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -171,7 +178,7 @@ class FdiPipeline:
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
         log_mu = self.imm.log_mu[bank_index]
         decision = self.decisions[bank_index]
-        if not (decision.declared is None and log_mu[0] > decision.quiet):
+        if bank_index == len(self.decisions) - 1 or not (decision.declared is None and log_mu[0] > decision.quiet):
             mu = self._decision_view(bank_index)
             if mu is not None:
                 events = decision.evaluate(self.t_s, mu, hold=hold)
@@ -187,9 +194,17 @@ class FdiPipeline:
         grid effectiveness is above ``loss_max_effectiveness``, is within model error, not a failure,
         and its mass counts as the nominal's."""
         if bank_index == len(self.decisions) - 1:
-            tolerated = self._tolerated_loss
-        else:
-            tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
+            mu = np.exp(self.imm.log_mu[bank_index])
+            # a stuck actuator held near its trim position acts as a floating one (no perturbation moment):
+            # its mass is the floating hypothesis's (the two cannot be told apart, and split the belief)
+            held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator])
+            near = held <= self._stuck_near_rad
+            mu[self._floating_rows[near]] += mu[self._stuck_rows[near]]
+            mu[self._stuck_rows[near]] = 0.0
+            mu[0] += mu[self._tolerated_loss].sum()
+            mu[self._tolerated_loss] = 0.0
+            return mu
+        tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
         if not tolerated.any():
             return None
         mu = np.exp(self.imm.log_mu[bank_index])

@@ -48,7 +48,7 @@ class DecisionConfig:
     clear_probability: float = 0.5
     clear_confirm_s: float = 0.5
     #: a target is named with its leading mode once that mode holds this share of the target's mass ...
-    mode_share: float = 0.9
+    mode_share: float = 0.8
     #: ... or once the target has been confirmed this long without a settled mode (ties the data cannot
     #: break, e.g. a dead accelerometer whose y channel reads about zero anyway)
     mode_wait_s: float = 0.5
@@ -69,6 +69,8 @@ class DecisionConfig:
     #: a loss hypothesis is a failure only if its remaining effectiveness is at most this; above, it is
     #: within the model's error (the plant's control derivatives scatter) and counts as nominal
     loss_max_effectiveness: float = 0.6
+    #: a stuck actuator held within this fraction of its half-travel of trim counts as floating
+    stuck_near_trim_fraction: float = 0.1
 
 
 @dataclass(frozen=True)
@@ -126,6 +128,7 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "bias_min_sigma": (0.0, math.inf, True),
     "bias_nominal_probability": (0.0, 1.0, True),
     "loss_max_effectiveness": (0.0, 1.0, True),
+    "stuck_near_trim_fraction": (0.0, 1.0, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
