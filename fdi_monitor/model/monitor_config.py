@@ -70,7 +70,7 @@ class DecisionConfig:
     #: within the model's error (the plant's control derivatives scatter) and counts as nominal
     loss_max_effectiveness: float = 0.6
     #: a stuck actuator held within this fraction of its half-travel of trim counts as floating
-    stuck_near_trim_fraction: float = 0.1
+    stuck_near_trim_fraction: float = 0.05
 
 
 @dataclass(frozen=True)
