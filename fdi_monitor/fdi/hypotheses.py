@@ -1,17 +1,37 @@
 """Failure hypotheses generated from the vehicle model, and their Markov transition models.
 
-Every hypothesis is a health pattern applied to the nominal model (Rago et al. 1998, section 2):
+Every hypothesis is a health pattern applied to the nominal model (Rago et al. 1998, section 2), here
+extended to partial failures (Zhang and Li 1998, "Detection and diagnosis of sensor and actuator
+failures using IMM estimator", IEEE TAES 34(4); Zhang and Jiang 2001, "Integrated active fault-tolerant
+control using IMM approach", IEEE TAES 37(4)):
 
-* a sensor bank (one per sensor) holds ``nominal``, ``no_signal`` (every channel outputs noise about
-  zero: ``c0, C, D`` rows zeroed), ``channel:<name>`` for each channel of a multi-channel sensor (that
-  row zeroed) and ``noisy`` (same ``C``, ``R`` scaled up);
-* the actuator bank holds ``nominal`` and ``floating`` for each actuator (its column of ``B`` and ``D``
-  zeroed: the surface produces no moment).
+* a sensor bank (one per sensor, m channels) holds ``nominal``; ``no_signal`` (every channel outputs
+  noise about zero: ``c0, C, D`` rows zeroed) and ``channel:<c>`` (that row zeroed, m > 1); ``noisy``
+  (same ``C``, ``R`` scaled up); ``stuck`` and ``stuck:<c>``: the output repeats its previous value,
+  so the hypothesis predicts ``z_k = z_{k-1}`` with a tiny variance (``frozen_variance_factor r``) and
+  carries no information about the state (its model shares the state of the dead sensor's or dead
+  channel's model: :func:`fdi_monitor.fdi.imm._aliases`); ``bias`` and ``bias:<c>``: an unknown
+  offset on ``c0`` (every channel, or one), estimated per hypothesis as a recursive innovation-mean
+  estimate ``b`` with variance ``p_b``: the channel's innovation is ``z - (c0 + C x + D u) - b`` with
+  ``p_b`` added to its variance ``S``, and ``b`` takes the gain ``p_b / S`` (the state its own
+  ``P c' / S``; the state-bias cross-covariance of a full augmented filter is neglected). A bias
+  hypothesis on the probability floor is "a bias appearing now": the nominal model's estimate and a new
+  bias from the prior ``N(0, (bias_prior_sigma_factor sigma)^2)``; above it its estimate mixes with that
+  prior by its own mixing weight (:func:`fdi_monitor.fdi.kernels.mix_fresh`).
+* the actuator bank holds ``nominal``, then per actuator ``floating`` (its column of ``B`` and ``D``
+  zeroed: no moment), ``stuck`` (held at its onset position: the column fed ``u_held`` instead of the
+  command, an affine term ``B_j u_held``; ``u_held`` is the command of the tick before, mixed in by the
+  model's own mixing weight, so while the hypothesis is improbable it follows the commands and once it
+  is probable it freezes at the position it had at onset) and ``loss:<e>`` for each remaining
+  effectiveness ``e`` of ``loss_effectiveness_grid`` (its column scaled by ``e``). The grid points of
+  one actuator share the event mode ``loss``; the estimated effectiveness is the probability-weighted
+  grid value (:meth:`fdi_monitor.fdi.decision.BankDecision.effectiveness`), reported in the event.
 
-So a sensor hypothesis is a per-channel *health* ``h`` (1 healthy, 0 dead) and *variance factor* ``f``
-(``R = f sigma^2``), and an actuator hypothesis a per-actuator health ``a``. Posterior-expected models
-are then the posterior-weighted health vectors, which is how the banks pass their belief to each other
-(DESIGN §1 "coupled").
+So a sensor hypothesis is a per-channel *health* ``h`` (gain on the model's reading: 1 healthy, 0 dead
+or frozen), *variance factor* ``f`` (``R = f sigma^2``), *frozen* flag and *bias* flag; an actuator
+hypothesis a per-actuator effectiveness ``a`` and *held* flag. Posterior-expected models are the
+posterior-weighted patterns (with the frozen readings and bias estimates as an expected offset), which
+is how the banks pass their belief to each other (the paper's coupling).
 
 Transitions: nominal -> each failure mode at ``failure_rate / (number of failure modes)``, each failure
 mode -> nominal at ``recovery_rate``; the transition matrix for an interval ``dt`` is ``expm(G dt)``.

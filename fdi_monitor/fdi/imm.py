@@ -1,15 +1,15 @@
 """The coupled, batched, multirate IMM of the FDI (Rago et al. 1998, sections 2-3).
 
-All models of all banks (five sensor banks, one actuator bank: 36 models for the Eagle-Eye) live in
-stacked arrays ``x (N, n)`` and ``P (N, n, n)`` and advance together; there is no Python loop over
-models on the hot path.
+All models of all banks (five sensor banks, one actuator bank: 100 models for the Eagle-Eye, 82 with a
+state of their own) live in stacked arrays ``x (N, n)`` and ``P (N, n, n)`` and advance together;
+there is no Python loop over models on the hot path.
 
 Cycle, on vehicle time:
 
 * :meth:`CoupledImm.predict` (every base tick, command ``u`` held over the tick): the actuator bank
   mixes (IMM interaction, Bar-Shalom, Li and Kirubarajan 2001, section 11.6.6); every sensor-bank
-  model takes the actuator bank's posterior-expected ``B`` (per-actuator health ``a_bar``) while each
-  actuator model keeps its own; then ``x <- Ad x + Bd diag(a) u`` and ``P <- Ad P Ad' + Q``.
+  model takes the actuator bank's posterior-expected input (``sum_i mu_i (a_i u + s_i u_held_i)``)
+  while each actuator model keeps its own; then ``x <- Ad x + Bd u_eff`` and ``P <- Ad P Ad' + Q``.
 * :meth:`CoupledImm.update` (one sensor sample): the bank that hypothesises about that sensor mixes
   (with the transition matrix of the time since its own last sample: a sensor without a sample gives
   no likelihood and moves no probability), updates each of its models with that model's measurement

@@ -1,6 +1,6 @@
 """Compiled inner loops of the batched IMM (numba): predict, scalar measurement updates, mixing.
 
-The IMM's matrices are small (10 states, 1-3 channels, 5-8 models per bank) and numerous (36 models),
+The IMM's matrices are small (10 states, 1-3 channels, 11-36 models per bank) and numerous (100 models),
 so numpy's per-call overhead dominates a vectorised formulation (about 1 ms per 100 Hz tick here).
 These kernels run the same algebra as explicit loops over models, in place on the stacked arrays,
 compiled once (``cache=True`` keeps the machine code next to this file between runs).
