@@ -178,7 +178,8 @@ class FdiPipeline:
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
         log_mu = self.imm.log_mu[bank_index]
         decision = self.decisions[bank_index]
-        if bank_index == len(self.decisions) - 1 or not (decision.declared is None and log_mu[0] > decision.quiet):
+        # (the views only move mass to nominal or within a target, so the quiet shortcut stays exact)
+        if not (decision.declared is None and log_mu[0] > decision.quiet):
             mu = self._decision_view(bank_index)
             if mu is not None:
                 events = decision.evaluate(self.t_s, mu, hold=hold)
