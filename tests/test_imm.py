@@ -905,3 +905,23 @@ def test_the_bank_sizes_follow_the_vehicle(model: VehicleModel) -> None:
     grid = len(FdiConfig().loss_effectiveness_grid)
     assert imm.actuator_bank.size == 1 + model.n_actuators * (2 + grid)
     assert imm.n_models == 100
+
+
+def test_a_quantised_sensor_s_frozen_variance_is_at_least_its_resolution(model: VehicleModel) -> None:
+    """GLOBAL_POSITION_INT's whole cm/s: a healthy gps repeats readings by chance, so its frozen
+    hypotheses predict the repeat with variance q^2 / (2 pi), not sigma^2 / 10^6."""
+    from fdi_monitor.fdi.hypotheses import build_banks
+
+    config = replace(FdiConfig(), frozen_resolution=(("gps", 0.01),))
+    gps = model.sensor("gps")
+    bank = build_banks(model, config)[gps.index]
+    labels = [h.label for h in bank.hypotheses]
+    assert bank.channel_variance is not None
+    r = gps.sigma**2 * config.variance_scale("gps")
+    np.testing.assert_allclose(bank.channel_variance[labels.index("stuck")] * r, 0.01**2 / (2 * math.pi), rtol=1e-12)
+    stuck_ve = bank.channel_variance[labels.index("stuck:ve")]
+    np.testing.assert_allclose(stuck_ve * r, [r[0], 0.01**2 / (2 * math.pi)], rtol=1e-12)
+    ahrs = build_banks(model, config)[model.sensor("ahrs").index]
+    assert ahrs.channel_variance is not None
+    np.testing.assert_allclose(ahrs.channel_variance[[h.label for h in ahrs.hypotheses].index("stuck")],
+                               config.frozen_variance_factor)

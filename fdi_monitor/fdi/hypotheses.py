@@ -138,7 +138,7 @@ def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: 
 
 def _sensor_row(
     m: int, config: FdiConfig, *, dead: FloatArray | None = None, factor: float = 1.0,
-    frozen: FloatArray | None = None, biased: FloatArray | None = None,
+    frozen: FloatArray | None = None, biased: FloatArray | None = None, frozen_factor: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """One sensor hypothesis's per-channel health, variance factor, frozen flags and bias flags: dead
     channels (``c0, C, D`` zeroed, noise at ``failed_variance_factor``), frozen ones (health 0, predict
@@ -150,7 +150,8 @@ def _sensor_row(
     held = np.zeros(m) if frozen is None else frozen.astype(float)
     if frozen is not None:
         h[frozen > 0] = 0.0
-        f[frozen > 0] = config.frozen_variance_factor
+        ff = np.full(m, config.frozen_variance_factor) if frozen_factor is None else frozen_factor
+        f[frozen > 0] = ff[frozen > 0]
     beta = np.zeros(m) if biased is None else biased.astype(float)
     return h, f, held, beta
 
@@ -179,9 +180,15 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         if per_channel:
             rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i])) for i, c in enumerate(sensor.channels))
         rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
-        rows.append(("stuck", *_sensor_row(m, config, frozen=every)))
+        # a quantised reading repeats by chance: a frozen channel's variance is at least the
+        # resolution's q^2 / (2 pi) (an exact repeat then scores log(sqrt(2 pi S) / q) over nominal)
+        r = np.square(sensor.sigma) * config.variance_scale(sensor.name)
+        q = config.resolution(sensor.name)
+        ff = np.maximum(config.frozen_variance_factor, q * q / (2.0 * np.pi) / r)
+        rows.append(("stuck", *_sensor_row(m, config, frozen=every, frozen_factor=ff)))
         if per_channel:
-            rows.extend((f"stuck:{c}", *_sensor_row(m, config, frozen=one[i])) for i, c in enumerate(sensor.channels))
+            rows.extend((f"stuck:{c}", *_sensor_row(m, config, frozen=one[i], frozen_factor=ff))
+                        for i, c in enumerate(sensor.channels))
         rows.append(("bias", *_sensor_row(m, config, biased=every)))
         if per_channel:
             rows.extend((f"bias:{c}", *_sensor_row(m, config, biased=one[i])) for i, c in enumerate(sensor.channels))

@@ -34,11 +34,18 @@ class FdiConfig:
     frozen_variance_factor: float = 1e-6
     #: a bias hypothesis's prior on a new bias: zero mean, this many of the channel's (filter) sigma
     bias_prior_sigma_factor: float = 30.0
+    #: sensor name -> resolution of its readings on the link (same unit): a frozen hypothesis's variance
+    #: is at least resolution^2 / (2 pi), the probability of a healthy quantised reading repeating
+    frozen_resolution: tuple[tuple[str, float], ...] = ()
     #: the loss-of-effectiveness hypotheses: remaining effectiveness of each grid point, in (0, 1)
     loss_effectiveness_grid: tuple[float, ...] = (0.25, 0.5, 0.75)
 
     def variance_scale(self, sensor: str) -> float:
         return dict(self.measurement_variance_scale).get(sensor, 1.0)
+
+    def resolution(self, sensor: str) -> float:
+        """The resolution of ``sensor``'s readings (0: unquantised)."""
+        return dict(self.frozen_resolution).get(sensor, 0.0)
 
 
 @dataclass(frozen=True)
@@ -163,7 +170,8 @@ def _numbers(
         return out
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
-        if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid") and section == "fdi":
+        if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
+                   "frozen_resolution") and section == "fdi":
             continue
         if key not in rules:
             problems.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -182,10 +190,11 @@ def _numbers(
 
 
 def _variance_scales(
-    raw: object, source: str, sensors: Sequence[str], problems: list[str]
+    raw: object, source: str, sensors: Sequence[str], problems: list[str], key: str = "measurement_variance_scale",
+    what: str = "factor on the sensor's R",
 ) -> tuple[tuple[str, float], ...]:
-    """``fdi.measurement_variance_scale``: a table of ``<sensor> = factor > 0``, sensors of the vehicle."""
-    path = f"{source}: fdi.measurement_variance_scale"
+    """``fdi.<key>``: a table of ``<sensor> = number > 0``, sensors of the vehicle."""
+    path = f"{source}: fdi.{key}"
     if not isinstance(raw, Mapping):
         problems.append(f"{path}: expected a table of sensor = positive number, got {raw!r}")
         return ()
@@ -200,7 +209,7 @@ def _variance_scales(
             )
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            problems.append(f"{path}.{name}: expected a number > 0 (factor on the sensor's R), got {value!r}")
+            problems.append(f"{path}.{name}: expected a number > 0 ({what}), got {value!r}")
             continue
         out.append((name, float(value)))
     return tuple(out)
@@ -244,6 +253,10 @@ def parse_monitor_config(
                 f"{source}: fdi.initial_sigma: expected a list of {n_states} positive numbers "
                 f"(one per state), got {raw!r}"
             )
+    resolution: tuple[tuple[str, float], ...] = ()
+    if isinstance(raw_fdi, Mapping) and "frozen_resolution" in raw_fdi:
+        resolution = _variance_scales(raw_fdi["frozen_resolution"], source, tuple(sensors), problems,
+                                      "frozen_resolution", "the reading's resolution in its unit")
     grid: tuple[float, ...] = FdiConfig.loss_effectiveness_grid
     if isinstance(raw_fdi, Mapping) and "loss_effectiveness_grid" in raw_fdi:
         raw = raw_fdi["loss_effectiveness_grid"]
@@ -274,7 +287,8 @@ def parse_monitor_config(
     if problems:
         raise ConfigError("\n".join(problems))
     return MonitorConfig(
-        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid),
+        fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
+                      frozen_resolution=resolution),
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
