@@ -16,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from fdi_monitor.config import DEFAULT_MONITOR, load_monitor_config
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.live.inbox import Inbox
-from fdi_monitor.live.outputs import MonitorOutputs, event_text
+from fdi_monitor.live.outputs import MonitorOutputs
 from fdi_monitor.live.service import MonitorService, ServiceOptions
 from fdi_monitor.live.watchdog import SilenceWatchdog
 from fdi_monitor.mavlink.sensor_map import parse_sensor_map
@@ -73,8 +73,8 @@ def test_outputs_texts_severities_and_control_vector() -> None:
     out = MonitorOutputs(vehicle_sysid=3, vehicle_compid=1, send=lambda msgs, mirror: sent.append((list(msgs), mirror)))
     declared = Event(4.04, "declared", "sensor:ahrs", "no_signal", 0.996)
     cleared = Event(16.5, "cleared", "sensor:ahrs", "no_signal", 0.01)
-    assert event_text(declared) == "FDI sensor:ahrs no_signal p=1.00"
-    assert event_text(cleared) == "FDI sensor:ahrs no_signal cleared p=0.01"
+    assert declared.text == "FDI sensor:ahrs no_signal p=1.00"
+    assert cleared.text == "FDI sensor:ahrs no_signal cleared p=0.01"
     out.event(declared, [("sensor:ahrs", "no_signal")])
     out.event(cleared, [])
     (m1,), mirror1 = sent[0]

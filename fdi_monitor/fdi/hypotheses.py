@@ -1,17 +1,37 @@
 """Failure hypotheses generated from the vehicle model, and their Markov transition models.
 
-Every hypothesis is a health pattern applied to the nominal model (Rago et al. 1998, section 2):
+Every hypothesis is a health pattern applied to the nominal model (Rago et al. 1998, section 2), here
+extended to partial failures (Zhang and Li 1998, "Detection and diagnosis of sensor and actuator
+failures using IMM estimator", IEEE TAES 34(4); Zhang and Jiang 2001, "Integrated active fault-tolerant
+control using IMM approach", IEEE TAES 37(4)):
 
-* a sensor bank (one per sensor) holds ``nominal``, ``no_signal`` (every channel outputs noise about
-  zero: ``c0, C, D`` rows zeroed), ``channel:<name>`` for each channel of a multi-channel sensor (that
-  row zeroed) and ``noisy`` (same ``C``, ``R`` scaled up);
-* the actuator bank holds ``nominal`` and ``floating`` for each actuator (its column of ``B`` and ``D``
-  zeroed: the surface produces no moment).
+* a sensor bank (one per sensor, m channels) holds ``nominal``; ``no_signal`` (every channel outputs
+  noise about zero: ``c0, C, D`` rows zeroed) and ``channel:<c>`` (that row zeroed, m > 1); ``noisy``
+  (same ``C``, ``R`` scaled up); ``stuck`` and ``stuck:<c>``: the output repeats its previous value,
+  so the hypothesis predicts ``z_k = z_{k-1}`` with a tiny variance (``frozen_variance_factor r``) and
+  carries no information about the state (its model shares the state of the dead sensor's or dead
+  channel's model: :func:`fdi_monitor.fdi.imm._aliases`); ``bias`` and ``bias:<c>``: an unknown
+  offset on ``c0`` (every channel, or one), estimated per hypothesis as a recursive innovation-mean
+  estimate ``b`` with variance ``p_b``: the channel's innovation is ``z - (c0 + C x + D u) - b`` with
+  ``p_b`` added to its variance ``S``, and ``b`` takes the gain ``p_b / S`` (the state its own
+  ``P c' / S``; the state-bias cross-covariance of a full augmented filter is neglected). A bias
+  hypothesis on the probability floor is "a bias appearing now": the nominal model's estimate and a new
+  bias from the prior ``N(0, (bias_prior_sigma_factor sigma)^2)``; above it its estimate mixes with that
+  prior by its own mixing weight (:func:`fdi_monitor.fdi.kernels.mix_fresh`).
+* the actuator bank holds ``nominal``, then per actuator ``floating`` (its column of ``B`` and ``D``
+  zeroed: no moment), ``stuck`` (held at its onset position: the column fed ``u_held`` instead of the
+  command, an affine term ``B_j u_held``; ``u_held`` is the command of the tick before, mixed in by the
+  model's own mixing weight, so while the hypothesis is improbable it follows the commands and once it
+  is probable it freezes at the position it had at onset) and ``loss:<e>`` for each remaining
+  effectiveness ``e`` of ``loss_effectiveness_grid`` (its column scaled by ``e``). The grid points of
+  one actuator share the event mode ``loss``; the estimated effectiveness is the probability-weighted
+  grid value (:meth:`fdi_monitor.fdi.decision.BankDecision.effectiveness`), reported in the event.
 
-So a sensor hypothesis is a per-channel *health* ``h`` (1 healthy, 0 dead) and *variance factor* ``f``
-(``R = f sigma^2``), and an actuator hypothesis a per-actuator health ``a``. Posterior-expected models
-are then the posterior-weighted health vectors, which is how the banks pass their belief to each other
-(docs/architecture.md, "The method").
+So a sensor hypothesis is a per-channel *health* ``h`` (gain on the model's reading: 1 healthy, 0 dead
+or frozen), *variance factor* ``f`` (``R = f sigma^2``), *frozen* flag and *bias* flag; an actuator
+hypothesis a per-actuator effectiveness ``a`` and *held* flag. Posterior-expected models are the
+posterior-weighted patterns (with the frozen readings and bias estimates as an expected offset), which
+is how the banks pass their belief to each other (docs/architecture.md, "The method").
 
 Transitions: nominal -> each failure mode at ``failure_rate / (number of failure modes)``, each failure
 mode -> nominal at ``recovery_rate``; the transition matrix for an interval ``dt`` is ``expm(G dt)``.
@@ -40,7 +60,15 @@ class Hypothesis:
 
     bank: str       # "sensor:ahrs" or "actuator"
     target: str     # what fails: "sensor:ahrs", "actuator:lon_L"; the bank's target for nominal
-    label: str      # "nominal", "no_signal", "channel:theta", "noisy", "floating"
+    label: str      # "nominal", "no_signal", "channel:theta", "noisy", "floating", "loss:0.5"
+    #: a point of a grid over a failure's magnitude (``loss``: the remaining effectiveness); the
+    #: hypotheses of one grid share their event mode (the label without the grid value)
+    grid: float | None = None
+
+    @property
+    def mode(self) -> str:
+        """The event mode: the label, without the grid value (``loss:0.5`` -> ``loss``)."""
+        return self.label if self.grid is None else self.label.rpartition(":")[0]
 
     @property
     def column(self) -> str:
@@ -67,7 +95,10 @@ class Bank:
     sensor_index: int | None = None             # sensor banks: which sensor
     channel_health: FloatArray | None = None    # sensor banks: (n, channels) h
     channel_variance: FloatArray | None = None  # sensor banks: (n, channels) f
-    actuator_health: FloatArray | None = None   # actuator bank: (n, actuators) a
+    channel_held: FloatArray | None = None      # sensor banks: (n, channels) 1 = frozen (predicts z_{k-1})
+    channel_biased: FloatArray | None = None    # sensor banks: (n, channels) 1 = offset estimated
+    actuator_health: FloatArray | None = None   # actuator bank: (n, actuators) a (effectiveness)
+    actuator_held: FloatArray | None = None     # actuator bank: (n, actuators) 1 = held at u_held
 
     @property
     def size(self) -> int:
@@ -105,28 +136,63 @@ def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: 
     return G
 
 
+def _sensor_row(
+    m: int, config: FdiConfig, *, dead: FloatArray | None = None, factor: float = 1.0,
+    frozen: FloatArray | None = None, biased: FloatArray | None = None, frozen_factor: FloatArray | None = None,
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """One sensor hypothesis's per-channel health, variance factor, frozen flags and bias flags: dead
+    channels (``c0, C, D`` zeroed, noise at ``failed_variance_factor``), frozen ones (health 0, predict
+    the previous reading at ``frozen_variance_factor``), biased ones (health 1, offset estimated)."""
+    h, f = np.ones(m), np.full(m, factor)
+    if dead is not None:
+        h[dead > 0] = 0.0
+        f[dead > 0] = config.failed_variance_factor
+    held = np.zeros(m) if frozen is None else frozen.astype(float)
+    if frozen is not None:
+        h[frozen > 0] = 0.0
+        ff = np.full(m, config.frozen_variance_factor) if frozen_factor is None else frozen_factor
+        f[frozen > 0] = ff[frozen > 0]
+    beta = np.zeros(m) if biased is None else biased.astype(float)
+    return h, f, held, beta
+
+
 def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
-    """The five sensor banks (in the model's sensor order) and the actuator bank, last."""
+    """The sensor banks (in the model's sensor order) and the actuator bank, last.
+
+    A sensor bank of ``m`` channels: ``nominal``, ``no_signal``, ``channel:<c>`` (``m > 1``), ``noisy``,
+    ``stuck``, ``stuck:<c>`` (``m > 1``), ``bias``, ``bias:<c>`` (``m > 1``). The actuator bank:
+    ``nominal``, then per actuator ``floating`` (all of them first, so index ``1 + j`` is actuator
+    ``j`` floating), then ``stuck`` per actuator, then ``loss:<e>`` per actuator and grid point ``e``
+    of ``config.loss_effectiveness_grid``.
+    """
     banks: list[Bank] = []
     first = 0
     for sensor in model.sensors:
         target = f"sensor:{sensor.name}"
         m = sensor.size
-        labels = [NOMINAL, "no_signal"]
-        health = [np.ones(m), np.zeros(m)]
-        variance = [np.ones(m), np.full(m, config.failed_variance_factor)]
-        if m > 1:
-            for i, channel in enumerate(sensor.channels):
-                labels.append(f"channel:{channel}")
-                h = np.ones(m)
-                h[i] = 0.0
-                f = np.ones(m)
-                f[i] = config.failed_variance_factor
-                health.append(h)
-                variance.append(f)
-        labels.append("noisy")
-        health.append(np.ones(m))
-        variance.append(np.full(m, config.noisy_variance_factor))
+        rows: list[tuple[str, FloatArray, FloatArray, FloatArray, FloatArray]] = []
+
+        every = np.ones(m)
+        one = [np.eye(m)[i] for i in range(m)]
+        per_channel = m > 1
+        rows.append((NOMINAL, *_sensor_row(m, config)))
+        rows.append(("no_signal", *_sensor_row(m, config, dead=every)))
+        if per_channel:
+            rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i])) for i, c in enumerate(sensor.channels))
+        rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
+        # a quantised reading repeats by chance: a frozen channel's variance is at least the
+        # resolution's q^2 / (2 pi) (an exact repeat then scores log(sqrt(2 pi S) / q) over nominal)
+        r = np.square(sensor.sigma) * config.variance_scale(sensor.name)
+        q = config.resolution(sensor.name)
+        ff = np.maximum(config.frozen_variance_factor, q * q / (2.0 * np.pi) / r)
+        rows.append(("stuck", *_sensor_row(m, config, frozen=every, frozen_factor=ff)))
+        if per_channel:
+            rows.extend((f"stuck:{c}", *_sensor_row(m, config, frozen=one[i], frozen_factor=ff))
+                        for i, c in enumerate(sensor.channels))
+        rows.append(("bias", *_sensor_row(m, config, biased=every)))
+        if per_channel:
+            rows.extend((f"bias:{c}", *_sensor_row(m, config, biased=one[i])) for i, c in enumerate(sensor.channels))
+        labels = [r[0] for r in rows]
         banks.append(
             Bank(
                 name=target,
@@ -136,26 +202,44 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
                     len(labels) - 1, config.sensor_failure_rate_per_h, config.sensor_recovery_rate_per_h
                 ),
                 sensor_index=sensor.index,
-                channel_health=np.array(health),
-                channel_variance=np.array(variance),
+                channel_health=np.array([r[1] for r in rows]),
+                channel_variance=np.array([r[2] for r in rows]),
+                channel_held=np.array([r[3] for r in rows]),
+                channel_biased=np.array([r[4] for r in rows]),
             )
         )
         first += len(labels)
     names = model.actuators.names
+    n_act = len(names)
     hyps = [Hypothesis(ACTUATOR_BANK, ACTUATOR_BANK, NOMINAL)]
-    health = [np.ones(len(names))]
+    health = [np.ones(n_act)]
+    held = [np.zeros(n_act)]
+    for kind in ("floating", "stuck"):
+        for j, name in enumerate(names):
+            hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", kind))
+            a = np.ones(n_act)
+            a[j] = 0.0
+            health.append(a)
+            s = np.zeros(n_act)
+            if kind == "stuck":
+                s[j] = 1.0
+            held.append(s)
     for j, name in enumerate(names):
-        hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", "floating"))
-        a = np.ones(len(names))
-        a[j] = 0.0
-        health.append(a)
+        for e in config.loss_effectiveness_grid:
+            hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", f"loss:{e:g}", grid=e))
+            a = np.ones(n_act)
+            a[j] = e
+            health.append(a)
+            held.append(np.zeros(n_act))
     banks.append(
         Bank(
             name=ACTUATOR_BANK,
             first=first,
             hypotheses=tuple(hyps),
-            generator=_generator(len(names), config.actuator_failure_rate_per_h, config.actuator_recovery_rate_per_h),
+            generator=_generator(len(hyps) - 1, config.actuator_failure_rate_per_h,
+                                 config.actuator_recovery_rate_per_h),
             actuator_health=np.array(health),
+            actuator_held=np.array(held),
         )
     )
     return tuple(banks)

@@ -1,15 +1,15 @@
 """The coupled, batched, multirate IMM of the FDI (Rago et al. 1998, sections 2-3).
 
-All models of all banks (five sensor banks, one actuator bank: 36 models for the Eagle-Eye) live in
-stacked arrays ``x (N, n)`` and ``P (N, n, n)`` and advance together; there is no Python loop over
-models on the hot path.
+All models of all banks (five sensor banks, one actuator bank: 100 models for the Eagle-Eye, 82 with a
+state of their own) live in stacked arrays ``x (N, n)`` and ``P (N, n, n)`` and advance together;
+there is no Python loop over models on the hot path.
 
 Cycle, on vehicle time:
 
 * :meth:`CoupledImm.predict` (every base tick, command ``u`` held over the tick): the actuator bank
   mixes (IMM interaction, Bar-Shalom, Li and Kirubarajan 2001, section 11.6.6); every sensor-bank
-  model takes the actuator bank's posterior-expected ``B`` (per-actuator health ``a_bar``) while each
-  actuator model keeps its own; then ``x <- Ad x + Bd diag(a) u`` and ``P <- Ad P Ad' + Q``.
+  model takes the actuator bank's posterior-expected input (``sum_i mu_i (a_i u + s_i u_held_i)``)
+  while each actuator model keeps its own; then ``x <- Ad x + Bd u_eff`` and ``P <- Ad P Ad' + Q``.
 * :meth:`CoupledImm.update` (one sensor sample): the bank that hypothesises about that sensor mixes
   (with the transition matrix of the time since its own last sample: a sensor without a sample gives
   no likelihood and moves no probability), updates each of its models with that model's measurement
@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -44,10 +45,54 @@ _LOG_2PI = math.log(2.0 * math.pi)
 
 @dataclass(frozen=True)
 class ExpectedSensor:
-    """A sensor bank's posterior-expected measurement model: per-channel health and variance factor."""
+    """A sensor bank's posterior-expected measurement model, per channel: health (gain on the model's
+    reading), variance factor, offset (frozen readings and bias estimates) and extra variance (of the
+    bias estimates)."""
 
     health: FloatArray
     variance: FloatArray
+    offset: FloatArray
+    extra: FloatArray
+
+
+class _SensorArgs(NamedTuple):
+    """What update_step takes for one sensor that never changes (looked up once per sample)."""
+
+    first: int
+    stop: int
+    C: FloatArray
+    c0: FloatArray
+    D: FloatArray
+    r: FloatArray
+    health: FloatArray
+    variance: FloatArray
+    held: FloatArray
+    biased: FloatArray
+    bias: FloatArray
+    bias_var: FloatArray
+    prior_var: FloatArray
+    z_prev: FloatArray
+    offset: FloatArray
+    extra: FloatArray
+    log_mu: FloatArray
+    w_self: FloatArray
+    channel_loglik: FloatArray
+
+
+def _aliases(banks: tuple[Bank, ...], n_models: int) -> NDArray[np.int64]:
+    """Each model's state slot: its own, or its twin's for ``stuck`` (-> ``no_signal``) and
+    ``stuck:<c>`` (-> ``channel:<c>``; a one-channel sensor's ``stuck`` -> ``no_signal``)."""
+    alias = np.arange(n_models, dtype=np.int64)
+    for bank in banks:
+        if bank.sensor_index is None:  # the actuator bank: every model has dynamics of its own
+            continue
+        labels = [h.label for h in bank.hypotheses]
+        for k, label in enumerate(labels):
+            if label == "stuck":
+                alias[bank.first + k] = bank.first + labels.index("no_signal")
+            elif label.startswith("stuck:"):
+                alias[bank.first + k] = bank.first + labels.index("channel:" + label.partition(":")[2])
+    return alias
 
 
 class CoupledImm:
@@ -77,14 +122,19 @@ class CoupledImm:
             view = self._log_mu_all[bank.first : bank.stop]
             view[:] = np.log(mu)
             self.log_mu.append(view)
-        # per-model actuator health: actuator models fixed, sensor-bank models follow a_bar
         ab = self.actuator_bank
-        own_health = ab.actuator_health
-        if own_health is None:  # built by build_banks; a Bank without it is a programming error
+        if ab.actuator_health is None or ab.actuator_held is None:  # build_banks sets them
             raise RuntimeError("actuator bank without actuator health")
-        self._act_health_own = own_health
-        self.actuator_health = np.ones((self.n_models, model.n_actuators))
-        self.actuator_health[ab.first : ab.stop] = own_health
+        self._act_health_own = ab.actuator_health
+        self._act_held_own = ab.actuator_held
+        #: each stuck model's held actuator positions (rad; only its stuck actuator's entry is used)
+        self.u_held = np.zeros((ab.size, model.n_actuators))
+        self._held_var = np.zeros((ab.size, model.n_actuators))
+        self._u_last = np.zeros(model.n_actuators)
+        self._u_predicted: object = None  # the command object of the last predict (updates reuse its inputs)
+        #: each model's effective actuator input over the current tick (:func:`kernels.effective_inputs`)
+        self.u_eff = np.zeros((self.n_models, model.n_actuators))
+        self._w_self = np.zeros(max(b.size for b in self.banks))
         # measurement rows per sensor: c0, C, and D taken from the *continuous* B rows (accelerometer)
         self._c0 = [s.c0 for s in model.sensors]
         self._C = [s.C for s in model.sensors]
@@ -93,23 +143,45 @@ class CoupledImm:
         # False: mode probabilities frozen (warm-up) and no validation gate, so the states converge to the
         # measurements however far from trim the vehicle is when the filter (re)starts
         self.learning = True
+        #: False: the bias hypotheses are held at the floor (the pipeline's choice while the actuator bank
+        #: is not confidently nominal: the sensor banks' predictions then lag the vehicle, and a bias
+        #: hypothesis would explain the lag and keep it)
+        self.bias_allowed = True
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
         # each sensor's expected model, written in place by every update of its bank: the kernel
         # takes the (1, channels) arrays, ``expected`` holds 1-D views of them
-        self._expected_rows = [(np.ones((1, s.size)), np.ones((1, s.size))) for s in model.sensors]
-        self.expected = [ExpectedSensor(h[0], f[0]) for h, f in self._expected_rows]
+        self._expected_rows = [(np.ones((1, s.size)), np.ones((1, s.size)), np.zeros((1, s.size)),
+                                np.zeros((1, s.size))) for s in model.sensors]
+        self.expected = [ExpectedSensor(h[0], f[0], o[0], e[0]) for h, f, o, e in self._expected_rows]
+        #: per sensor: each bias model's bias estimates and their variances (bank size, channels)
+        self.bias: list[FloatArray] = []
+        self.bias_var: list[FloatArray] = []
+        #: per sensor: its previous sample (what a frozen channel repeats); the trim reading at first
+        self.z_prev = [s.c0.astype(float).copy() for s in model.sensors]
         self._loglik = np.zeros(self.n_models)
+        #: ``alias[m]``: the model whose state model ``m`` uses (itself, or for a frozen sensor's model the
+        #: dead sensor's, for a frozen channel's the dead channel's: they read the same channels and
+        #: their own sensor tells them nothing about the state, so they need no state of their own)
+        self.alias = _aliases(self.banks, self.n_models)
         self._no_mix = np.eye(1)
         # what update_step takes for each sensor that never changes (looked up once per sample)
-        self._update_args: list[tuple[int, int, FloatArray, FloatArray, FloatArray, FloatArray, FloatArray,
-                                      FloatArray, FloatArray, FloatArray, FloatArray]] = []
+        self._update_args: list[_SensorArgs] = []
         for i, bank in enumerate(self.sensor_banks):
-            if bank.channel_health is None or bank.channel_variance is None:
+            if (bank.channel_health is None or bank.channel_variance is None or bank.channel_held is None
+                    or bank.channel_biased is None):
                 raise RuntimeError(f"sensor bank {bank.name} without channel health")  # build_banks sets them
-            self._update_args.append((bank.first, bank.stop, self._C[i], self._c0[i], self._D[i], self._r[i],
-                                      bank.channel_health, bank.channel_variance, self.log_mu[i],
-                                      *self._expected_rows[i]))
+            m = model.sensors[i].size
+            prior_var = np.square(config.bias_prior_sigma_factor) * self._r[i]
+            self.bias.append(np.zeros((bank.size, m)))
+            self.bias_var.append(bank.channel_biased * prior_var[None, :])
+            self._update_args.append(_SensorArgs(
+                bank.first, bank.stop, self._C[i], self._c0[i], self._D[i], self._r[i],
+                bank.channel_health, bank.channel_variance, bank.channel_held, bank.channel_biased,
+                self.bias[i], self.bias_var[i], prior_var, self.z_prev[i],
+                np.zeros((bank.size, m)), np.zeros((bank.size, m)), self.log_mu[i], self._w_self[: bank.size],
+                np.zeros((bank.size, m)),
+            ))
 
     # ------------------------------------------------------------------ probabilities
 
@@ -126,8 +198,32 @@ class CoupledImm:
         return out
 
     def expected_actuator_health(self) -> FloatArray:
-        """``a_bar``: the actuator bank's posterior-weighted actuator health (1 = working)."""
+        """``a_bar``: the actuator bank's posterior-weighted actuator effectiveness (1 = working, 0 =
+        floating or stuck; a loss hypothesis contributes its grid value)."""
         out: FloatArray = self.probabilities(len(self.banks) - 1) @ self._act_health_own
+        return out
+
+    def controller_weights(self) -> FloatArray:
+        """The actuator bank's posteriors folded onto the MM-FTC's controllers (nominal, then one per
+        actuator designed without it): a floating or stuck actuator's mass goes to its controller, a
+        loss hypothesis of effectiveness ``e`` gives ``e`` of its mass to nominal and ``1 - e`` to
+        that actuator's controller. Sums to one."""
+        mu = self.probabilities(len(self.banks) - 1)
+        loss = 1.0 - self._act_health_own  # (hypotheses, actuators): 1 on a floating/stuck actuator
+        w = np.empty(self.model.n_actuators + 1)
+        w[1:] = mu @ loss
+        w[0] = 1.0 - w[1:].sum()
+        return w
+
+    def small_biases(self, sensor: int, min_sigma: float) -> NDArray[np.bool_]:
+        """Which of the sensor's bank hypotheses are bias hypotheses whose every estimated bias is below
+        ``min_sigma`` of its channel's (filter) sigma: an offset too small to call a failure."""
+        bank = self.sensor_banks[sensor]
+        biased = bank.channel_biased
+        if biased is None:  # build_banks sets it
+            raise RuntimeError(f"sensor bank {bank.name} without channel bias flags")
+        size = np.abs(self.bias[sensor]) / np.sqrt(self._r[sensor])[None, :]
+        out: NDArray[np.bool_] = np.asarray(biased.any(axis=1) & ~((size >= min_sigma) & (biased > 0)).any(axis=1))
         return out
 
     def estimate(self) -> tuple[FloatArray, FloatArray]:
@@ -137,6 +233,21 @@ class CoupledImm:
         xm, Pm = np.empty(n), np.empty((n, n))
         kernels.mixture(self.x, self.P, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
         return xm, Pm
+
+    def restart_partial_estimates(self) -> None:
+        """Every bias hypothesis back to the bank's nominal estimate with a new bias from its prior (zero
+        mean, the prior variance), every stuck actuator's held position to the last command: what the
+        warm-up's transient taught them is not a failure (the pipeline calls this as learning starts)."""
+        for i, bank in enumerate(self.sensor_banks):
+            biased = bank.channel_biased
+            if biased is None:  # build_banks sets it
+                raise RuntimeError(f"sensor bank {bank.name} without channel bias flags")
+            rows = np.flatnonzero(biased.any(axis=1))
+            self.bias[i][:] = 0.0
+            self.bias_var[i][:] = biased * self._update_args[i].prior_var[None, :]
+            self.x[bank.first + rows] = self.x[bank.first]
+            self.P[bank.first + rows] = self.P[bank.first]
+        self.u_held[:] = self._u_last[None, :]
 
     def forget_sample_time(self, sensor: int) -> None:
         """After a silence (stale sensor) the next sample mixes over one base period, not the gap."""
@@ -157,24 +268,33 @@ class CoupledImm:
     def predict(self, u: FloatArray) -> None:
         """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
         ab = self.actuator_bank
+        self._u_predicted = u
         kernels.predict_step(
-            self.x, self.P, self._Ad, self._Bd, self._Q, self.actuator_health, np.asarray(u, dtype=np.float64),
+            self.x, self.P, self._Ad, self._Bd, self._Q, self.u_eff, np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
-            self._log_floor,
+            self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
+            self.alias,
         )
 
     # ------------------------------------------------------------------ update
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
         """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
-        command applied when it was taken."""
-        first, stop, C, c0, D, r, health, variance, log_mu, exp_health, exp_variance = self._update_args[sensor]
+        command applied when it was taken (the pipeline's: the command of the last :meth:`predict`,
+        whose effective inputs are reused; another ``u`` has them recomputed)."""
+        a = self._update_args[sensor]
+        ab = self.actuator_bank
+        if u is not self._u_predicted and not np.array_equal(u, self._u_last):  # not the last predict's command
+            kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1],
+                                     self._act_health_own, self._act_held_own, self.u_held, self.u_eff)
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
+        exp_h, exp_f, exp_o, exp_e = self._expected_rows[sensor]
         kernels.update_step(
-            self.x, self.P, first, stop, self.actuator_bank.first, C, c0, D, r,
-            np.asarray(z, dtype=np.float64), np.asarray(u, dtype=np.float64), self.actuator_health,
-            health, variance, log_mu, self.log_mu[-1],
+            self.x, self.P, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
+            self.u_eff, a.health, a.variance, a.held, a.biased, a.bias, a.bias_var, a.prior_var, a.z_prev,
+            a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
-            self._log_floor, self._gate if self.learning else math.inf, exp_health, exp_variance, self._loglik,
+            self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
+            a.w_self, self.bias_allowed, self.alias, a.channel_loglik,
         )

@@ -70,6 +70,17 @@ class FdiPipeline:
             for s in model.sensors
         }
         self._dt = model.dt_s
+        self._log_bias_nominal = math.log(config.decision.bias_nominal_probability)
+        ab = self.imm.actuator_bank
+        self._tolerated_loss = np.array([h.grid is not None and h.grid > config.decision.loss_max_effectiveness
+                                         for h in ab.hypotheses])
+        columns = [h.column for h in ab.hypotheses]
+        names = model.actuators.names
+        self._stuck_rows = np.array([columns.index(f"actuator:{a}:stuck") for a in names])
+        self._floating_rows = np.array([columns.index(f"actuator:{a}:floating") for a in names])
+        self._stuck_actuator = np.arange(len(names))
+        half_range = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
+        self._stuck_near_rad = config.decision.stuck_near_trim_fraction * half_range
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -86,8 +97,9 @@ class FdiPipeline:
         for bank_index, d in enumerate(self.decisions):
             if d.declared is not None:
                 h = d.bank.hypotheses[d.declared]
-                mass = d.group_mass(self.imm.probabilities(bank_index), d.declared)
-                out.append(Event(t, "cleared", h.target, h.label, mass))
+                mu = self.imm.probabilities(bank_index)
+                mass = d.group_mass(mu, d.declared)
+                out.append(Event(t, "cleared", h.target, d.mode or h.mode, mass, d.effectiveness(mu, d.declared)))
         out.extend(Event(t, "cleared", f"sensor:{tr.name}", "stale", 0.0) for tr in self._tracks.values() if tr.stale)
         self.events.extend(out)
         self.restarts += 1
@@ -158,14 +170,48 @@ class FdiPipeline:
             if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
                 return []
             self.imm.learning = True
+            self.imm.restart_partial_estimates()
         # a sensor is not declared while the actuator bank confirms an actuator's recovery: the sensor
         # banks predicted with that actuator failed until a moment ago, so the recovered actuator's
         # effect shows in their innovations as a sensor fault (gyro, right after a floating collective
         # comes back)
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
-        events = self.decisions[bank_index].evaluate_log(self.t_s, self.imm.log_mu[bank_index], hold=hold)
+        log_mu = self.imm.log_mu[bank_index]
+        decision = self.decisions[bank_index]
+        # (the views only move mass to nominal or within a target, so the quiet shortcut stays exact)
+        if not (decision.declared is None and log_mu[0] > decision.quiet):
+            mu = self._decision_view(bank_index)
+            if mu is not None:
+                events = decision.evaluate(self.t_s, mu, hold=hold)
+                self.events.extend(events)
+                return events
+        events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
         self.events.extend(events)
         return events
+
+    def _decision_view(self, bank_index: int) -> FloatArray | None:
+        """The bank's posteriors as the decisions see them, or None when that is the posteriors
+        themselves: a bias hypothesis whose bias is small (< ``bias_min_sigma``), or a loss whose
+        grid effectiveness is above ``loss_max_effectiveness``, is within model error, not a failure,
+        and its mass counts as the nominal's."""
+        if bank_index == len(self.decisions) - 1:
+            mu = np.exp(self.imm.log_mu[bank_index])
+            # a stuck actuator held near its trim position acts as a floating one (no perturbation moment):
+            # its mass is the floating hypothesis's (the two cannot be told apart, and split the belief)
+            held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator])
+            near = held <= self._stuck_near_rad
+            mu[self._floating_rows[near]] += mu[self._stuck_rows[near]]
+            mu[self._stuck_rows[near]] = 0.0
+            mu[0] += mu[self._tolerated_loss].sum()
+            mu[self._tolerated_loss] = 0.0
+            return mu
+        tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
+        if not tolerated.any():
+            return None
+        mu = np.exp(self.imm.log_mu[bank_index])
+        mu[0] += mu[tolerated].sum()
+        mu[tolerated] = 0.0
+        return mu
 
     # ------------------------------------------------------------------ input
     def on_command(self, command: ActuatorCommand) -> None:
@@ -216,6 +262,15 @@ class FdiPipeline:
             events.append(ev)
             self.imm.forget_sample_time(track.index)
         track.last_t = sample.t_s
+        act = self.decisions[-1]
+        log_act = self.imm.log_mu[-1]
+        self.imm.bias_allowed = (
+            act.declared is None
+            and self.t_s - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
+            and (float(log_act[0]) >= self._log_bias_nominal
+                 or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
+                 >= self.config.decision.bias_nominal_probability)
+        )
         self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index))
         return events
@@ -244,7 +299,7 @@ class FdiPipeline:
         for d in self.decisions:
             if d.declared is not None:
                 h = d.bank.hypotheses[d.declared]
-                out.append((h.target, h.label))
+                out.append((h.target, d.mode or h.mode))
         out.extend((f"sensor:{t.name}", "stale") for t in self._tracks.values() if t.stale)
         return out
 

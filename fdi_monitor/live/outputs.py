@@ -1,8 +1,9 @@
 """What the monitor says, on MAVLink (system = the vehicle's sysid, component 191, MAVLink 2) and MQTT.
 
 - HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER, MAV_AUTOPILOT_INVALID) at 1 Hz;
-- a STATUSTEXT per event: declared MAV_SEVERITY_CRITICAL, cleared MAV_SEVERITY_NOTICE,
-  ``FDI <target> <mode> p=<p>`` (cleared: ``FDI <target> <mode> cleared p=<p>``), and
+- a STATUSTEXT per event (:attr:`~fdi_monitor.fdi.decision.Event.text`): declared MAV_SEVERITY_CRITICAL,
+  cleared MAV_SEVERITY_NOTICE, ``FDI <target> <mode> p=<p>`` (cleared: ``FDI <target> <mode> cleared
+  p=<p>``; a loss of effectiveness adds `` eff=<e>``), and
   ``FDI restart: <reason>`` (NOTICE) when the filter starts afresh; over 50 bytes chunked;
 - NAMED_VALUE_FLOAT indicators (:data:`INDICATOR_NAMES`), one datagram per round;
 - with the MM-FTC, SET_ACTUATOR_CONTROL_TARGET (group 0, the actuators normalised, in the vehicle
@@ -32,7 +33,6 @@ __all__ = [
     "SENSOR_INDICATORS",
     "MonitorOutputs",
     "actuator_indicator",
-    "event_text",
 ]
 
 MONITOR_COMPID = mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER  # 191
@@ -59,12 +59,6 @@ Send = Callable[[Sequence[Any], bool], None]
 """``send(messages, mirror)``: the node's fan-out (mirror False: to the vehicle's link only)."""
 
 
-def event_text(e: Event) -> str:
-    """The STATUSTEXT of an event (docs/mavlink.md)."""
-    verb = "" if e.action == "declared" else " cleared"
-    return f"FDI {e.target} {e.mode}{verb} p={e.probability:.2f}"
-
-
 class MonitorOutputs:
     """Encodes the monitor's messages with its own codec and hands them to ``send``; with an MQTT
     publisher attached (:attr:`mqtt`), events, the active fault set and indicators go there too."""
@@ -78,7 +72,7 @@ class MonitorOutputs:
 
     def event(self, e: Event, active: list[tuple[str, str]]) -> None:
         severity = mavlink2.MAV_SEVERITY_CRITICAL if e.action == "declared" else mavlink2.MAV_SEVERITY_NOTICE
-        self._send(self._texts.encode(severity, event_text(e)), True)
+        self._send(self._texts.encode(severity, e.text), True)
         if self.mqtt is not None:
             self.mqtt.publish_event(e.as_dict())
             self.mqtt.set_faults(e.t_s, active)

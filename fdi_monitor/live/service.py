@@ -300,7 +300,7 @@ class MonitorService:
         m = self.options.manoeuvre
         ramp = self.model.spec.controller.climb_ramp_s
         climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp)
-        weights = self.pipeline.imm.probabilities(len(self.pipeline.imm.banks) - 1)
+        weights = self.pipeline.imm.controller_weights()
         u = ftc.step(self.pipeline.estimate(), climb, weights)
         self.outputs.control(t, self.model.actuators.normalise(u))
         self.counters["control_sent"] += 1
