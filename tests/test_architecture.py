@@ -83,10 +83,13 @@ def _stdlib(top: str) -> bool:
     return top in sys.stdlib_module_names
 
 
-def test_the_model_depends_on_nothing_above_it() -> None:
+def test_the_model_depends_on_nothing_above_it_and_control_not_on_the_fdi() -> None:
     for module, path in _modules("fdi_monitor/model"):
         above = {n for n in _imports(path, module) if _in(n, ("fdi_monitor.fdi", "fdi_monitor.control"))}
         assert above == set(), f"{module} imports {sorted(above)}"
+    for module, path in _modules("fdi_monitor/control"):
+        fdi = {n for n in _imports(path, module) if _in(n, ("fdi_monitor.fdi",))}
+        assert fdi == set(), f"{module} imports {sorted(fdi)}: the controllers take the FDI's output as numbers"
 
 
 def test_the_simulator_imports_neither_the_command_line_nor_the_runs() -> None:

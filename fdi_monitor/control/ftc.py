@@ -20,8 +20,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from fdi_monitor.control import kernels
 from fdi_monitor.control.lqr import LqrGain, design_lqr
-from fdi_monitor.fdi import kernels
 from fdi_monitor.model.vehicle import ControllerSpec, VehicleModel
 
 FloatArray = NDArray[np.float64]
@@ -92,7 +92,7 @@ class MultipleModelController:
         The weights move toward ``target_weights`` by :func:`rate_limited`; the command is the
         saturated ``weights @ outputs(x_est, climb_rate_cmd_mps, xi)``; ``xi`` integrates the
         climb-rate error unless that would push a saturated actuator further out. Computed in one
-        compiled call (:func:`fdi_monitor.fdi.kernels.mm_ftc_step`)."""
+        compiled call (:func:`fdi_monitor.control.kernels.mm_ftc_step`)."""
         st = self.state
         command = np.empty(self.K.shape[1])
         st.xi = kernels.mm_ftc_step(
