@@ -10,13 +10,13 @@ from typing import TYPE_CHECKING
 
 from fdi_monitor.argtypes import config_file, positive_float, seed_arg
 from fdi_monitor.config import (
-    DEFAULT_MONITOR,
     DEFAULT_SCENARIOS,
     DEFAULT_VEHICLE,
     load_monitor_config,
     load_scenario,
     load_sensor_map,
     load_vehicle,
+    monitor_config_for,
     read_signing_key,
 )
 from fdi_monitor.errors import ConfigError, FdiError
@@ -45,6 +45,10 @@ def _broker(text: str) -> tuple[str, int]:
     return host, int(port_text) if sep else 1883
 
 
+CONFIG_HELP = ("monitor configuration file (default: <vehicle>-monitor.toml beside the vehicle file if there is one, "
+               "else the bundled config/monitor.toml)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fdi-monitor", description=__doc__)
     sub = p.add_subparsers(dest="command", required=True)
@@ -58,7 +62,7 @@ def build_parser() -> argparse.ArgumentParser:
                      "(the no-failure LQR on the same estimate), oracle (the true failure's LQR from onset), "
                      "fcs (the SITL's built-in FCS on the true state)")
     sim.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
-    sim.add_argument("--config", type=config_file, default=DEFAULT_MONITOR, help="monitor configuration file")
+    sim.add_argument("--config", type=config_file, help=CONFIG_HELP)
     rp = sub.add_parser("replay", help="run the FDI pipeline on a recorded .tlog and write the report files")
     rp.add_argument("tlog", type=Path, help="the log (8-byte big-endian microsecond stamp + packet per record)")
     rp.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
@@ -66,12 +70,12 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     rp.add_argument("--compid", type=int, default=1, help="the vehicle's component id (default 1)")
     rp.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE)
-    rp.add_argument("--config", type=config_file, default=DEFAULT_MONITOR)
+    rp.add_argument("--config", type=config_file, help=CONFIG_HELP)
 
     run = sub.add_parser("run", help="the live monitor on a MAVLink link")
     run.add_argument("--link", required=True,
                      help="udpin:HOST:PORT | udpout:HOST:PORT | tcpin:HOST:PORT | tcp:HOST:PORT")
-    run.add_argument("--config", type=config_file, default=DEFAULT_MONITOR)
+    run.add_argument("--config", type=config_file, help=CONFIG_HELP)
     run.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE)
     run.add_argument("--ftc", action="store_true", help="stream SET_ACTUATOR_CONTROL_TARGET from the MM-FTC")
     run.add_argument("--out", action="append", default=[], metavar="URL",
@@ -86,7 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
     demo.add_argument("--speedup", type=positive_float, default=1.0, help="run K times faster than real time")
-    demo.add_argument("--scenario", type=config_file, default=DEFAULT_SCENARIOS / "paper-combined.toml")
+    demo.add_argument("--scenario", type=config_file,
+                      help="scenario to fly (default: the paper's combined one; required with --vehicle)")
+    demo.add_argument("--vehicle", type=config_file, help="vehicle file (default: the bundled Eagle-Eye)")
+    demo.add_argument("--config", type=config_file, help=CONFIG_HELP)
     demo.add_argument("--out", type=report_dir_arg, default=Path("demo-report"),
                       help="report directory (default demo-report); a previous demo report there is replaced, "
                       "any other non-empty directory is refused")
@@ -103,12 +110,15 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _load_configuration(
-    vehicle_path: Path, config_path: Path, scenario_path: Path | None
+    vehicle_path: Path, config_path: Path | None, scenario_path: Path | None
 ) -> tuple[VehicleModel, MonitorConfig, SensorMap, Scenario | None]:
     """Every configuration file a command uses, validated before anything is started (no socket,
     subprocess, output directory or tlog yet): the vehicle model (shapes, names, rates, stabilisability,
     the controller bank), the monitor configuration with its ``[sensor_map]``, and the scenario.
-    Raises :class:`~fdi_monitor.errors.ConfigError` naming the file and the item."""
+    Raises :class:`~fdi_monitor.errors.ConfigError` naming the file and the item. Without
+    ``config_path``, the vehicle's own monitor configuration (:func:`~fdi_monitor.config.monitor_config_for`)."""
+    if config_path is None:
+        config_path = monitor_config_for(vehicle_path)
     model = load_vehicle(vehicle_path)
     config = load_monitor_config(config_path, n_states=model.n_states, sensors=[s.name for s in model.sensors])
     sensor_map = load_sensor_map(config_path, model)
@@ -235,10 +245,15 @@ def _demo(args: argparse.Namespace) -> int:
 
     # Validated here, in the parent, before the SITL subprocess starts (it loads the same bundled vehicle
     # and the same scenario file) and before the report directory is replaced.
-    model, config, sensor_map, scenario = _load_configuration(DEFAULT_VEHICLE, DEFAULT_MONITOR, args.scenario)
-    assert scenario is not None
-    run_demo(model, config, sensor_map, args.scenario, scenario,
-             speedup=args.speedup, out=args.out, plots=not args.no_plots)
+    if args.vehicle is not None and args.scenario is None:
+        raise ConfigError("demo --vehicle: give --scenario too (the default scenario is the Eagle-Eye's)")
+    vehicle = DEFAULT_VEHICLE if args.vehicle is None else args.vehicle
+    scenario_path = DEFAULT_SCENARIOS / "paper-combined.toml" if args.scenario is None else args.scenario
+    model, config, sensor_map, scenario = _load_configuration(vehicle, args.config, scenario_path)
+    if scenario is None:
+        raise ConfigError(f"{scenario_path}: no scenario loaded")
+    run_demo(model, config, sensor_map, scenario_path, scenario, speedup=args.speedup, out=args.out,
+             plots=not args.no_plots, vehicle_path=args.vehicle)
     return 0
 
 

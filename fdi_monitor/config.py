@@ -33,6 +33,7 @@ __all__ = [
     "load_sensor_map",
     "load_toml",
     "load_vehicle",
+    "monitor_config_for",
     "read_signing_key",
     "resolve_config_path",
 ]
@@ -192,6 +193,15 @@ def _check_controllers(model: VehicleModel) -> None:
 
 #: The bundled monitor configuration.
 DEFAULT_MONITOR = CONFIG_DIR / "monitor.toml"
+
+
+def monitor_config_for(vehicle_path: str | os.PathLike[str]) -> Path:
+    """The monitor configuration that goes with a vehicle file: ``<name>-monitor.toml`` beside
+    ``<name>.toml`` when it exists (a generated vehicle's tuning, e.g. ``config/vehicles/c172x-monitor.toml``
+    for ``c172x.toml``), else the bundled :data:`DEFAULT_MONITOR`."""
+    p = Path(vehicle_path)
+    own = p.with_name(f"{p.stem}-monitor.toml")
+    return own if own.is_file() else DEFAULT_MONITOR
 
 
 def load_monitor_config(

@@ -94,3 +94,27 @@ def test_mm_ftc_flies_the_combined_scenario(tmp_path: Path) -> None:
     assert control["max_attitude_deg"] < 10.0
     _event(result, "declared", "actuator:lon_L", "floating")
     _event(result, "declared", "sensor:gps", "no_signal")
+
+
+def test_a_vehicle_file_brings_its_own_monitor_configuration(tmp_path: Path) -> None:
+    """Without --config, <vehicle>-monitor.toml beside the vehicle file is used (the generated c172x's
+    has 20 initial sigmas; the bundled Eagle-Eye one, 10, would be refused for it)."""
+    from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, monitor_config_for
+
+    c172x = DEFAULT_VEHICLE.parent / "vehicles" / "c172x.toml"
+    assert monitor_config_for(c172x) == c172x.with_name("c172x-monitor.toml")
+    assert monitor_config_for(DEFAULT_VEHICLE) == DEFAULT_MONITOR
+    out = tmp_path / "c172x"
+    assert main(["simulate", "--vehicle", str(c172x), "--scenario",
+                 str(DEFAULT_VEHICLE.parent / "scenarios" / "c172x-nominal.toml"), "--controller", "fcs",
+                 "--seed", "3", "--out", str(out), "--no-plots"]) == 0
+    result = json.loads((out / "result.json").read_text())
+    header = (out / "indicators.csv").read_text().split("\n")[0].split(",")
+    assert "actuator:elevator:floating" in header and "actuator:coll_L:floating" not in header
+    assert result["faults"] == []
+
+
+def test_demo_with_another_vehicle_needs_its_scenario(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--vehicle", "config/vehicles/c172x.toml", "--out", "unused-demo-dir"]) == 2
+    assert "demo --vehicle: give --scenario too" in capsys.readouterr().err
+    assert not Path("unused-demo-dir").exists()

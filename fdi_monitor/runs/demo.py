@@ -120,11 +120,13 @@ def _stop_sitl(proc: subprocess.Popen[bytes], *, grace_s: float = 0.0) -> None:
 
 async def run_demo_async(
     model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path, scenario: Scenario,
-    *, speedup: float, out: Path, tlog: Path | None,
+    *, speedup: float, out: Path, tlog: Path | None, vehicle_path: Path | None = None,
 ) -> tuple[RunTrace, dict[str, object]]:
     port = free_udp_port()
     sitl_cmd = [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario_path), "--speedup", str(speedup),
                 "--out", f"udpout:127.0.0.1:{port}", "--tlog", str(out / "sitl.tlog")]
+    if vehicle_path is not None:
+        sitl_cmd += ["--vehicle", str(vehicle_path)]
     service = MonitorService(model, config, sensor_map, ServiceOptions(
         link=f"udpin:127.0.0.1:{port}", ftc=True, manoeuvre=scenario.manoeuvre, tlog=tlog, record_trace=True))
     view = ConsoleView(service, tty=sys.stdout.isatty())
@@ -183,14 +185,16 @@ def _replace_report_dir(out: Path) -> None:
 
 
 def run_demo(model: VehicleModel, config: MonitorConfig, sensor_map: SensorMap, scenario_path: Path,
-             scenario: Scenario, *, speedup: float, out: Path, plots: bool = True) -> Path:
+             scenario: Scenario, *, speedup: float, out: Path, plots: bool = True,
+             vehicle_path: Path | None = None) -> Path:
     from fdi_monitor.runs import report
     from fdi_monitor.runs.metrics import metrics
 
     _replace_report_dir(out)
     try:
         trace, info = asyncio.run(run_demo_async(model, config, sensor_map, scenario_path, scenario,
-                                                 speedup=speedup, out=out, tlog=out / "monitor.tlog"))
+                                                 speedup=speedup, out=out, tlog=out / "monitor.tlog",
+                                                 vehicle_path=vehicle_path))
     except KeyboardInterrupt:
         # Ctrl-C before the monitor took over the signals (start-up) or after it let them go
         print("demo: interrupted; the monitor and the SITL are stopped", flush=True)

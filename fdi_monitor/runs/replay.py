@@ -351,12 +351,12 @@ def run_replay_cli(args: Any) -> int:
     Returns 0, or 2 after printing ``fdi-monitor: <message>`` to stderr for any :class:`FdiError`
     (bad file, bad configuration) or a report directory that cannot be written.
     """
-    from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_toml, load_vehicle
+    from fdi_monitor.config import DEFAULT_VEHICLE, load_monitor_config, load_toml, load_vehicle, monitor_config_for
     from fdi_monitor.runs import report
 
     try:
         vehicle_path = getattr(args, "vehicle", None) or DEFAULT_VEHICLE
-        config_path = getattr(args, "config", None) or DEFAULT_MONITOR
+        config_path = getattr(args, "config", None) or monitor_config_for(vehicle_path)
         model = load_vehicle(vehicle_path, check_controllers=False)  # replay flies nothing
         config = load_monitor_config(config_path, n_states=model.n_states)
         section = load_toml(config_path).get("sensor_map")
