@@ -7,6 +7,7 @@ import asyncio
 import logging
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fdi_monitor.argtypes import config_file, seed_arg
 from fdi_monitor.config import (
@@ -18,7 +19,12 @@ from fdi_monitor.config import (
     load_vehicle,
     read_signing_key,
 )
-from fdi_monitor.errors import FdiError
+from fdi_monitor.errors import ConfigError, FdiError
+
+if TYPE_CHECKING:
+    from fdi_monitor.model.scenario import Scenario
+    from fdi_monitor.model.vehicle import VehicleModel
+    from sim_bridge.endpoint import SitlOptions
 
 DEFAULT_SCENARIO = DEFAULT_SCENARIOS / "nominal.toml"
 REJECT_COUNTERS = ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid", "truncated", "decode_error")
@@ -41,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
     p.add_argument("--config", type=config_file, default=DEFAULT_SITL_CONFIG,
                    help="SITL configuration: [allow] who may send external control and commands "
-                   "(default config/sitl.toml: control from 1:191, commands from 255:*)")
+                   "(default config/sitl.toml: control from self:191 = the vehicle's own sysid, commands from 255:*)")
     p.add_argument("--external-timeout-s", type=float, default=0.25,
                    help="vehicle time without SET_ACTUATOR_CONTROL_TARGET before the built-in FCS takes back "
                    "control (default 0.25 s)")
@@ -52,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--signing-key", type=Path,
                    help="32-byte MAVLink 2 signing key file (raw or 64 hex digits): sign what the SITL sends and "
                    "reject unsigned or wrongly signed input (commands, external control)")
+    p.add_argument("--vehicles", type=int, default=1, metavar="N",
+                   help="fly N vehicles (1..250) on the same links: vehicle k has system id k and seed seed + k - 1 "
+                   "(default 1)")
     p.add_argument("-v", "--verbose", action="store_true")
     return p
 
@@ -80,6 +89,12 @@ def _run(args: argparse.Namespace) -> int:
     if not args.offline:
         for url in urls:
             parse_url(url)
+    if args.vehicles != 1 and args.offline:
+        raise ConfigError("--vehicles: a fleet flies on links only (not with --offline)")
+    from sim_bridge.fleet import MAX_VEHICLES
+
+    if not 1 <= args.vehicles <= MAX_VEHICLES:
+        raise ConfigError(f"--vehicles: expected 1..{MAX_VEHICLES}, got {args.vehicles}")
     allow = parse_sitl_config(load_toml(args.config), source=str(args.config))
     model = load_vehicle(args.vehicle)
     scenario_path = args.scenario or DEFAULT_SCENARIO
@@ -100,6 +115,8 @@ def _run(args: argparse.Namespace) -> int:
         allow=allow,
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key),
     )
+    if args.vehicles > 1:
+        return _run_fleet(args, model, scenario, sim.seed, options, urls)
     server = SitlServer(sim, options)
     print(f"eagle-eye-sitl: scenario {scenario.name!r}, seed {sim.seed}, speedup {args.speedup:g}, "
           f"links {', '.join(urls)}; {allow}{'; signed' if options.signing_key else ''}", flush=True)
@@ -107,6 +124,25 @@ def _run(args: argparse.Namespace) -> int:
     rejected = {k: v for k, v in server.link_counters().items() if k in REJECT_COUNTERS and v}
     print(f"eagle-eye-sitl: stopped at t={sim.t_s:.2f} s; counters {server.counters}; rejected input {rejected}",
           flush=True)
+    return 0
+
+
+def _run_fleet(args: argparse.Namespace, model: VehicleModel, scenario: Scenario, seed: int,
+               options: SitlOptions, urls: list[str]) -> int:
+    from sim_bridge.endpoint import SitlServer
+    from sim_bridge.fleet import FleetServer
+    from sim_bridge.sim import Simulation
+
+    vehicles = [SitlServer(Simulation(model, scenario, seed=seed + k - 1), options, sysid=k)
+                for k in range(1, args.vehicles + 1)]
+    fleet = FleetServer(vehicles)
+    print(f"eagle-eye-sitl: fleet of {args.vehicles} vehicles (sysid 1..{args.vehicles}, seeds {seed}.."
+          f"{seed + args.vehicles - 1}), scenario {scenario.name!r}, speedup {args.speedup:g}, "
+          f"links {', '.join(urls)}; {options.allow}", flush=True)
+    asyncio.run(fleet.serve(urls))
+    rejected = {k: v for k, v in fleet.link_counters().items() if k in REJECT_COUNTERS and v}
+    print(f"eagle-eye-sitl: fleet stopped at t={vehicles[0].sim.t_s:.2f} s; counters {fleet.vehicle_counters()}; "
+          f"fleet {fleet.counters}; rejected input {rejected}", flush=True)
     return 0
 
 

@@ -14,8 +14,9 @@ In:
   the built-in FCS takes over again.
 
 Who may send what (:class:`AllowPolicy`, ``[allow]`` of ``config/sitl.toml``, :func:`parse_sitl_config`):
-by default external control only from the monitor (the vehicle's sysid, component 191) and commands
-only from ground stations (system 255, any component). A command from anyone else has no effect and
+by default external control only from the monitor (the vehicle's sysid, component 191: the entry
+``"self:191"``, which in a fleet means each vehicle's own sysid) and commands only from ground stations
+(system 255, any component). A command from anyone else has no effect and
 is answered COMMAND_ACK MAV_RESULT_DENIED, so its sender knows why (``denied_foreign_command``);
 external control from anyone else is ignored (``ignored_foreign_control``); both are logged. The
 lists apply with signing too: a valid signature proves the sender holds the key, the lists say which
@@ -115,19 +116,24 @@ def fault_from_inject(sim: Simulation, unit: float, ftype: float, instance: floa
 # ---------------------------------------------------------------------- who may command the vehicle
 
 GCS_SYSID = 255  # ground stations (QGroundControl 255:190, MAVProxy 255:230)
-_ENTRY = re.compile(r"([0-9]{1,3}):([0-9]{1,3}|\*)")
-_ENTRY_FORM = '"SYS:COMP" (each 1..255), "SYS:*" (any component) or "*" (anyone)'
+_ENTRY = re.compile(r"([0-9]{1,3}|self):([0-9]{1,3}|\*)")
+_ENTRY_FORM = ('"SYS:COMP" (each 1..255), "SYS:*" (any component), "self:COMP" / "self:*" (the vehicle\'s own '
+               'system id) or "*" (anyone)')
+#: The ``system`` of an entry written ``self:...``: the vehicle's own system id (each vehicle's in a fleet).
+SELF = "self"
 
 
 @dataclass(frozen=True)
 class Senders:
     """A set of MAVLink senders: ``anyone``, or ``(system, component)`` pairs (component None = any)."""
 
-    entries: tuple[tuple[int, int | None], ...] = ()
+    entries: tuple[tuple[int | str, int | None], ...] = ()   # system is an id or SELF
     anyone: bool = False
 
-    def permits(self, system: int, component: int) -> bool:
-        return self.anyone or any(s == system and c in (None, component) for s, c in self.entries)
+    def permits(self, system: int, component: int, own_system: int = SITL_SYSID) -> bool:
+        """Whether ``system:component`` is in the set, ``self`` entries standing for ``own_system``."""
+        return self.anyone or any((own_system if s == SELF else s) == system and c in (None, component)
+                                  for s, c in self.entries)
 
     def __str__(self) -> str:
         if self.anyone:
@@ -141,7 +147,7 @@ class Senders:
 class AllowPolicy:
     """Who the SITL obeys (``[allow]`` of ``config/sitl.toml``); the defaults are that file's."""
 
-    control: Senders = Senders(((SITL_SYSID, mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER),))
+    control: Senders = Senders(((SELF, mavlink2.MAV_COMP_ID_ONBOARD_COMPUTER),))
     commands: Senders = Senders(((GCS_SYSID, None),))
 
     def __str__(self) -> str:
@@ -157,14 +163,17 @@ def _parse_senders(value: Any, where: str, source: str, problems: list[str]) -> 
     if not isinstance(value, list):
         problems.append(f"{source}: {where}: expected a list of {_ENTRY_FORM}, got {value!r}")
         return None
-    entries: list[tuple[int, int | None]] = []
+    entries: list[tuple[int | str, int | None]] = []
     anyone = False
     for i, item in enumerate(value):
         match = _ENTRY.fullmatch(item) if isinstance(item, str) else None
-        ids = None if match is None else (int(match[1]), None if match[2] == "*" else int(match[2]))
+        ids: tuple[int | str, int | None] | None = None
+        if match is not None:
+            ids = (SELF if match[1] == SELF else int(match[1]), None if match[2] == "*" else int(match[2]))
         if item == "*":
             anyone = True
-        elif ids is None or not 1 <= ids[0] <= 255 or not (ids[1] is None or 1 <= ids[1] <= 255):
+        elif (ids is None or not (ids[0] == SELF or 1 <= int(ids[0]) <= 255)
+              or not (ids[1] is None or 1 <= ids[1] <= 255)):
             problems.append(f"{source}: {where}[{i}]: expected {_ENTRY_FORM}, got {item!r}")
         else:
             entries.append(ids)
@@ -223,11 +232,14 @@ class SitlServer:
     sim: Simulation
     options: SitlOptions = field(default_factory=SitlOptions)
     counters: dict[str, int] = field(default_factory=dict)
+    sysid: int = SITL_SYSID   # this vehicle's system id (vehicle k of a fleet: k)
 
     def __post_init__(self) -> None:
         if not self.options.speedup > 0:
             raise ConfigError(f"--speedup: expected a number > 0, got {self.options.speedup}")
-        self._codec = mavlink2.MAVLink(None, SITL_SYSID, SITL_COMPID)
+        if not 1 <= self.sysid <= 254:
+            raise ConfigError(f"sysid: expected 1..254, got {self.sysid}")
+        self._codec = mavlink2.MAVLink(None, self.sysid, SITL_COMPID)
         self._encoder = MessageEncoder(self.sim.model, self._codec)
         self._texts = StatusTextEncoder(self._codec)
         self._links: LinkSet | None = None
@@ -281,6 +293,19 @@ class SitlServer:
             self._tick(rate)
 
     # ------------------------------------------------------------------ one tick
+    def attach(self, links: LinkSet) -> None:
+        """Share a fleet's link set (:mod:`sim_bridge.fleet`): this vehicle sends on it as its own
+        sysid; the fleet opens and closes it and hands this vehicle its messages (:meth:`on_message`)."""
+        self._links = links
+
+    def tick(self) -> None:
+        """One base-rate step of the vehicle and its messages (the fleet's loop calls it)."""
+        self._tick(self.sim.model.spec.base_rate_hz)
+
+    def on_message(self, msg: mavlink2.MAVLink_message, peer: Peer) -> None:
+        """A message for this vehicle (the fleet dispatches by target system)."""
+        self._on_message(msg, peer)
+
     def _tick(self, rate_hz: float) -> None:
         sim = self.sim
         ext = self._external
@@ -303,7 +328,7 @@ class SitlServer:
     def _send(self, messages: list[mavlink2.MAVLink_message]) -> None:
         """One tick's messages, batched into as few datagrams as fit (as autopilots do)."""
         if self._links is not None:
-            self._links.send(messages)
+            self._links.send(messages, as_system=None if self.sysid == SITL_SYSID else self.sysid)
 
     def _status(self, severity: int, text: str) -> None:
         self._pending.extend(self._texts.encode(severity, text))
@@ -326,7 +351,7 @@ class SitlServer:
         time per sender and kind, for at most 64 senders, then quietly: a flood must not flood the log)."""
         allow = self.options.allow
         system, component = msg.get_srcSystem(), msg.get_srcComponent()
-        if (allow.control if kind == "control" else allow.commands).permits(system, component):
+        if (allow.control if kind == "control" else allow.commands).permits(system, component, self.sysid):
             return True
         verb = "denied" if kind == "command" else "ignored"
         self.counters[f"{verb}_foreign_{kind}"] += 1
@@ -345,7 +370,7 @@ class SitlServer:
         )
 
     def _on_command(self, msg: mavlink2.MAVLink_message) -> None:
-        if msg.target_system not in (0, SITL_SYSID):
+        if msg.target_system not in (0, self.sysid):
             return
         if not self._permitted(msg, "command"):
             self._ack(msg, mavlink2.MAV_RESULT_DENIED)
@@ -378,7 +403,7 @@ class SitlServer:
         self._ack(msg, result)
 
     def _on_actuator_target(self, msg: mavlink2.MAVLink_message) -> None:
-        if msg.target_system not in (0, SITL_SYSID) or msg.group_mlx != 0 or not self._permitted(msg, "control"):
+        if msg.target_system not in (0, self.sysid) or msg.group_mlx != 0 or not self._permitted(msg, "control"):
             return
         n = self.sim.model.n_actuators
         controls = np.asarray(msg.controls[:n], dtype=float)

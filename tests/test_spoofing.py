@@ -422,7 +422,7 @@ def test_sitl_refuses_a_malformed_allow_list(tmp_path: Path) -> None:
 def test_allow_list_parsing_and_matching() -> None:
     default = parse_sitl_config({}, source="x.toml")
     assert default == AllowPolicy()
-    assert str(default) == "control from 1:191, commands from 255:*"
+    assert str(default) == "control from self:191, commands from 255:*"
     assert default.control.permits(1, 191) and not default.control.permits(1, 1)
     assert default.commands.permits(255, 190) and default.commands.permits(255, 230)
     assert not default.commands.permits(254, 190)

@@ -163,6 +163,7 @@ class Link:
         self._closed = asyncio.Event()
         self._callback_error_logged = False
         self._fast = FrameDecoder(fast_types) if fast_types else None
+        self._system_seqs: dict[int, int] = {}  # send_batch(as_system=...): each system's own sequence
 
     # ------------------------------------------------------------------ opening
 
@@ -480,31 +481,46 @@ class Link:
             self._write(peer, packet)
         return packet
 
-    def send_batch(self, messages: Iterable[MAVLink_message], *, max_datagram_bytes: int = 1200) -> list[bytes]:
+    def send_batch(self, messages: Iterable[MAVLink_message], *, max_datagram_bytes: int = 1200,
+                   as_system: int | None = None, to: tuple[Peer, ...] | None = None) -> list[bytes]:
         """Encode several messages and write them together: on UDP as few datagrams as fit in
         ``max_datagram_bytes`` (several MAVLink packets per datagram, as autopilots do; a receiver
         decodes them in order), on TCP as one write. Returns each message's packed bytes, in order.
-        Same errors as :meth:`send`."""
+        Same errors as :meth:`send`.
+
+        ``as_system`` (a node speaking for several systems, a fleet): the packets carry that system id
+        instead of the link's, with a sequence number of that system's own (MAVLink counts loss per
+        sender). ``to``: write to these peers instead of :attr:`targets` (a fleet's per-vehicle
+        reply pinning)."""
         if self._closing:
             raise LinkError(f"{self._url} is closed")
         codec = self._codec
         self._advance_signing_clock()
+        own = None
+        if as_system is not None and as_system != codec.srcSystem:
+            own = (codec.srcSystem, codec.seq)
+            codec.srcSystem, codec.seq = as_system, self._system_seqs.get(as_system, 0)
         packets: list[bytes] = []
-        for msg in messages:
-            try:
-                packet = bytes(msg.pack(codec))
-            except Exception as exc:
-                raise InputError(f"cannot encode {msg.get_type()}: {exc}") from exc
-            codec.seq = (codec.seq + 1) % 256
-            codec.total_packets_sent += 1
-            codec.total_bytes_sent += len(packet)
-            self._counters["tx_messages"] += 1
-            self._counters["tx_bytes"] += len(packet)
-            packets.append(packet)
+        try:
+            for msg in messages:
+                try:
+                    packet = bytes(msg.pack(codec))
+                except Exception as exc:
+                    raise InputError(f"cannot encode {msg.get_type()}: {exc}") from exc
+                codec.seq = (codec.seq + 1) % 256
+                codec.total_packets_sent += 1
+                codec.total_bytes_sent += len(packet)
+                self._counters["tx_messages"] += 1
+                self._counters["tx_bytes"] += len(packet)
+                packets.append(packet)
+        finally:
+            if own is not None:
+                self._system_seqs[codec.srcSystem] = codec.seq
+                codec.srcSystem, codec.seq = own
         if not packets:
             return packets
         chunks = pack_datagrams(packets, max_datagram_bytes)
-        targets = self.targets
+        targets = self.targets if to is None else to
         if not targets:
             self.count("send_no_peer")
         for peer in targets:

@@ -24,7 +24,7 @@ from fdi_monitor.errors import ConfigError
 from fdi_monitor.mavlink.link import Link, OnMessage, Peer
 from fdi_monitor.mavlink.tlog import TlogWriter
 
-__all__ = ["COUNTER_NAMES", "LinkSet", "PinPolicy"]
+__all__ = ["COUNTER_NAMES", "FleetPinPolicy", "LinkSet", "PinPolicy"]
 
 logger = logging.getLogger(__name__)
 
@@ -48,15 +48,33 @@ class PinPolicy:
             raise ConfigError(f"PinPolicy.repin_after_s: expected a number > 0, got {self.repin_after_s}")
 
 
+@dataclass(frozen=True)
+class FleetPinPolicy:
+    """:class:`PinPolicy` for a node that speaks for several vehicles (a fleet monitor): each system of
+    ``systems`` (component ``component``) is pinned on its own, and what is sent for vehicle ``k``
+    (:meth:`LinkSet.send` ``as_system=k``) goes only to the address vehicle ``k`` sends from (before it
+    was heard: to the link's default targets). One vehicle's address never moves another's replies."""
+
+    systems: frozenset[int]
+    component: int
+    repin_after_s: float = 5.0
+
+    def __post_init__(self) -> None:
+        if not self.repin_after_s > 0:
+            raise ConfigError(f"FleetPinPolicy.repin_after_s: expected a number > 0, got {self.repin_after_s}")
+
+
 class LinkSet:
     """Open with :meth:`open`, close with :meth:`close`; :meth:`send` fans out, :attr:`primary` is the
     first link (the one pinned)."""
 
-    def __init__(self, on_message: OnMessage, *, tlog: TlogWriter | None, pin: PinPolicy | None,
+    def __init__(self, on_message: OnMessage, *, tlog: TlogWriter | None, pin: PinPolicy | FleetPinPolicy | None,
                  codec: MAVLink, counters: Counter[str] | None = None) -> None:
         self._on_message = on_message
         self._tlog = tlog
-        self._pin = pin
+        self._pin = pin if isinstance(pin, PinPolicy) else None
+        self._fleet_pin = pin if isinstance(pin, FleetPinPolicy) else None
+        self._fleet_pinned: dict[int, tuple[Peer, float]] = {}  # system -> (address, last heard there)
         self._codec = codec  # packs for the tlog when there is no link to send on
         self.links: list[Link] = []
         self.mirrors: list[Link] = []
@@ -76,7 +94,7 @@ class LinkSet:
         tlog: Path | None = None,
         signing_key: bytes | None = None,
         fast_types: Iterable[str] = (),
-        pin: PinPolicy | None = None,
+        pin: PinPolicy | FleetPinPolicy | None = None,
         counters: Counter[str] | None = None,
     ) -> LinkSet:
         """Open every link and mirror (and the tlog); on any failure close what was opened and raise
@@ -115,6 +133,8 @@ class LinkSet:
                 self.counters["tlog_error"] += 1
         if self._pin is not None:
             self._repin(msg, peer)
+        elif self._fleet_pin is not None:
+            self._repin_fleet(msg, peer)
         self._on_message(msg, peer)
 
     def _mirror_received(self, msg: MAVLink_message, peer: Peer) -> None:
@@ -135,17 +155,44 @@ class LinkSet:
         if link.pinned_peer == peer:
             self._pinned_at = now
 
+    def _repin_fleet(self, msg: MAVLink_message, peer: Peer) -> None:
+        pin, link = self._fleet_pin, self.primary
+        if pin is None or link is None or link.url.kind != "udpin":
+            return
+        system = msg.get_srcSystem()
+        if system not in pin.systems or msg.get_srcComponent() != pin.component:
+            return
+        now = time.monotonic()
+        current = self._fleet_pinned.get(system)
+        if current is None or current[0] == peer or now - current[1] > pin.repin_after_s:
+            if current is None or current[0] != peer:
+                logger.info("%s: replying to %d:%d at %s:%d", link.url, system, pin.component, *peer)
+            self._fleet_pinned[system] = (peer, now)
+
+    def pinned(self, system: int) -> Peer | None:
+        """With a :class:`FleetPinPolicy`: the address vehicle ``system``'s replies go to (None: not yet)."""
+        current = self._fleet_pinned.get(system)
+        return None if current is None else current[0]
+
     # ------------------------------------------------------------------ sending
-    def send(self, messages: Sequence[MAVLink_message], *, mirror: bool = True) -> list[bytes]:
+    def send(self, messages: Sequence[MAVLink_message], *, mirror: bool = True,
+             as_system: int | None = None) -> list[bytes]:
         """Send ``messages`` on every link (packed into as few datagrams as fit) and, unless ``mirror``
         is False, every mirror; record them in the tlog. Returns the packets as the first link sent
-        them. Never raises: a failure is counted (``send_error`` / ``mirror_send_error``)."""
+        them. Never raises: a failure is counted (``send_error`` / ``mirror_send_error``).
+
+        ``as_system`` (a fleet node): the packets carry that system id (:meth:`Link.send_batch`); with
+        a :class:`FleetPinPolicy` the first link sends them only to that vehicle's pinned address."""
         if not messages:
             return []
         packets: list[bytes] = []
+        to = None
+        if as_system is not None and self._fleet_pin is not None:
+            pinned = self._fleet_pinned.get(as_system)
+            to = None if pinned is None else (pinned[0],)
         for i, link in enumerate(self.links):
             try:
-                sent = link.send_batch(messages)
+                sent = link.send_batch(messages, as_system=as_system, to=to if i == 0 else None)
             except Exception:
                 self.counters["send_error"] += 1
                 continue
@@ -162,7 +209,7 @@ class LinkSet:
                 self.counters["tlog_error"] += 1
         for link in self.mirrors if mirror else ():
             try:
-                link.send_batch(messages)
+                link.send_batch(messages, as_system=as_system)
             except Exception:
                 self.counters["mirror_send_error"] += 1
         return packets
