@@ -81,7 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--mqtt", metavar="HOST[:PORT]", type=_broker, help="also publish to this MQTT broker")
     run.add_argument("--tlog", type=Path, help="record everything sent and received")
     run.add_argument("--signing-key", type=Path, help="32-byte MAVLink 2 signing key file (raw, or 64 hex digits)")
-    run.add_argument("--sysid", type=int, default=1, help="the vehicle's system id (default 1)")
+    run.add_argument("--sysid", default="1", metavar="IDS",
+                     help="the vehicle's system id (default 1), or a fleet: ranges and lists such as 1-20 or "
+                     "1-20,31 (one pipeline per vehicle on the one link)")
     run.add_argument("-v", "--verbose", action="store_true")
 
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
@@ -190,9 +192,15 @@ def _run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from fdi_monitor.live.fleet import parse_sysids
+
+    sysids = parse_sysids(args.sysid)
     for url in (args.link, *args.out):
         parse_url(url)  # a bad connection string fails here, before the tlog is created
     model, config, sensor_map, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
+    if len(sysids) > 1:
+        return _run_fleet(args, sysids, model, config, sensor_map, scenario)
+    args.sysid = sysids[0]
     manoeuvre = None if scenario is None else scenario.manoeuvre
     mqtt = None
     if args.mqtt:
@@ -213,6 +221,37 @@ def _run(args: argparse.Namespace) -> int:
     asyncio.run(service.run())
     print(f"fdi-monitor: stopped at vehicle t={service.pipeline.t_s:.2f} s; {len(service.events)} events, "
           f"{service.total_drops()} inputs dropped", flush=True)
+    return 0
+
+
+def _run_fleet(args: argparse.Namespace, sysids: tuple[int, ...], model: VehicleModel, config: MonitorConfig,
+               sensor_map: SensorMap, scenario: Scenario | None) -> int:
+    import asyncio
+
+    from fdi_monitor.live.fleet import FleetService
+    from fdi_monitor.live.service import ServiceOptions
+
+    mqtt = None
+    if args.mqtt:
+        from fdi_monitor.live.mqtt import MqttOptions
+
+        host, port = args.mqtt
+        mqtt = MqttOptions(host=host, port=port, sysid=sysids[0])  # each vehicle gets its own sysid
+    options = ServiceOptions(
+        link=args.link, ftc=args.ftc, manoeuvre=None if scenario is None else scenario.manoeuvre, tlog=args.tlog,
+        signing_key=None if args.signing_key is None else read_signing_key(args.signing_key), mqtt=mqtt,
+        mirrors=tuple(args.out),
+    )
+    fleet = FleetService(model, config, sensor_map, options, sysids, on_event=lambda k, e: print(
+        f"vehicle {k}: t={e.t_s:7.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}", flush=True))
+    print(f"fdi-monitor: watching {args.link} (fleet of {len(sysids)} vehicles, sysid {args.sysid})"
+          f"{' with MM-FTC' if args.ftc else ''}", flush=True)
+    asyncio.run(fleet.run())
+    for k, v in fleet.vehicles.items():
+        print(f"fdi-monitor: vehicle {k} stopped at vehicle t={v.pipeline.t_s:.2f} s; {len(v.events)} events, "
+              f"{v.total_drops()} inputs dropped, {v.counters['restarts']} restarts", flush=True)
+    print(f"fdi-monitor: fleet stopped; {sum(len(v.events) for v in fleet.vehicles.values())} events, "
+          f"{fleet.total_drops()} inputs dropped (fleet {dict(fleet.counters)})", flush=True)
     return 0
 
 

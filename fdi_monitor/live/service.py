@@ -117,6 +117,7 @@ class MonitorService:
         #: Set once the links are open and every task runs: ``await service.ready.wait()``.
         self.ready = asyncio.Event()
         self._links: LinkSet | None = None
+        self._shared_links = False  # a fleet's link set: opened and closed by the fleet, not by us
         self.ftc: MultipleModelController | None = None
         if o.ftc:
             self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
@@ -152,11 +153,18 @@ class MonitorService:
         finally:
             await self.shutdown()
 
-    async def startup(self) -> None:
+    async def startup(self, shared: LinkSet | None = None) -> None:
         """Take SIGINT/SIGTERM (restored by :meth:`shutdown`) and open the links, the mirrors and the
-        tlog. Raises :class:`~fdi_monitor.errors.LinkError` for an address that cannot be opened."""
-        self._installed = install_stop_handlers(self.stop, on_signal=self._stopped_by)
+        tlog. Raises :class:`~fdi_monitor.errors.LinkError` for an address that cannot be opened.
+
+        ``shared`` (a fleet, :mod:`fdi_monitor.live.fleet`): the fleet's link set, which owns the
+        signals, the socket, the tlog and the mirrors; this vehicle then only sends on it, as its own
+        sysid, and the fleet hands it its messages (:attr:`inbox`)."""
         self.started_monotonic = time.monotonic()
+        if shared is not None:
+            self._links, self._shared_links = shared, True
+            return
+        self._installed = install_stop_handlers(self.stop, on_signal=self._stopped_by)
         o = self.options
         # the mapped messages skip pymavlink's parser on unsigned UDP (the bulk of the input); the
         # link set records the tlog, fans out to the mirrors and pins replies to the vehicle
@@ -206,7 +214,7 @@ class MonitorService:
             self._mqtt_task = None
         with contextlib.suppress(Exception):
             self._log_status(final=True)
-        if self._links is not None:
+        if self._links is not None and not self._shared_links:
             try:
                 async with asyncio.timeout(self.options.shutdown_timeout_s):
                     await self._links.close()
@@ -283,7 +291,10 @@ class MonitorService:
         """To the vehicle's link, its tlog and (unless ``mirror`` is False) the mirrors, packed into as
         few datagrams as fit. A failure is counted, never raised."""
         if self._links is not None:
-            self._links.send(msgs, mirror=mirror)
+            if self._shared_links:
+                self._links.send(msgs, mirror=mirror, as_system=self.options.vehicle_sysid)
+            else:
+                self._links.send(msgs, mirror=mirror)
 
     def _emit(self, events: list[Event]) -> None:
         for e in events:
@@ -341,14 +352,14 @@ class MonitorService:
         """Lengths of every container that grows with the run (for leak checks of long runs)."""
         out = {"MonitorService.events": len(self.events), "MonitorService.counters": len(self.counters),
                "TelemetryReader.counters": len(self.decoder.counters), **self.pipeline.sizes()}
-        if self._links is not None:
+        if self._links is not None and not self._shared_links:
             out.update(self._links.sizes())
         return out
 
     def total_drops(self) -> int:
         dropped = sum(v for k, v in self.counters.items() if k not in _NOT_DROPS)
         dropped += sum(v for k, v in self.decoder.counters.items() if not k.startswith("ignored"))
-        if self._links is not None:
+        if self._links is not None and not self._shared_links:  # a fleet's link rejections name no vehicle
             c = self._links.link_counters()
             dropped += sum(c.get(k, 0) for k in ("bad_data", "unsigned_rejected", "bad_signature", "unknown_msgid",
                                                  "truncated", "decode_error"))
