@@ -60,8 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
     sim.add_argument("--config", type=config_file, default=DEFAULT_MONITOR, help="monitor configuration file")
     rp = sub.add_parser("replay", help="run the FDI pipeline on a recorded .tlog and write the report files")
-    rp.add_argument("tlog", type=Path, help="the log (8-byte big-endian microsecond stamp + packet per record)")
+    rp.add_argument("tlog", type=Path, nargs="+",
+                    help="the log (8-byte big-endian microsecond stamp + packet per record); several: one report "
+                    "each in DIR/<name>/ and DIR/summary.json, run as a campaign")
     rp.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
+    rp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="several logs: the Dask scheduler to run them on (default: a local cluster of --jobs)")
+    rp.add_argument("--jobs", type=int, help="several logs: local worker processes (default: CPU count; 1: serial)")
     rp.add_argument("--no-plots", action="store_true")
     rp.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     rp.add_argument("--compid", type=int, default=1, help="the vehicle's component id (default 1)")
@@ -118,8 +123,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         if args.command == "replay":
+            if len(args.tlog) > 1 or args.scheduler is not None or args.jobs is not None:
+                from fdi_monitor.runs.replay_many import run_replay_many_cli
+
+                return run_replay_many_cli(args)
             from fdi_monitor.runs.replay import run_replay_cli
 
+            args.tlog = args.tlog[0]
             return run_replay_cli(args)
         if args.command == "run":
             return _run(args)
@@ -249,7 +259,8 @@ def _run_fleet(args: argparse.Namespace, sysids: tuple[int, ...], model: Vehicle
     asyncio.run(fleet.run())
     for k, v in fleet.vehicles.items():
         print(f"fdi-monitor: vehicle {k} stopped at vehicle t={v.pipeline.t_s:.2f} s; {len(v.events)} events, "
-              f"{v.total_drops()} inputs dropped, {v.counters['restarts']} restarts", flush=True)
+              f"{v.total_drops()} inputs dropped, {v.counters['restarts']} restarts, "
+              f"{sum(v.decoder.seen.values())} messages read", flush=True)
     print(f"fdi-monitor: fleet stopped; {sum(len(v.events) for v in fleet.vehicles.values())} events, "
           f"{fleet.total_drops()} inputs dropped (fleet {dict(fleet.counters)})", flush=True)
     return 0

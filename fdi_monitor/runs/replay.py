@@ -34,7 +34,8 @@ from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.trace import PipelineDriver, RunTrace
 
-__all__ = ["PROGRESS_MIN_BYTES", "ReplayError", "ReplayResult", "replay", "run_replay_cli"]
+__all__ = ["PROGRESS_MIN_BYTES", "ReplayError", "ReplayResult", "replay", "run_replay_cli", "summary_text",
+           "write_report"]
 
 #: Logs at least this large get a progress bar (about 30 s of the SITL's streams).
 PROGRESS_MIN_BYTES: Final = 1 << 20
@@ -341,6 +342,28 @@ def _summary(result: ReplayResult, out: Path, figures: list[Path]) -> str:
     return "\n".join(lines)
 
 
+def write_report(out: Path, model: VehicleModel, result: ReplayResult, *, plots: bool) -> list[Path]:
+    """result.json, indicators.csv and (with ``plots``) the figures of a replay in ``out`` (created);
+    returns the figures. Raises :class:`ReplayError` if the directory cannot be written."""
+    from fdi_monitor.runs import report
+
+    tlog = result.path
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        m = _replay_metrics(model, result)
+        report.write_result(out, scenario=tlog.name, seed=0, duration_s=round(result.duration_s, 6),
+                            trace=result.trace, metrics=m)
+        report.write_indicators(out, result.trace)
+        return report.write_figures(out, model, result.trace, f"replay of {tlog.name}") if plots else []
+    except OSError as exc:
+        raise ReplayError(f"{out}: cannot write the report ({exc.strerror or exc})") from exc
+
+
+def summary_text(result: ReplayResult, out: Path, figures: list[Path]) -> str:
+    """The printed summary of one replay."""
+    return _summary(result, out, figures)
+
+
 def run_replay_cli(args: Any) -> int:
     """``fdi-monitor replay FILE.tlog --out DIR [--no-plots]``.
 
@@ -352,7 +375,6 @@ def run_replay_cli(args: Any) -> int:
     (bad file, bad configuration) or a report directory that cannot be written.
     """
     from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_toml, load_vehicle
-    from fdi_monitor.runs import report
 
     try:
         vehicle_path = getattr(args, "vehicle", None) or DEFAULT_VEHICLE
@@ -372,15 +394,7 @@ def run_replay_cli(args: Any) -> int:
             vehicle_compid=int(getattr(args, "compid", None) or 1),
         )
         out = Path(args.out)
-        try:
-            out.mkdir(parents=True, exist_ok=True)
-            m = _replay_metrics(model, result)
-            report.write_result(out, scenario=tlog.name, seed=0, duration_s=round(result.duration_s, 6),
-                                trace=result.trace, metrics=m)
-            report.write_indicators(out, result.trace)
-            figures = [] if args.no_plots else report.write_figures(out, model, result.trace, f"replay of {tlog.name}")
-        except OSError as exc:
-            raise ReplayError(f"{out}: cannot write the report ({exc.strerror or exc})") from exc
+        figures = write_report(out, model, result, plots=not args.no_plots)
     except FdiError as exc:
         print(f"fdi-monitor: {exc}", file=sys.stderr)
         return 2
