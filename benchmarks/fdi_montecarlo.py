@@ -46,7 +46,6 @@ import argparse
 import contextlib
 import hashlib
 import math
-import multiprocessing
 import os
 import sys
 import time
@@ -67,6 +66,7 @@ from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.model.monitor_config import FdiConfig, MonitorConfig
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.campaign import Campaign
 from sim_bridge.sim import Simulation
 
 FloatArray = NDArray[np.float64]
@@ -601,15 +601,18 @@ def compute_table(
 # Driver
 
 
-def _run_all(specs: Sequence[RunSpec], jobs: int, init_args: tuple[str, str, GateConfig]) -> Iterator[RunResult]:
-    if jobs <= 1:
+def _run_all(specs: Sequence[RunSpec], jobs: int, init_args: tuple[str, str, GateConfig],
+             scheduler: str | None = None) -> Iterator[RunResult]:
+    """Serial with ``--jobs 1`` and no scheduler; else one task per run on a campaign's workers
+    (fdi_monitor/runs/campaign.py: ``--scheduler``, or a local Dask cluster, or a process pool)."""
+    if jobs <= 1 and scheduler is None:
         _init_worker(*init_args)
         for spec in specs:
             yield run_one(spec)
         return
-    ctx = multiprocessing.get_context("spawn")
-    with ctx.Pool(jobs, initializer=_init_worker, initargs=init_args) as pool:
-        yield from pool.imap_unordered(run_one, specs, chunksize=1)
+    with Campaign(scheduler=scheduler, jobs=jobs, init=_init_worker, init_args=init_args) as campaign:
+        for _, result in campaign.map_unordered(run_one, specs):
+            yield result
 
 
 def _config_summary(config: MonitorConfig, monitor_path: str) -> str:
@@ -635,6 +638,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--nominal-run-s", type=float, default=None, help="length of one nominal run, s (default 600)")
     p.add_argument("--duration", type=float, default=None, help="length of a failure run, s (default 20)")
     p.add_argument("--jobs", type=int, default=None, help="worker processes (default: CPU count; quick: 1)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="Dask scheduler to run on (default: a local Dask cluster of --jobs, if dask is installed)")
     p.add_argument("--filterpy-ticks", type=int, default=None, help="ticks timed for filterpy (default 300)")
     p.add_argument("--out", type=Path, default=None, help=f"Markdown output (default {DEFAULT_OUT})")
     p.add_argument("--quick", action="store_true", help="tiny version for a smoke test (2 failures, 1 seed)")
@@ -681,7 +686,7 @@ def main(argv: Sequence[str] | None = None) -> str:
     compute = compute_table(model, config, gate, args.duration, args.filterpy_ticks)
 
     results: list[RunResult] = []
-    iterator = _run_all(specs, args.jobs, (args.vehicle, args.monitor, gate))
+    iterator = _run_all(specs, args.jobs, (args.vehicle, args.monitor, gate), args.scheduler)
     if not args.no_progress:
         from tqdm import tqdm
 

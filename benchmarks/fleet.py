@@ -195,12 +195,17 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
          "--sysid", f"1-{n}" if n > 1 else "1", "--out", f"udpout:127.0.0.1:{rec_port}"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     sitl = None
+    lines: list[str] = []
+    reader = None
     try:
         assert monitor.stdout is not None
         first = monitor.stdout.readline()
         if "watching" not in first:
             raise RuntimeError(f"monitor did not start: {first}")
-        time.sleep(1.0)
+        # read its output all along: a full pipe would stop the monitor (and its CPU figure with it)
+        reader = threading.Thread(target=lambda: lines.extend(monitor.stdout), daemon=True)  # type: ignore[arg-type]
+        reader.start()
+        time.sleep(1.0 + n / 50)  # its event loop starts once every vehicle's pipeline is built
         sitl = subprocess.Popen(
             [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--vehicles", str(n),
              "--out", f"udpout:127.0.0.1:{link_port}", "--out", f"udpout:127.0.0.1:{rec_port}"],
@@ -221,7 +226,10 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         time.sleep(0.5)
         socket_drops = _udp_drops(link_port)
         monitor.send_signal(2)
-        text = first + monitor.communicate(timeout=30)[0]
+        monitor.wait(timeout=60)
+        reader.join(10)
+        monitor.stdout.close()
+        text = first + "".join(lines)
     finally:
         recorder.close()
         for proc in (sitl, monitor):
@@ -277,13 +285,14 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(r)
             print(r, flush=True)
     lines = ["| vehicles | monitor CPU (cores) | SITL CPU (cores) | SITL late ticks | events | latency p50 / p99 / max "
-             "(ms) | socket drops | monitor drops | messages sent / read |", "|---|---|---|---|---|---|---|---|---|"]
+             "(ms) | socket drops | monitor drops | messages sent / read | load avg |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         read = "" if r["read"] < 0 else f" / {r['read']}"
         lines.append(f"| {r['vehicles']} | {r['monitor_cores']:.2f} | {r['sitl_cores']:.2f} | {r['sitl_late_ticks']} | "
                      f"{r['events']} ({r['unmatched']} unmatched) | {r['latency_p50_ms']:.1f} / "
                      f"{r['latency_p99_ms']:.1f} / {r['latency_max_ms']:.1f} | {r['socket_drops']} | "
-                     f"{r['monitor_drops']} | {r['sent']}{read} |")
+                     f"{r['monitor_drops']} | {r['sent']}{read} | {r['loadavg_1min']:.1f} |")
     table = "\n".join(lines)
     if cost is not None:
         table += f"\n\npipeline cost per vehicle-tick (one vehicle, every bank, in-process): {cost:.1f} µs\n"
