@@ -264,7 +264,7 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         "latency_p50_ms": _percentile(latencies, 0.5), "latency_p99_ms": _percentile(latencies, 0.99),
         "latency_max_ms": max(latencies) if latencies else float("nan"), "unmatched": unmatched,
         "socket_drops": socket_drops, "monitor_drops": sum(dd for dd, _ in stops.values()),
-        "sent": sent, "read": read
+        "sent": sent, "read": read, "loadavg_1min": float(Path("/proc/loadavg").read_text().split()[0]),
     }
 
 

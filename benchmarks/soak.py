@@ -83,6 +83,8 @@ from typing import Any
 
 import numpy as np
 
+from fdi_monitor.runs.campaign import Campaign
+
 ROOT = Path(__file__).resolve().parent.parent
 DEFAULT_OUT = ROOT / "benchmarks" / "results" / "soak.md"
 
@@ -837,7 +839,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--ftc", action="store_true", help="run the MM-FTC too (it then flies the vehicle)")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="Markdown results file ('-': none)")
     p.add_argument("--events", type=Path, help="also write the monitor's events (JSON lines) to this file")
+    p.add_argument("--seeds", help="several soaks, one task each (e.g. 1,2,3): on --scheduler or a local cluster")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="with --seeds: the Dask scheduler (default: a local "
+                   "cluster of --jobs workers); each worker runs its own SITL process and monitor")
+    p.add_argument("--jobs", type=int, default=1, help="with --seeds and no --scheduler: soaks at once (default 1)")
     return p
+
+
+def run_campaign(opts: SoakOptions, seeds: list[int], *, scheduler: str | None, jobs: int) -> list[SoakResult]:
+    """One soak per seed, one task each (fdi_monitor/runs/campaign.py), in the seeds' order. A soak is a
+    live run on the wall clock: its scores are those of the run, not bit-identical between runs."""
+    with Campaign(scheduler=scheduler, jobs=jobs) as campaign:
+        print(f"soak: {len(seeds)} soaks on {campaign.description}", file=sys.stderr, flush=True)
+        return campaign.map(run_soak, [dataclasses.replace(opts, seed=s) for s in seeds])
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -853,8 +867,21 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as exc:
         print(f"soak: {exc}", file=sys.stderr)
         return 2
-    res = run_soak(opts)
     command = "python -m benchmarks.soak " + shlex.join(sys.argv[1:] if argv is None else argv)
+    if args.seeds:
+        try:
+            seeds = [int(x) for x in args.seeds.split(",")]
+        except ValueError:
+            print(f"soak: --seeds: expected integers separated by commas, got {args.seeds!r}", file=sys.stderr)
+            return 2
+        results = run_campaign(opts, seeds, scheduler=args.scheduler, jobs=args.jobs)
+        text = "\n\n".join(report(r, f"{command.strip()} (seed {r.raw.opts.seed})") for r in results)
+        print(text)
+        if str(args.out) != "-":
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            args.out.write_text(text)
+        return 0 if all(r.all_declared and not r.score.false_declarations for r in results) else 1
+    res = run_soak(opts)
     text = report(res, command.strip())
     print(text)
     if str(args.out) != "-":
