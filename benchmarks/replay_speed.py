@@ -39,13 +39,13 @@ climb_rate_mps = 0.5
 [[faults]]
 target = "sensor:ahrs"
 mode = "no_signal"
-start_s = 60.0
-end_s = 90.0
+start_s = {a0}
+end_s = {a1}
 [[faults]]
 target = "sensor:gps"
 mode = "no_signal"
-start_s = 300.0
-end_s = 330.0
+start_s = {g0}
+end_s = {g1}
 """
 T0_USEC = 1_765_000_000_000_000
 
@@ -61,7 +61,8 @@ def write_log(path: Path, duration_s: float) -> int:
 
     model = load_vehicle(DEFAULT_VEHICLE)
     spath = path.with_suffix(".toml")
-    spath.write_text(SCENARIO.format(duration=duration_s))
+    d = duration_s
+    spath.write_text(SCENARIO.format(duration=d, a0=0.1 * d, a1=0.15 * d, g0=0.5 * d, g1=0.55 * d))
     sim = Simulation(model, load_scenario(spath, model.sensor_channels(), model.actuators.names))
     codec = mavlink2.MAVLink(None, 1, 1)
     encoder = MessageEncoder(model, codec)

@@ -23,6 +23,7 @@ from __future__ import annotations
 import functools
 import logging
 import multiprocessing
+import sys
 from collections.abc import Callable, Iterable, Iterator, Sequence
 from types import TracebackType
 from typing import Any, Literal, Self, TypeVar
@@ -51,6 +52,20 @@ def _distributed() -> Any:
     import importlib
 
     return importlib.import_module("distributed")
+
+
+def _importable(fn: Callable[..., Any]) -> Callable[..., Any]:
+    """``fn`` as its module's importable name: a function of a script run with ``python -m pkg.mod``
+    lives in ``__main__``, which a worker would receive by value with globals of its own (an init's
+    module state then never reaches the task); ``pkg.mod.fn`` shares one module per worker."""
+    if getattr(fn, "__module__", None) != "__main__":
+        return fn
+    import importlib
+
+    spec = getattr(sys.modules["__main__"], "__spec__", None)
+    if spec is None or not spec.name or spec.name == "__main__":
+        return fn
+    return getattr(importlib.import_module(spec.name), fn.__qualname__, fn)
 
 
 def _with_init(init: Callable[..., None] | None, init_args: tuple[Any, ...], fn: Callable[[T], R], item: T) -> R:
@@ -123,7 +138,8 @@ class Campaign:
 
     def map_unordered(self, fn: Callable[[T], R], items: Iterable[T]) -> Iterator[tuple[int, R]]:
         """``(index, fn(item))`` as each task finishes."""
-        task = functools.partial(_with_init, self._init, self._init_args, fn)
+        init = None if self._init is None else _importable(self._init)
+        task = functools.partial(_with_init, init, self._init_args, _importable(fn))
         listed = list(items)
         if self.mode == "serial":
             for i, item in enumerate(listed):
