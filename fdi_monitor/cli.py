@@ -64,8 +64,13 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
     sim.add_argument("--config", type=config_file, help=CONFIG_HELP)
     rp = sub.add_parser("replay", help="run the FDI pipeline on a recorded .tlog and write the report files")
-    rp.add_argument("tlog", type=Path, help="the log (8-byte big-endian microsecond stamp + packet per record)")
+    rp.add_argument("tlog", type=Path, nargs="+",
+                    help="the log (8-byte big-endian microsecond stamp + packet per record); several: one report "
+                    "each in DIR/<name>/ and DIR/summary.json, run as a campaign")
     rp.add_argument("--out", type=report_dir_arg, required=True, help="report directory (created)")
+    rp.add_argument("--scheduler", metavar="ADDRESS",
+                    help="several logs: the Dask scheduler to run them on (default: a local cluster of --jobs)")
+    rp.add_argument("--jobs", type=int, help="several logs: local worker processes (default: CPU count; 1: serial)")
     rp.add_argument("--no-plots", action="store_true")
     rp.add_argument("--sysid", type=int, default=1, help="the vehicle's MAVLink system id (default 1)")
     rp.add_argument("--compid", type=int, default=1, help="the vehicle's component id (default 1)")
@@ -85,7 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--mqtt", metavar="HOST[:PORT]", type=_broker, help="also publish to this MQTT broker")
     run.add_argument("--tlog", type=Path, help="record everything sent and received")
     run.add_argument("--signing-key", type=Path, help="32-byte MAVLink 2 signing key file (raw, or 64 hex digits)")
-    run.add_argument("--sysid", type=int, default=1, help="the vehicle's system id (default 1)")
+    run.add_argument("--sysid", default="1", metavar="IDS",
+                     help="the vehicle's system id (default 1), or a fleet: ranges and lists such as 1-20 or "
+                     "1-20,31 (one pipeline per vehicle on the one link)")
     run.add_argument("-v", "--verbose", action="store_true")
 
     demo = sub.add_parser("demo", help="SITL + live monitor with MM-FTC on the paper's combined scenario")
@@ -134,8 +141,13 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "simulate":
             return _simulate(args)
         if args.command == "replay":
+            if len(args.tlog) > 1 or args.scheduler is not None or args.jobs is not None:
+                from fdi_monitor.runs.replay_many import run_replay_many_cli
+
+                return run_replay_many_cli(args)
             from fdi_monitor.runs.replay import run_replay_cli
 
+            args.tlog = args.tlog[0]
             return run_replay_cli(args)
         if args.command == "run":
             return _run(args)
@@ -214,9 +226,15 @@ def _run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    from fdi_monitor.live.fleet import parse_sysids
+
+    sysids = parse_sysids(args.sysid)
     for url in (args.link, *args.out):
         parse_url(url)  # a bad connection string fails here, before the tlog is created
     model, config, sensor_map, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
+    if len(sysids) > 1:
+        return _run_fleet(args, sysids, model, config, sensor_map, scenario)
+    args.sysid = sysids[0]
     manoeuvre = None if scenario is None else scenario.manoeuvre
     mqtt = None
     if args.mqtt:
@@ -237,6 +255,38 @@ def _run(args: argparse.Namespace) -> int:
     asyncio.run(service.run())
     print(f"fdi-monitor: stopped at vehicle t={service.pipeline.t_s:.2f} s; {len(service.events)} events, "
           f"{service.total_drops()} inputs dropped", flush=True)
+    return 0
+
+
+def _run_fleet(args: argparse.Namespace, sysids: tuple[int, ...], model: VehicleModel, config: MonitorConfig,
+               sensor_map: SensorMap, scenario: Scenario | None) -> int:
+    import asyncio
+
+    from fdi_monitor.live.fleet import FleetService
+    from fdi_monitor.live.service import ServiceOptions
+
+    mqtt = None
+    if args.mqtt:
+        from fdi_monitor.live.mqtt import MqttOptions
+
+        host, port = args.mqtt
+        mqtt = MqttOptions(host=host, port=port, sysid=sysids[0])  # each vehicle gets its own sysid
+    options = ServiceOptions(
+        link=args.link, ftc=args.ftc, manoeuvre=None if scenario is None else scenario.manoeuvre, tlog=args.tlog,
+        signing_key=None if args.signing_key is None else read_signing_key(args.signing_key), mqtt=mqtt,
+        mirrors=tuple(args.out),
+    )
+    fleet = FleetService(model, config, sensor_map, options, sysids, on_event=lambda k, e: print(
+        f"vehicle {k}: t={e.t_s:7.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}", flush=True))
+    print(f"fdi-monitor: watching {args.link} (fleet of {len(sysids)} vehicles, sysid {args.sysid})"
+          f"{' with MM-FTC' if args.ftc else ''}", flush=True)
+    asyncio.run(fleet.run())
+    for k, v in fleet.vehicles.items():
+        print(f"fdi-monitor: vehicle {k} stopped at vehicle t={v.pipeline.t_s:.2f} s; {len(v.events)} events, "
+              f"{v.total_drops()} inputs dropped, {v.counters['restarts']} restarts, "
+              f"{sum(v.decoder.seen.values())} messages read", flush=True)
+    print(f"fdi-monitor: fleet stopped; {sum(len(v.events) for v in fleet.vehicles.values())} events, "
+          f"{fleet.total_drops()} inputs dropped (fleet {dict(fleet.counters)})", flush=True)
     return 0
 
 
