@@ -67,6 +67,7 @@ from fdi_monitor.model.monitor_config import FdiConfig, MonitorConfig
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.campaign import Campaign
+from fdi_monitor.runs.trace import PipelineDriver
 from sim_bridge.sim import Simulation
 
 FloatArray = NDArray[np.float64]
@@ -264,6 +265,7 @@ def run_one(spec: RunSpec) -> RunResult:
     t_start = time.perf_counter()
     sim = Simulation(model, spec.scenario())
     pipe = FdiPipeline(model, config)
+    drive = PipelineDriver(pipe, record=False)  # the drive step every run uses; the trace is kept here
     base = ChiSquareGatedKf(model, config.fdi, _WORKER.gate)
     idx = np.array([model.state_index(s) for s, _, _ in ERROR_STATES])
     n_ticks = round(spec.duration_s * model.spec.base_rate_hz) + 1
@@ -277,10 +279,11 @@ def run_one(spec: RunSpec) -> RunResult:
     p_nominal = np.ones(n_ticks)
     for k in range(n_ticks):
         out = sim.tick()
-        pipe.on_samples(out.samples)
+        for sample in out.samples:
+            drive.feed(sample)
         base.on_samples(out.samples)
         command = ActuatorCommand(out.t_s, out.command_rad)
-        pipe.on_command(command)
+        drive.feed(command)
         base.on_command(command)
         est_imm[k] = pipe.estimate()[idx]
         est_base[k] = base.estimate()[idx]

@@ -40,6 +40,7 @@ from fdi_monitor.config import load_monitor_config, load_vehicle
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.fdi.samples import ActuatorCommand
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.runs.trace import PipelineDriver
 from sim_bridge.plants import make_simulation
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -100,15 +101,17 @@ def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, du
     started = time.perf_counter()
     sim = make_simulation(model, scenario, seed=seed)
     pipe = FdiPipeline(model, config)
+    drive = PipelineDriver(pipe, record=False)  # the drive step every run uses
     base = ChiSquareGatedKf(model, config.fdi)
     base_events = []
     while not sim.finished:
         samples = sim.sense()
-        pipe.on_samples(samples)
+        for sample in samples:
+            drive.feed(sample)
         base_events += base.on_samples(samples)
         out = sim.actuate(None, samples)
         command = ActuatorCommand(out.t_s, out.command_rad)
-        pipe.on_command(command)
+        drive.feed(command)
         base.on_command(command)
     def declared(events):  # type: ignore[no-untyped-def]
         return tuple((e.t_s, e.target, e.mode) for e in events if e.action == "declared" and e.mode != "stale")
