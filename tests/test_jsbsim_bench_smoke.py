@@ -5,10 +5,8 @@ from __future__ import annotations
 
 import pytest
 
-pytest.importorskip("jsbsim")
-
-from benchmarks.jsbsim_montecarlo import Case, fly, report  # noqa: E402
-from fdi_monitor.model.scenario import Manoeuvre  # noqa: E402
+from benchmarks.jsbsim_montecarlo import Case, fly, report
+from fdi_monitor.model.scenario import Manoeuvre
 
 
 @pytest.mark.slow
