@@ -16,7 +16,9 @@ from typing import TYPE_CHECKING, Any
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.model.monitor_config import MonitorConfig, parse_monitor_config
 from fdi_monitor.model.scenario import Scenario, parse_scenario
-from fdi_monitor.model.vehicle import VehicleModel, assemble, check_stabilisable, parse_vehicle
+from fdi_monitor.model.stability import check_stabilisable
+from fdi_monitor.model.vehicle import VehicleModel, assemble
+from fdi_monitor.model.vehicle_file import parse_vehicle
 
 if TYPE_CHECKING:
     from fdi_monitor.mavlink.sensor_map import SensorMap

@@ -16,7 +16,6 @@ CORE_FORBIDDEN_STDLIB = {"asyncio", "socket", "selectors", "subprocess", "thread
 #: modules allowed over the size limit, and why
 LONG_MODULES: dict[str, str] = {
     "fdi_monitor/mavlink/link.py": "one class with four socket kinds; most of it is docstrings of the robustness rules",
-    "fdi_monitor/model/vehicle.py": "the vehicle file's schema and its assembly into matrices, one concept",
     "fdi_monitor/model/scenario.py": "the scenario file's schema, one concept",
 }
 MAX_LINES = 560

@@ -11,7 +11,8 @@ import scipy.signal
 
 from fdi_monitor.config import load_vehicle
 from fdi_monitor.errors import ConfigError
-from fdi_monitor.model.vehicle import ACTUATORS, STATES, VehicleModel, assemble, parse_vehicle
+from fdi_monitor.model.vehicle import ACTUATORS, STATES, VehicleModel, assemble
+from fdi_monitor.model.vehicle_file import parse_vehicle
 from tests.conftest import VEHICLE_FILE
 
 # What the controller needs: everything but the two pure integrators (heading and altitude), which an
