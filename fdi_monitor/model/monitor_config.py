@@ -7,7 +7,7 @@ import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.schema import Problems
 from fdi_monitor.model.vehicle import SENSOR_NAMES
 
 
@@ -160,13 +160,13 @@ def _bounds(lo: float, hi: float, inclusive: bool) -> str:
 
 
 def _numbers(
-    table: object, section: str, rules: Mapping[str, tuple[float, float, bool]], source: str, problems: list[str]
+    table: object, section: str, rules: Mapping[str, tuple[float, float, bool]], source: str, problems: Problems
 ) -> dict[str, float]:
     out: dict[str, float] = {}
     if table is None:
         return out
     if not isinstance(table, Mapping):
-        problems.append(f"{source}: {section}: expected a table, got {type(table).__name__}")
+        problems.lines.append(f"{source}: {section}: expected a table, got {type(table).__name__}")
         return out
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
@@ -174,29 +174,29 @@ def _numbers(
                    "frozen_resolution") and section == "fdi":
             continue
         if key not in rules:
-            problems.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
+            problems.lines.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-            problems.append(f"{path}: expected a finite number, got {value!r}")
+            problems.lines.append(f"{path}: expected a finite number, got {value!r}")
             continue
         lo, hi, inclusive = rules[key]
         ok = lo <= value <= hi if inclusive else lo < value < hi
         if not ok:
             what = "a probability" if key in _PROBABILITIES else "a number"
-            problems.append(f"{path}: expected {what} {_bounds(lo, hi, inclusive)}, got {value!r}")
+            problems.lines.append(f"{path}: expected {what} {_bounds(lo, hi, inclusive)}, got {value!r}")
             continue
         out[key] = float(value)
     return out
 
 
 def _variance_scales(
-    raw: object, source: str, sensors: Sequence[str], problems: list[str], key: str = "measurement_variance_scale",
+    raw: object, source: str, sensors: Sequence[str], problems: Problems, key: str = "measurement_variance_scale",
     what: str = "factor on the sensor's R",
 ) -> tuple[tuple[str, float], ...]:
     """``fdi.<key>``: a table of ``<sensor> = number > 0``, sensors of the vehicle."""
     path = f"{source}: fdi.{key}"
     if not isinstance(raw, Mapping):
-        problems.append(f"{path}: expected a table of sensor = positive number, got {raw!r}")
+        problems.lines.append(f"{path}: expected a table of sensor = positive number, got {raw!r}")
         return ()
     out: list[tuple[str, float]] = []
     for key, value in raw.items():
@@ -204,12 +204,12 @@ def _variance_scales(
         if name not in sensors:
             hint = difflib.get_close_matches(name, list(sensors), n=1)
             suggestion = f" (did you mean {hint[0]!r}?)" if hint else ""
-            problems.append(
+            problems.lines.append(
                 f"{path}.{name}: unknown sensor {name!r}{suggestion}; the vehicle has {', '.join(sensors)}"
             )
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
-            problems.append(f"{path}.{name}: expected a number > 0 ({what}), got {value!r}")
+            problems.lines.append(f"{path}.{name}: expected a number > 0 ({what}), got {value!r}")
             continue
         out.append((name, float(value)))
     return tuple(out)
@@ -222,10 +222,10 @@ def parse_monitor_config(
     reported together, each naming the file and key. Missing keys keep their defaults. ``sensors`` are
     the names per-sensor keys are checked against (``[sensor_map]`` is checked by
     :func:`fdi_monitor.mavlink.sensor_map.parse_sensor_map`, which needs the whole vehicle model)."""
-    problems: list[str] = []
+    problems = Problems(source)
     for key in data:
         if key not in ("fdi", "decision", "stale", "ftc", "service", "mqtt", "sensor_map"):
-            problems.append(
+            problems.lines.append(
                 f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, service, mqtt, sensor_map"
             )
     for section, why in _RESERVED_SECTIONS.items():
@@ -233,10 +233,10 @@ def parse_monitor_config(
         if table is None:
             continue
         if not isinstance(table, Mapping):
-            problems.append(f"{source}: {section}: expected a table, got {type(table).__name__}")
+            problems.lines.append(f"{source}: {section}: expected a table, got {type(table).__name__}")
             continue
         for key in table:
-            problems.append(f"{source}: {section}.{key}: unknown key; [{section}] takes no keys yet ({why})")
+            problems.lines.append(f"{source}: {section}.{key}: unknown key; [{section}] takes no keys yet ({why})")
     fdi = _numbers(data.get("fdi"), "fdi", _FDI_RULES, source, problems)
     sigma: tuple[float, ...] = FdiConfig.initial_sigma
     raw_fdi = data.get("fdi")
@@ -249,7 +249,7 @@ def parse_monitor_config(
         ):
             sigma = tuple(float(v) for v in raw)
         else:
-            problems.append(
+            problems.lines.append(
                 f"{source}: fdi.initial_sigma: expected a list of {n_states} positive numbers "
                 f"(one per state), got {raw!r}"
             )
@@ -268,7 +268,7 @@ def parse_monitor_config(
         ):
             grid = tuple(float(v) for v in raw)
         else:
-            problems.append(
+            problems.lines.append(
                 f"{source}: fdi.loss_effectiveness_grid: expected a list of 1 to 8 distinct numbers in (0, 1) "
                 f"(remaining effectiveness), got {raw!r}"
             )
@@ -280,12 +280,11 @@ def parse_monitor_config(
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     merged = {**DecisionConfig().__dict__, **decision}
     if merged["clear_probability"] > merged["declare_probability"]:
-        problems.append(
+        problems.lines.append(
             f"{source}: decision.clear_probability: expected a value <= declare_probability "
             f"({merged['declare_probability']:g}) for hysteresis, got {merged['clear_probability']:g}"
         )
-    if problems:
-        raise ConfigError("\n".join(problems))
+    problems.raise_if_any()
     return MonitorConfig(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
                       frozen_resolution=resolution),

@@ -34,6 +34,7 @@ from dataclasses import dataclass, field
 from typing import Final, Literal
 
 from fdi_monitor.errors import ConfigError
+from fdi_monitor.model.schema import Problems
 
 __all__ = [
     "ACTUATOR_MODES",
@@ -333,24 +334,26 @@ def parse_scenario(
     """
     parser = _Parser(source=source, sensors=sensors, actuators=tuple(actuators))
     scenario = parser.scenario(data)
-    if parser.problems or scenario is None:
-        raise ConfigError("\n".join(parser.problems))
+    if parser.found or scenario is None:
+        parser.found.raise_if_any()
+        raise ConfigError(f"{source}: no scenario")
     return scenario
 
 
 class _Parser:
-    """Walks one document, collecting problems instead of stopping at the first."""
+    """Walks one document, collecting problems (:class:`~fdi_monitor.model.schema.Problems`) instead of
+    stopping at the first."""
 
     def __init__(self, *, source: str, sensors: Mapping[str, Sequence[str]], actuators: tuple[str, ...]):
         self.source = source
+        self.found = Problems(source)
         self.sensors = sensors
         self.actuators = actuators
-        self.problems: list[str] = []
 
     # ---- reporting ----------------------------------------------------------------------------
 
     def problem(self, path: str, expected: str, got: str) -> None:
-        self.problems.append(f"{self.source}: {path}: expected {expected}, got {got}")
+        self.found.add(path, f"expected {expected}, got {got}")
 
     def missing(self, path: str, expected: str) -> None:
         self.problem(path, expected, "nothing (required key is missing)")
@@ -452,7 +455,7 @@ class _Parser:
 
         faults = self.faults(top["faults"], duration_s) if "faults" in top else ()
 
-        if name is None or duration_s is None or seed is None or manoeuvre is None or self.problems:
+        if name is None or duration_s is None or seed is None or manoeuvre is None or self.found:
             return None
         return Scenario(
             name=name,
@@ -544,7 +547,7 @@ class _Parser:
         table = self.table(path, raw, _FAULT_KEYS)
         if table is None:
             return None
-        before = len(self.problems)
+        before = len(self.found.lines)
 
         kind, name = self.target(f"{path}.target", table)
 
@@ -608,7 +611,7 @@ class _Parser:
                 got = "nothing (required key is missing)" if key not in table else _found(table[key])
                 self.problem(f"{path}.{key}", expected, got)
 
-        if len(self.problems) > before or kind is None or name is None or mode is None or start_s is None:
+        if len(self.found.lines) > before or kind is None or name is None or mode is None or start_s is None:
             return None
         return FaultSpec(
             target=f"{kind}:{name}",
