@@ -12,7 +12,7 @@ pytestmark = pytest.mark.network
 
 
 def test_fleet_benchmark_measures_two_vehicles(tmp_path: Path) -> None:
-    r = measure(2, 6.0, tmp_path)
+    r = measure(2, 10.0, tmp_path)  # the AHRS fault after the 2 s warm-up; both faults cleared before the end
     # two faults that fail and recover: at least four events per vehicle, each matched to its STATUSTEXT
     assert r["events"] >= 8 and r["unmatched"] == 0, r
     assert 0 < r["latency_p50_ms"] <= r["latency_p99_ms"] < 250, r  # loose: a busy 2-core machine
