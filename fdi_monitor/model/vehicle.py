@@ -362,103 +362,59 @@ def assemble(spec: VehicleSpec) -> VehicleModel:
     if spec.matrices is not None:
         return _assemble_matrix_form(spec, spec.matrices)
     A, B = continuous_matrices(spec)
-    n = len(STATES)
-    dt_s = 1.0 / spec.base_rate_hz
-    Qc = np.zeros((n, n))
-    for i, s in enumerate(("u", "v", "w")):
-        Qc[_IX[s], _IX[s]] = spec.velocity_psd[i]
-    for i, s in enumerate(("p", "q", "r")):
-        Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
-    Ad, Bd, Qd = discretise(A, B, Qc, dt_s)
-    sensors = []
-    for index, sensor in enumerate(spec.sensors):
-        rows = [_quantity_rows(q, spec, A, B) for q in sensor.quantities]
-        sensors.append(
-            SensorModel(
-                name=sensor.name,
-                index=index,
-                rate_hz=sensor.rate_hz,
-                channels=sensor.channels,
-                c0=np.array([r[0] for r in rows]),
-                C=np.array([r[1] for r in rows]),
-                D=np.array([r[2] for r in rows]),
-                sigma=np.array(sensor.sigma),
-            )
-        )
-    actuators = ActuatorRanges(
-        names=ACTUATORS,
-        trim_rad=np.array(spec.actuator_trim_rad),
-        min_rad=np.array(spec.actuator_min_rad),
-        max_rad=np.array(spec.actuator_max_rad),
-    )
-    return VehicleModel(
-        spec=spec,
-        states=STATES,
-        actuators=actuators,
-        A=A,
-        B=B,
-        dt_s=dt_s,
-        Ad=Ad,
-        Bd=Bd,
-        Qc=Qc,
-        Qd=Qd,
-        sensors=tuple(sensors),
-        mixing=np.array(spec.mixing),
-        _by_name={s.name: s for s in sensors},
-    )
+    rows = []
+    for sensor in spec.sensors:
+        quantity_rows = [_quantity_rows(q, spec, A, B) for q in sensor.quantities]
+        rows.append((np.array([r[0] for r in quantity_rows]), np.array([r[1] for r in quantity_rows]),
+                     np.array([r[2] for r in quantity_rows])))
+    return _build(spec, STATES, ACTUATORS, A, B, _process_noise(spec, len(STATES)), rows)
 
 
 def _assemble_matrix_form(spec: VehicleSpec, matrices: MatrixModel) -> VehicleModel:
     """:func:`assemble` for the matrix form: the file's ``A``, ``B`` and sensor rows as given."""
-    n = len(spec.state_names)
+    n, m = len(spec.state_names), len(spec.actuator_names)
     A = np.array(matrices.A, dtype=float)
-    B = np.array(matrices.B, dtype=float).reshape(n, len(spec.actuator_names))
+    B = np.array(matrices.B, dtype=float).reshape(n, m)
+    Qc = _process_noise(spec, n)
+    for i, psd in enumerate(spec.disturbance_psd):
+        Qc[len(STATES) + i, len(STATES) + i] = psd
+    rows = []
+    for sensor in spec.sensors:
+        if sensor.rows is None:
+            raise ConfigError(f"{spec.source}: sensors.{sensor.name}: expected c0, C and D (matrix form)")
+        c0, C, D = sensor.rows
+        k = len(sensor.channels)
+        rows.append((np.array(c0, dtype=float), np.array(C, dtype=float).reshape(k, n),
+                     np.array(D, dtype=float).reshape(k, m)))
+    return _build(spec, spec.state_names, spec.actuator_names, A, B, Qc, rows)
+
+
+def _process_noise(spec: VehicleSpec, n: int) -> FloatArray:
+    """The continuous process noise: the velocity and rate PSDs on their states' diagonal."""
     Qc = np.zeros((n, n))
     for i, s in enumerate(("u", "v", "w")):
         Qc[_IX[s], _IX[s]] = spec.velocity_psd[i]
     for i, s in enumerate(("p", "q", "r")):
         Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
-    for i, psd in enumerate(spec.disturbance_psd):
-        Qc[len(STATES) + i, len(STATES) + i] = psd
+    return Qc
+
+
+def _build(spec: VehicleSpec, states: tuple[str, ...], actuator_names: tuple[str, ...], A: FloatArray,
+           B: FloatArray, Qc: FloatArray, rows: list[tuple[FloatArray, FloatArray, FloatArray]]) -> VehicleModel:
+    """Discretise at the base rate and put the model together (both forms of the file end here)."""
     dt_s = 1.0 / spec.base_rate_hz
     Ad, Bd, Qd = discretise(A, B, Qc, dt_s)
-    sensors = []
-    for index, sensor in enumerate(spec.sensors):
-        if sensor.rows is None:
-            raise ConfigError(f"{spec.source}: sensors.{sensor.name}: expected c0, C and D (matrix form)")
-        c0, C, D = sensor.rows
-        sensors.append(
-            SensorModel(
-                name=sensor.name,
-                index=index,
-                rate_hz=sensor.rate_hz,
-                channels=sensor.channels,
-                c0=np.array(c0, dtype=float),
-                C=np.array(C, dtype=float).reshape(len(sensor.channels), n),
-                D=np.array(D, dtype=float).reshape(len(sensor.channels), len(spec.actuator_names)),
-                sigma=np.array(sensor.sigma),
-            )
-        )
+    sensors = [
+        SensorModel(name=sensor.name, index=index, rate_hz=sensor.rate_hz, channels=sensor.channels,
+                    c0=c0, C=C, D=D, sigma=np.array(sensor.sigma))
+        for index, (sensor, (c0, C, D)) in enumerate(zip(spec.sensors, rows, strict=True))
+    ]
     actuators = ActuatorRanges(
-        names=spec.actuator_names,
+        names=actuator_names,
         trim_rad=np.array(spec.actuator_trim_rad),
         min_rad=np.array(spec.actuator_min_rad),
         max_rad=np.array(spec.actuator_max_rad),
     )
-    return VehicleModel(
-        spec=spec,
-        states=spec.state_names,
-        actuators=actuators,
-        A=A,
-        B=B,
-        dt_s=dt_s,
-        Ad=Ad,
-        Bd=Bd,
-        Qc=Qc,
-        Qd=Qd,
-        sensors=tuple(sensors),
-        mixing=np.array(spec.mixing),
-        _by_name={s.name: s for s in sensors},
-    )
-
-
+    return VehicleModel(spec=spec, states=states, actuators=actuators, A=A, B=B, dt_s=dt_s, Ad=Ad, Bd=Bd,
+                        Qc=Qc, Qd=Qd, sensors=tuple(sensors), mixing=np.array(spec.mixing),
+                        _by_name={s.name: s for s in sensors})

@@ -157,6 +157,20 @@ _TOP_KEYS: Final = (
 )
 
 
+def _constants_timing_trim(data: Mapping[str, object], p: Problems) -> tuple[float, float, float, float, float]:
+    """``[constants] g_mps2``, ``[timing] base_rate_hz`` and ``[trim]``: the same in both forms."""
+    constants = _table(data, "constants", p)
+    g = _number(constants, "constants", "g_mps2", p, positive=True)
+    timing = _table(data, "timing", p)
+    base_rate = _number(timing, "timing", "base_rate_hz", p, positive=True)
+    trim = _table(data, "trim", p)
+    _unknown_keys(trim, "trim", ("altitude_m", "heading_rad", "airspeed_mps"), p)
+    alt = _number(trim, "trim", "altitude_m", p)
+    heading = _number(trim, "trim", "heading_rad", p)
+    airspeed = _number(trim, "trim", "airspeed_mps", p, nonnegative=True)
+    return g, base_rate, alt, heading, airspeed
+
+
 def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     """Validate a vehicle mapping (the parsed TOML) into a :class:`VehicleSpec`.
 
@@ -168,16 +182,7 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     p = Problems(source)
     p.unknown_keys(data, "", _TOP_KEYS)
     n_act = len(ACTUATORS)
-
-    constants = _table(data, "constants", p)
-    g = _number(constants, "constants", "g_mps2", p, positive=True)
-    timing = _table(data, "timing", p)
-    base_rate = _number(timing, "timing", "base_rate_hz", p, positive=True)
-    trim = _table(data, "trim", p)
-    _unknown_keys(trim, "trim", ("altitude_m", "heading_rad", "airspeed_mps"), p)
-    alt = _number(trim, "trim", "altitude_m", p)
-    heading = _number(trim, "trim", "heading_rad", p)
-    airspeed = _number(trim, "trim", "airspeed_mps", p, nonnegative=True)
+    g, base_rate, alt, heading, airspeed = _constants_timing_trim(data, p)
 
     derivatives = _derivatives(_table(data, "derivatives", p), "derivatives", _DYNAMIC_COLUMNS, p)
     control = _derivatives(_table(data, "control_derivatives", p), "control_derivatives", ACTUATORS, p)
@@ -329,15 +334,7 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
     ``c0``, ``C``, ``D``, the file's own actuator names, and an optional ``[origin]`` record."""
     p = Problems(source)
     p.unknown_keys(data, "", _MATRIX_TOP_KEYS)
-    constants = _table(data, "constants", p)
-    g = _number(constants, "constants", "g_mps2", p, positive=True)
-    timing = _table(data, "timing", p)
-    base_rate = _number(timing, "timing", "base_rate_hz", p, positive=True)
-    trim = _table(data, "trim", p)
-    _unknown_keys(trim, "trim", ("altitude_m", "heading_rad", "airspeed_mps"), p)
-    alt = _number(trim, "trim", "altitude_m", p)
-    heading = _number(trim, "trim", "heading_rad", p)
-    airspeed = _number(trim, "trim", "airspeed_mps", p, nonnegative=True)
+    g, base_rate, alt, heading, airspeed = _constants_timing_trim(data, p)
 
     origin: dict[str, str | float] = {}
     raw_origin = data.get("origin", {})
