@@ -33,3 +33,15 @@ def test_long_texts_are_chunked_and_reassembled() -> None:
     assert [m.chunk_seq for m in b] == [0, 1, 2] and b[0].id != a[0].id
     interleaved = [a[0], b[0], a[1], b[1], b[2]]
     assert sorted(reassemble(interleaved)) == sorted([first, second])
+
+
+def test_a_text_filling_its_last_chunk_exactly_is_terminated() -> None:
+    """100 bytes fill two chunks: an empty third one says the text has ended, before the next one."""
+    enc = StatusTextEncoder(mavlink2.MAVLink(None, 1, 191))
+    exact = "y" * (2 * TEXT_BYTES)
+    a = _wire(enc.encode(mavlink2.MAV_SEVERITY_NOTICE, exact))
+    assert [m.chunk_seq for m in a] == [0, 1, 2] and a[2].text.rstrip("\x00") == ""
+    b = _wire(enc.encode(mavlink2.MAV_SEVERITY_NOTICE, "short"))
+    got = list(reassemble([*a, *b]))
+    assert got == [exact, "short"]  # the exact text is complete when its end marker arrives
+    assert list(reassemble(a[:2])) == [exact]  # without the marker, only the end of the stream ends it

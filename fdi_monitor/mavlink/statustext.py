@@ -1,8 +1,9 @@
 """STATUSTEXT with MAVLink 2 chunking: texts longer than the 50-byte field span several messages.
 
 All chunks of one text share a non-zero ``id``; ``chunk_seq`` counts from 0; a chunk shorter than 50
-bytes (or a text that fills its last chunk exactly, followed by nothing) ends the text. A text that fits
-in one message is sent with ``id = 0``, as MAVLink 1 receivers expect.
+bytes ends the text, so a text that fills its last chunk exactly is followed by an empty chunk (a
+receiver could not otherwise tell that it has ended). A text that fits in one message is sent with
+``id = 0``, as MAVLink 1 receivers expect.
 """
 
 from __future__ import annotations
@@ -28,7 +29,10 @@ class StatusTextEncoder:
         if len(data) <= TEXT_BYTES:
             return [self._codec.statustext_encode(severity, data)]
         group = next(self._ids)
-        chunks = [data[i : i + TEXT_BYTES] for i in range(0, len(data), TEXT_BYTES)][:MAX_CHUNKS]
+        chunks = [data[i : i + TEXT_BYTES] for i in range(0, len(data), TEXT_BYTES)]
+        if len(chunks[-1]) == TEXT_BYTES:
+            chunks.append(b"")  # the end marker: a chunk shorter than the field
+        chunks = chunks[:MAX_CHUNKS]
         return [self._codec.statustext_encode(severity, c, group, seq) for seq, c in enumerate(chunks)]
 
 
