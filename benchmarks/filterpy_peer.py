@@ -17,7 +17,7 @@ Per 100 Hz tick (samples of the tick known in advance, as the benchmark replays 
 
 The affine part of the measurement model (``c0 + D u``) is subtracted from ``z`` per filter (filterpy's
 model is ``z = H x``). filterpy's likelihoods are linear-domain and floored at the smallest float
-(ECOSYSTEM.md): this class is a *speed* reference on healthy data, not an FDI to trust.
+(docs/dependencies.md, "filterpy"): this class is a *speed* reference on healthy data, not an FDI to trust.
 """
 
 from __future__ import annotations

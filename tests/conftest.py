@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import os
 
-# pymavlink's mavutil picks MAVLink 1 unless this is set before its first import (see ECOSYSTEM.md);
+# pymavlink's mavutil picks MAVLink 1 unless this is set before its first import (docs/dependencies.md);
 # the tests use mavutil as a ground station would, so they ask for MAVLink 2 first thing.
 os.environ["MAVLINK20"] = "1"
 
