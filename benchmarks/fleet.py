@@ -40,6 +40,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from fdi_monitor.mavlink.framing import frame_length
+
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = """
 name = "fleet-bench"
@@ -119,12 +121,12 @@ class Recorder:
                 return
             now = time.monotonic()
             pos = 0
-            while pos + 12 <= len(data) and data[pos] == 0xFD:
-                length, incompat = data[pos + 1], data[pos + 2]
+            while pos + 12 <= len(data) and data[pos] == 0xFD:  # MAVLink 2 frames, header read in place
+                length = data[pos + 1]
                 sysid, compid = data[pos + 5], data[pos + 6]
                 msgid = data[pos + 7] | data[pos + 8] << 8 | data[pos + 9] << 16
                 payload = data[pos + 10:pos + 10 + length]
-                pos += 12 + length + (13 if incompat & 1 else 0)
+                pos += frame_length(data, pos) or len(data)
                 if compid == 1:
                     if not self.first_at:
                         self.first_at = now

@@ -10,6 +10,7 @@ as they arrive on a UDP port; :func:`stop_process` stops a child the test starte
 from __future__ import annotations
 
 import re
+import select
 import signal
 import socket
 import subprocess
@@ -98,6 +99,24 @@ class Output:
         """Wait for the end of the stream (the child has exited) and return everything read."""
         self._thread.join(timeout_s)
         return self.text()
+
+
+def wait_for_line(proc: subprocess.Popen[str], text: str, timeout_s: float, *, what: str | None = None) -> None:
+    """Read ``proc``'s stdout until a line holds ``text`` (then wait 0.3 s more: a monitor binds its socket
+    just after printing "watching"); AssertionError if it never comes within ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    assert proc.stdout is not None
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        if not ready:
+            break
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if text in line:
+            time.sleep(0.3)
+            return
+    raise AssertionError(f"{what or repr(text) + ' never printed'}: {proc.poll()=}")
 
 
 def parent_of(pid: int) -> int | None:

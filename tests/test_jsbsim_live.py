@@ -16,7 +16,7 @@ import pytest
 from pymavlink import mavutil
 
 from tests.conftest import ROOT, free_udp_port
-from tests.procs import kill_leftovers, monitor_events, stop_process
+from tests.procs import kill_leftovers, monitor_events, stop_process, wait_for_line
 
 pytestmark = pytest.mark.network
 
@@ -36,24 +36,6 @@ INJECT_AT_S = 5.0
 ELEVATOR_INSTANCE = 3   # SYSTEM_SERVO instances are the vehicle file's actuators in order, from 1
 
 
-def _wait_for(proc: subprocess.Popen[str], text: str, timeout_s: float) -> None:
-    deadline = time.monotonic() + timeout_s
-    assert proc.stdout is not None
-    import select
-
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
-        if not ready:
-            break
-        line = proc.stdout.readline()
-        if not line:
-            break
-        if text in line:
-            time.sleep(0.3)
-            return
-    raise AssertionError(f"{text!r} never printed: {proc.poll()=}")
-
-
 def test_jsbsim_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     p_mon, p_gcs, p_listen = free_udp_port(), free_udp_port(), free_udp_port()
     scenario = tmp_path / "c172x-live.toml"
@@ -69,7 +51,7 @@ def test_jsbsim_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     acks = []
     injected = False
     try:
-        _wait_for(monitor, "watching", 60.0)
+        wait_for_line(monitor, "watching", 60.0)
         sitl = subprocess.Popen(
             [sys.executable, "-m", "sim_bridge.cli", "--vehicle", str(VEHICLE), "--scenario", str(scenario),
              "--speedup", "2", "--out", f"udpout:127.0.0.1:{p_mon}", "--out", f"udpin:127.0.0.1:{p_gcs}"],

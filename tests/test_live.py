@@ -12,7 +12,6 @@ import json
 import math
 import os
 import re
-import select
 import shutil
 import signal
 import subprocess
@@ -33,6 +32,7 @@ from tests.procs import (
     kill_leftovers,
     monitor_events,
     stop_process,
+    wait_for_line,
 )
 
 pytestmark = pytest.mark.network
@@ -68,19 +68,7 @@ def _monitor(tmp_path: Path, link: str, *extra: str) -> subprocess.Popen[str]:
 
 def _wait_ready(proc: subprocess.Popen[str], timeout_s: float = 30.0) -> None:
     """Wait for the monitor's "watching" line: its kernels are warm and its link opens right after."""
-    deadline = time.monotonic() + timeout_s
-    assert proc.stdout is not None
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
-        if not ready:
-            break
-        line = proc.stdout.readline()
-        if not line:
-            break
-        if "watching" in line:
-            time.sleep(0.3)  # the socket is bound just after the line is printed
-            return
-    raise AssertionError(f"the monitor did not start: {proc.poll()=}")
+    wait_for_line(proc, "watching", timeout_s, what="the monitor did not start")
 
 
 def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: float = 5.0) -> tuple[str, str, float]:

@@ -31,8 +31,10 @@ from collections import Counter
 from collections.abc import Callable
 from typing import Any
 
+from fdi_monitor.control.ftc import design_gains
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.decision import Event
+from fdi_monitor.fdi.pipeline import warm_up
 from fdi_monitor.live.outputs import MONITOR_COMPID
 from fdi_monitor.live.service import MonitorService, ServiceOptions
 from fdi_monitor.mavlink.link import Peer
@@ -87,10 +89,13 @@ class FleetService:
         self.sensor_map = sensor_map
         self.counters: Counter[str] = Counter()
         self.vehicles: dict[int, MonitorService] = {}
+        # what every vehicle's monitor would do alike, done once: the LQR bank, the compiled kernels
+        gains = design_gains(model, model.spec.controller) if options.ftc else None
+        warm_up(model, config)
         for k in sysids:
             mqtt = None if options.mqtt is None else dataclasses.replace(options.mqtt, sysid=k)
             vehicle_options = dataclasses.replace(options, vehicle_sysid=k, mqtt=mqtt, tlog=None, mirrors=())
-            service = MonitorService(model, config, sensor_map, vehicle_options)
+            service = MonitorService(model, config, sensor_map, vehicle_options, ftc_gains=gains, warm=False)
             if on_event is not None:
                 service.on_event = (lambda e, k=k: on_event(k, e))
             self.vehicles[k] = service

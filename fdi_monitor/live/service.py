@@ -101,6 +101,10 @@ class MonitorService:
     on_event: Callable[[Event], None] | None = None
     on_sample: Callable[[Sample], None] | None = None
     counters: Counter[str] = field(default_factory=Counter)
+    #: The MM-FTC's LQR bank (:func:`design_gains`), when the caller designed it already (a fleet: once for
+    #: every vehicle); None designs it here. ``warm`` False: the caller has loaded the compiled kernels.
+    ftc_gains: Any = None
+    warm: bool = True
 
     def __post_init__(self) -> None:
         o = self.options
@@ -120,10 +124,13 @@ class MonitorService:
         self._shared_links = False  # a fleet's link set: opened and closed by the fleet, not by us
         self.ftc: MultipleModelController | None = None
         if o.ftc:
-            self.ftc = MultipleModelController(self.model, design_gains(self.model, self.model.spec.controller),
-                                               blend_rate_per_s=self.config.ftc.blend_rate_per_s)
+            gains = self.ftc_gains
+            if gains is None:
+                gains = design_gains(self.model, self.model.spec.controller)
+            self.ftc = MultipleModelController(self.model, gains, blend_rate_per_s=self.config.ftc.blend_rate_per_s)
         self._bank_of = {b.name: i for i, b in enumerate(self.pipeline.imm.banks)}
-        warm_up(self.model, self.config)
+        if self.warm:
+            warm_up(self.model, self.config)
         self.started_monotonic = 0.0
         self.events: list[Event] = []
         self._installed: list[signal.Signals] = []

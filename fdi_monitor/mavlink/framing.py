@@ -11,7 +11,7 @@ from typing import Final
 
 from fdi_monitor.mavlink.fastframe import FastMessage, FrameDecoder
 
-__all__ = ["decode_whole_datagram", "is_signed_frame", "pack_datagrams"]
+__all__ = ["decode_whole_datagram", "frame_length", "is_signed_frame", "pack_datagrams"]
 
 _PROTOCOL_MARKER_V2: Final = 0xFD
 _IFLAG_SIGNED: Final = 0x01
@@ -24,22 +24,27 @@ def is_signed_frame(data: bytes | bytearray) -> bool:
     return len(data) > 2 and data[0] == _PROTOCOL_MARKER_V2 and bool(data[2] & _IFLAG_SIGNED)
 
 
+def frame_length(data: bytes | bytearray, pos: int) -> int | None:
+    """Length of the MAVLink frame (1 or 2, signed or not) starting at ``data[pos]``, from its header;
+    None if no frame header starts there (the frame may still run past the end of ``data``)."""
+    if len(data) - pos < 3:
+        return None
+    marker = data[pos]
+    if marker == _PROTOCOL_MARKER_V2:
+        return 12 + data[pos + 1] + (_SIGNATURE_LEN if data[pos + 2] & _IFLAG_SIGNED else 0)
+    if marker == _PROTOCOL_MARKER_V1:
+        return 8 + data[pos + 1]
+    return None
+
+
 def decode_whole_datagram(fast: FrameDecoder, data: bytes) -> list[FastMessage] | None:
     """Every message of ``data`` if it is made only of whole, valid frames of ``fast``'s types;
     None for any other datagram (the caller then gives it to pymavlink, which counts what it finds)."""
     out: list[FastMessage] = []
     pos, end = 0, len(data)
     while pos < end:
-        if end - pos < 3:
-            return None
-        marker = data[pos]
-        if marker == _PROTOCOL_MARKER_V2:
-            frame_len = 12 + data[pos + 1] + (_SIGNATURE_LEN if data[pos + 2] & _IFLAG_SIGNED else 0)
-        elif marker == _PROTOCOL_MARKER_V1:
-            frame_len = 8 + data[pos + 1]
-        else:
-            return None
-        if pos + frame_len > end:
+        frame_len = frame_length(data, pos)
+        if frame_len is None or pos + frame_len > end:
             return None
         msg = fast.decode(data[pos : pos + frame_len])
         if not isinstance(msg, FastMessage):

@@ -42,13 +42,31 @@ def enlarge_buffers(transport: asyncio.BaseTransport) -> None:
             sock.setsockopt(socket.SOL_SOCKET, opt, UDP_BUFFER_BYTES)
 
 
-class DatagramProtocol(asyncio.DatagramProtocol):
+class _FlowControl:
+    """What both protocols track: asyncio's write flow control (``paused`` while the transport's buffer is
+    above its high-water mark) and a future done once the connection is lost."""
+
+    def __init__(self) -> None:
+        self.paused = False
+        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+
+    def pause_writing(self) -> None:
+        self.paused = True
+
+    def resume_writing(self) -> None:
+        self.paused = False
+
+    def _lost(self) -> None:
+        if not self.closed.done():
+            self.closed.set_result(None)
+
+
+class DatagramProtocol(_FlowControl, asyncio.DatagramProtocol):
     """Forwards datagrams to the owning link; tracks flow control and closure."""
 
     def __init__(self, link: Link) -> None:
+        super().__init__()
         self._link = link
-        self.paused = False
-        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
 
     def datagram_received(self, data: bytes, addr: Any) -> None:
         self._link.on_datagram(data, as_peer(addr))
@@ -57,27 +75,19 @@ class DatagramProtocol(asyncio.DatagramProtocol):
         self._link.count("socket_error")
         logger.debug("%s: socket error %s", self._link.url, exc)
 
-    def pause_writing(self) -> None:
-        self.paused = True
-
-    def resume_writing(self) -> None:
-        self.paused = False
-
     def connection_lost(self, exc: Exception | None) -> None:
-        if not self.closed.done():
-            self.closed.set_result(None)
+        self._lost()
 
 
-class StreamProtocol(asyncio.Protocol):
+class StreamProtocol(_FlowControl, asyncio.Protocol):
     """One TCP connection: its own decoder, flow-control flag and closure future."""
 
     def __init__(self, link: Link) -> None:
+        super().__init__()
         self._link = link
         self.transport: asyncio.Transport | None = None
         self.peer: Peer = ("", 0)
         self.decoder = new_decoder(link.signing_state)
-        self.paused = False
-        self.closed: asyncio.Future[None] = asyncio.get_running_loop().create_future()
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         self.transport = cast(asyncio.Transport, transport)
@@ -87,13 +97,6 @@ class StreamProtocol(asyncio.Protocol):
     def data_received(self, data: bytes) -> None:
         self._link.on_stream_data(self, data)
 
-    def pause_writing(self) -> None:
-        self.paused = True
-
-    def resume_writing(self) -> None:
-        self.paused = False
-
     def connection_lost(self, exc: Exception | None) -> None:
-        if not self.closed.done():
-            self.closed.set_result(None)
+        self._lost()
         self._link.on_stream_closed(self)

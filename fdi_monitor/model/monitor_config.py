@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import difflib
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
-from fdi_monitor.model.schema import Problems
+from fdi_monitor.model.schema import Problems, is_number
 from fdi_monitor.model.vehicle import SENSOR_NAMES
 
 
@@ -215,6 +215,22 @@ def _variance_scales(
     return tuple(out)
 
 
+def _number_list(
+    raw: object, key: str, problems: Problems, ok_length: Callable[[int], bool], ok_value: Callable[[float], bool],
+    expected: str, *, distinct: bool = False,
+) -> tuple[float, ...] | None:
+    """A list of finite numbers of an accepted length, each accepted; None (and a problem) otherwise."""
+    if (
+        isinstance(raw, list)
+        and ok_length(len(raw))
+        and all(is_number(v) and ok_value(float(v)) for v in raw)
+        and (not distinct or len(set(raw)) == len(raw))
+    ):
+        return tuple(float(v) for v in raw)
+    problems.expected(key, expected, raw)
+    return None
+
+
 def parse_monitor_config(
     data: Mapping[str, object], *, source: str, n_states: int = 10, sensors: Sequence[str] = SENSOR_NAMES
 ) -> MonitorConfig:
@@ -241,37 +257,21 @@ def parse_monitor_config(
     sigma: tuple[float, ...] = FdiConfig.initial_sigma
     raw_fdi = data.get("fdi")
     if isinstance(raw_fdi, Mapping) and "initial_sigma" in raw_fdi:
-        raw = raw_fdi["initial_sigma"]
-        if (
-            isinstance(raw, list)
-            and len(raw) == n_states
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v > 0 for v in raw)
-        ):
-            sigma = tuple(float(v) for v in raw)
-        else:
-            problems.lines.append(
-                f"{source}: fdi.initial_sigma: expected a list of {n_states} positive numbers "
-                f"(one per state), got {raw!r}"
-            )
+        sigma = _number_list(
+            raw_fdi["initial_sigma"], "fdi.initial_sigma", problems,
+            lambda n: n == n_states, lambda v: v > 0, f"a list of {n_states} positive numbers (one per state)",
+        ) or sigma
     resolution: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "frozen_resolution" in raw_fdi:
         resolution = _variance_scales(raw_fdi["frozen_resolution"], source, tuple(sensors), problems,
                                       "frozen_resolution", "the reading's resolution in its unit")
     grid: tuple[float, ...] = FdiConfig.loss_effectiveness_grid
     if isinstance(raw_fdi, Mapping) and "loss_effectiveness_grid" in raw_fdi:
-        raw = raw_fdi["loss_effectiveness_grid"]
-        if (
-            isinstance(raw, list)
-            and 1 <= len(raw) <= 8
-            and all(isinstance(v, (int, float)) and not isinstance(v, bool) and 0.0 < v < 1.0 for v in raw)
-            and len(set(raw)) == len(raw)
-        ):
-            grid = tuple(float(v) for v in raw)
-        else:
-            problems.lines.append(
-                f"{source}: fdi.loss_effectiveness_grid: expected a list of 1 to 8 distinct numbers in (0, 1) "
-                f"(remaining effectiveness), got {raw!r}"
-            )
+        grid = _number_list(
+            raw_fdi["loss_effectiveness_grid"], "fdi.loss_effectiveness_grid", problems,
+            lambda n: 1 <= n <= 8, lambda v: 0.0 < v < 1.0,
+            "a list of 1 to 8 distinct numbers in (0, 1) (remaining effectiveness)", distinct=True,
+        ) or grid
     scales: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _variance_scales(raw_fdi["measurement_variance_scale"], source, tuple(sensors), problems)

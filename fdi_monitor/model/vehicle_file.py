@@ -171,6 +171,29 @@ def _constants_timing_trim(data: Mapping[str, object], p: Problems) -> tuple[flo
     return g, base_rate, alt, heading, airspeed
 
 
+Floats = tuple[float, ...]
+
+
+def _actuators(data: Mapping[str, object], p: Problems, *, expected: Sequence[str] | None = None,
+               ) -> tuple[tuple[str, ...], Floats, Floats, Floats]:
+    """``[actuators]``: names (``expected`` ones in order, or the file's own), trim and travel per actuator,
+    each trim strictly inside its travel: the same in both forms."""
+    act = _table(data, "actuators", p)
+    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad"), p)
+    names = _names(act, "actuators", "names", p, expected=expected)
+    if expected is not None:
+        names = tuple(expected)
+    n_act = len(names)
+    trim_rad = _vector(act, "actuators", "trim_rad", n_act, "one per actuator", p)
+    min_rad = _vector(act, "actuators", "min_rad", n_act, "one per actuator", p)
+    max_rad = _vector(act, "actuators", "max_rad", n_act, "one per actuator", p)
+    for i, name in enumerate(names):
+        lo, mid, hi = min_rad[i], trim_rad[i], max_rad[i]
+        if all(math.isfinite(v) for v in (lo, mid, hi)) and not lo < mid < hi:
+            p.add(f"actuators.{name}", f"expected min_rad < trim_rad < max_rad, got {lo} / {mid} / {hi}")
+    return names, trim_rad, min_rad, max_rad
+
+
 def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     """Validate a vehicle mapping (the parsed TOML) into a :class:`VehicleSpec`.
 
@@ -181,22 +204,12 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
         return _parse_matrix_form(data, source=source)
     p = Problems(source)
     p.unknown_keys(data, "", _TOP_KEYS)
-    n_act = len(ACTUATORS)
     g, base_rate, alt, heading, airspeed = _constants_timing_trim(data, p)
 
     derivatives = _derivatives(_table(data, "derivatives", p), "derivatives", _DYNAMIC_COLUMNS, p)
     control = _derivatives(_table(data, "control_derivatives", p), "control_derivatives", ACTUATORS, p)
 
-    act = _table(data, "actuators", p)
-    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad"), p)
-    _names(act, "actuators", "names", p, expected=ACTUATORS)
-    trim_rad = _vector(act, "actuators", "trim_rad", n_act, "one per actuator", p)
-    min_rad = _vector(act, "actuators", "min_rad", n_act, "one per actuator", p)
-    max_rad = _vector(act, "actuators", "max_rad", n_act, "one per actuator", p)
-    for i, name in enumerate(ACTUATORS):
-        lo, mid, hi = min_rad[i], trim_rad[i], max_rad[i]
-        if all(math.isfinite(v) for v in (lo, mid, hi)) and not lo < mid < hi:
-            p.add(f"actuators.{name}", f"expected min_rad < trim_rad < max_rad, got {lo} / {mid} / {hi}")
+    _, trim_rad, min_rad, max_rad = _actuators(data, p, expected=ACTUATORS)
 
     mix = _table(data, "mixing", p)
     _unknown_keys(mix, "mixing", ("primary", "matrix"), p)
@@ -347,17 +360,8 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
             else:
                 p.add(f"origin.{key}", f"expected a string or a finite number, got {value!r}")
 
-    act = _table(data, "actuators", p)
-    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad"), p)
-    names = _names(act, "actuators", "names", p)
+    names, trim_rad, min_rad, max_rad = _actuators(data, p)
     n_act = len(names)
-    trim_rad = _vector(act, "actuators", "trim_rad", n_act, "one per actuator", p)
-    min_rad = _vector(act, "actuators", "min_rad", n_act, "one per actuator", p)
-    max_rad = _vector(act, "actuators", "max_rad", n_act, "one per actuator", p)
-    for i, name in enumerate(names):
-        lo, mid, hi = min_rad[i], trim_rad[i], max_rad[i]
-        if all(math.isfinite(v) for v in (lo, mid, hi)) and not lo < mid < hi:
-            p.add(f"actuators.{name}", f"expected min_rad < trim_rad < max_rad, got {lo} / {mid} / {hi}")
 
     model = _table(data, "model", p)
     _unknown_keys(model, "model", ("states", "A", "B"), p)

@@ -18,6 +18,7 @@ import csv
 import json
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -63,6 +64,16 @@ def _shade(ax, faults: tuple[FaultSpec, ...], t_end: float, kinds: tuple[str, ..
             ax.axvspan(f.start_s, end, color="orange" if f.kind == "sensor" else "red", alpha=0.10, lw=0)
 
 
+def _save(fig: Any, path: Path) -> Path:
+    """Lay out, write (110 dpi) and close one figure."""
+    import matplotlib.pyplot as plt
+
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
 def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: str) -> list[Path]:
     import matplotlib
 
@@ -96,10 +107,7 @@ def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: st
         ax.grid(alpha=0.3)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{title}: vertical command, vertical rate and altitude", fontsize=10)
-    fig.tight_layout()
-    paths.append(out_dir / "vertical.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / "vertical.png"))
 
     # --- figs. 5 / 9: sensor failure indicators, one panel per sensor
     fig, axes = plt.subplots(len(model.sensors), 1, figsize=(8, 2.0 * len(model.sensors)), sharex=True)
@@ -118,10 +126,7 @@ def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: st
         ax.legend(loc="center right", fontsize=7, ncol=2)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{title}: sensor failure indicators (posterior probabilities; dotted: declared)", fontsize=10)
-    fig.tight_layout()
-    paths.append(out_dir / "sensor_indicators.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / "sensor_indicators.png"))
 
     # --- fig. 8: actuator failure indicators
     fig, ax = plt.subplots(1, 1, figsize=(8, 3.2))
@@ -138,10 +143,7 @@ def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: st
     ax.grid(alpha=0.3)
     ax.legend(loc="center right", fontsize=7, ncol=4)
     fig.suptitle(f"{title}: actuator failure indicators", fontsize=10)
-    fig.tight_layout()
-    paths.append(out_dir / "actuator_indicators.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / "actuator_indicators.png"))
 
     # --- fig. 6: Euler angles
     fig, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
@@ -161,8 +163,5 @@ def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: st
         ax.legend(loc="upper left", fontsize=8)
     axes[-1].set_xlabel("time [s]")
     fig.suptitle(f"{title}: Euler angles", fontsize=10)
-    fig.tight_layout()
-    paths.append(out_dir / "euler.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(_save(fig, out_dir / "euler.png"))
     return paths
