@@ -184,6 +184,8 @@ class JsbsimSimulation(Simulation):
                 held = self._stuck.get(f.target, float(self._applied[j]))
                 stuck_now[f.target] = held
                 out[j] = held
+            elif f.mode == "loss" and f.scale is not None:
+                out[j] = f.scale * absolute[j]  # the surface (engine) gives that fraction of its effect
             else:
                 raise ConfigError(f"{self.scenario.source}: {f.target}: actuator mode {f.mode!r} is not simulated")
         self._stuck = stuck_now

@@ -104,6 +104,21 @@ def test_actuator_faults_act_on_the_aircraft(c172x) -> None:  # type: ignore[no-
     assert thrust[150] > 200.0 and thrust[-1] < 0.5 * thrust[150]
 
 
+def test_loss_of_effectiveness_acts_on_the_aircraft(c172x) -> None:  # type: ignore[no-untyped-def]
+    """A ``loss`` fault (also what MAV_CMD_INJECT_FAILURE SYSTEM_SERVO WRONG injects) scales the actual
+    deflection; it used to stop the JSBSim plant with "not simulated"."""
+    model, _ = c172x
+    scenario = replace(_scenario(model, "c172x-cruise.toml"), duration_s=3.0,
+                       faults=(FaultSpec("actuator:aileron", "loss", 1.0, scale=0.5),))
+    sim = make_simulation(model, scenario, seed=1)
+    a = model.actuators.names.index("aileron")
+    trim = model.actuators.trim_rad[a]
+    while not sim.finished:
+        out = sim.tick(np.array([0.0, 0.05, 0.0, 0.0]))
+        expected = 0.5 * (trim + out.command_rad[a]) - trim if out.t_s >= 1.0 else out.command_rad[a]
+        assert out.effective_rad[a] == pytest.approx(expected)
+
+
 def test_sensor_faults_on_the_jsbsim_plant(c172x) -> None:  # type: ignore[no-untyped-def]
     model, _ = c172x
     scenario = replace(_scenario(model, "c172x-cruise.toml"), duration_s=3.0,
