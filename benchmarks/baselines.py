@@ -240,10 +240,12 @@ class ChiSquareGatedKf:
         if sigma0.shape != (n,):
             raise ValueError(f"FdiConfig.initial_sigma: expected {n} values, got {sigma0.size}")
         # stacked as one "model" so the IMM's compiled predict kernel serves the baseline too
-        self._x = np.zeros((1, n))
-        self._P = np.diag(np.square(sigma0))[None, :, :].copy()
-        self._u_eff = np.zeros((1, model.n_actuators))  # the one model's effective input: the command
-        self._own_state = np.zeros(1, dtype=np.int64)  # kernels.predict's alias: the model has its own state
+        # the kernel's layout, the model axis last: (n, 1) and (n, n, 1); ``_x[0]``/``_P[0]`` view them
+        self._xs = np.zeros((n, 1))
+        self._Ps = np.diag(np.square(sigma0))[:, :, None].copy()
+        self._x = self._xs.T
+        self._P = self._Ps.transpose(2, 0, 1)
+        self._u_eff = np.zeros((model.n_actuators, 1))  # the one model's effective input: the command
         self._xt = np.empty(n)
         self._Pt = np.empty((n, n))
         self._gates = {s.name: _SensorGate(model, s.index, self.gate) for s in model.sensors}
@@ -275,8 +277,8 @@ class ChiSquareGatedKf:
         target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
         while self.k < target_k:
             self._u = self._u_next
-            self._u_eff[0] = self._u
-            kernels.predict(self._x, self._P, self._Ad, self._Bd, self._Q, self._u_eff, self._own_state)
+            self._u_eff[:, 0] = self._u
+            kernels.predict(self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._u_eff)
             self.k += 1
 
     # ------------------------------------------------------------------ input

@@ -45,6 +45,50 @@ def stack_spd(rng: np.random.Generator, m: int, n: int) -> Array:
     return np.stack([spd(rng, n) for _ in range(m)])
 
 
+# The kernels keep the model axis last (x (n, M), P (n, n, M), u_eff (n_act, M)); the tests build and
+# check model-by-model arrays (x (M, n), P (M, n, n)), so these call a kernel on the kernel's layout and
+# write its result back.
+
+
+def _soa(x: Array, P: Array) -> tuple[Array, Array]:
+    return np.ascontiguousarray(x.T), np.ascontiguousarray(np.transpose(P, (1, 2, 0)))
+
+
+def _back(xs: Array, Ps: Array, x: Array, P: Array) -> None:
+    x[...] = xs.T
+    P[...] = np.transpose(Ps, (2, 0, 1))
+
+
+def predict_aos(x: Array, P: Array, Ad: Array, Bd: Array, Q: Array, u_eff: Array) -> None:
+    xs, Ps = _soa(x, P)
+    kernels.predict(xs, Ps, Ad, Bd, Q, np.ascontiguousarray(u_eff.T))
+    _back(xs, Ps, x, P)
+
+
+def scalar_updates_aos(x: Array, P: Array, lo: int, hi: int, C: Array, c0: Array, D: Array, r: Array, z: Array,
+                       u_eff: Array, *rest: object) -> None:
+    xs, Ps = _soa(x, P)
+    kernels.scalar_updates(xs, Ps, lo, hi, C, c0, D, r, z, np.ascontiguousarray(u_eff.T), *rest)
+    _back(xs, Ps, x, P)
+
+
+def mix_aos(x: Array, P: Array, *rest: object) -> None:
+    xs, Ps = _soa(x, P)
+    kernels.mix(xs, Ps, *rest)
+    _back(xs, Ps, x, P)
+
+
+def mix_bank_aos(x: Array, P: Array, *rest: object) -> None:
+    xs, Ps = _soa(x, P)
+    kernels.mix_bank(xs, Ps, *rest)
+    _back(xs, Ps, x, P)
+
+
+def mixture_aos(x: Array, P: Array, *rest: object) -> None:
+    xs, Ps = _soa(x, P)
+    kernels.mixture(xs, Ps, *rest)
+
+
 # ====================================================================================== kernels.predict
 
 
@@ -65,7 +109,7 @@ def test_predict_is_ad_x_plus_bd_au_and_ad_p_ad_plus_q() -> None:
     P_ref = np.stack([Ad @ P[m] @ Ad.T + Q for m in range(n_models)])
 
     # each model's effective input a_m * u
-    kernels.predict(x, P, Ad, Bd, Q, act_health * u[None, :], np.arange(n_models))
+    predict_aos(x, P, Ad, Bd, Q, act_health * u[None, :])
 
     np.testing.assert_allclose(x, x_ref, rtol=1e-12, atol=1e-13)
     np.testing.assert_allclose(P, P_ref, rtol=1e-12, atol=1e-13)
@@ -80,7 +124,7 @@ def test_predict_symmetrises_an_unsymmetric_q() -> None:
     Q = spd(rng, n, 1e-3)
     Q_skewed = Q + 1e-4 * np.triu(np.ones((n, n)), 1)
     P_ref = P[0] + 0.5 * (Q_skewed + Q_skewed.T)
-    kernels.predict(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.zeros((1, 7)), np.arange(1))
+    predict_aos(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.zeros((1, 7)))
     np.testing.assert_allclose(P[0], P_ref, rtol=1e-13, atol=1e-15)
     np.testing.assert_array_equal(P[0], P[0].T)
 
@@ -134,9 +178,9 @@ def run_scalar_updates(
     shared: bool, loglik: Array, gate: float = math.inf,
 ) -> None:
     zeros = np.zeros_like(health)
-    kernels.scalar_updates(
+    scalar_updates_aos(
         x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, act * ch.u[None, :], health, zeros, variance, zeros, shared,
-        loglik, gate, False, zeros, zeros.copy(), zeros.copy(), np.arange(x.shape[0]), np.zeros((hi - lo, len(ch.z))),
+        loglik, gate, False, zeros, zeros.copy(), zeros.copy(),
     )
 
 
@@ -301,7 +345,7 @@ def test_mix_is_the_two_model_interaction_by_hand() -> None:
     x, P, pi, mu = two_model_bank()
     _, w, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
     x_before, P_before = x.copy(), P.copy()
-    kernels.mix(x, P, 1, w, mu, np.arange(4))
+    mix_aos(x, P, 1, w, mu, np.arange(4))
     np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(P[1:3], P0_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_array_equal(P, np.transpose(P, (0, 2, 1)))
@@ -314,7 +358,7 @@ def test_mix_bank_computes_weights_and_predicted_probabilities() -> None:
     c_ref, _, x0_ref, P0_ref = hand_mixed(x, P, pi, mu)
     log_mu = np.log(mu)
     w_self = np.zeros(2)
-    kernels.mix_bank(x, P, 1, log_mu, pi, math.log(1e-9), w_self, np.arange(4))
+    mix_bank_aos(x, P, 1, log_mu, pi, math.log(1e-9), w_self, np.arange(4))
     np.testing.assert_allclose(w_self, [hand_mixed(*two_model_bank())[1][j, j] for j in range(2)], rtol=1e-13)
     np.testing.assert_allclose(np.exp(log_mu), c_ref, rtol=1e-13, atol=0)
     np.testing.assert_allclose(x[1:3], x0_ref, rtol=1e-13, atol=1e-14)
@@ -326,7 +370,7 @@ def test_mix_bank_with_identity_transition_changes_nothing() -> None:
     x, P, _, mu = two_model_bank()
     x0, P0 = x.copy(), P.copy()
     log_mu = np.log(mu)
-    kernels.mix_bank(x, P, 1, log_mu, np.eye(2), math.log(1e-9), np.zeros(2), np.arange(4))
+    mix_bank_aos(x, P, 1, log_mu, np.eye(2), math.log(1e-9), np.zeros(2), np.arange(4))
     np.testing.assert_allclose(np.exp(log_mu), mu, rtol=1e-15)
     np.testing.assert_allclose(x, x0, rtol=1e-15, atol=0)
     np.testing.assert_allclose(P, P0, rtol=1e-15, atol=0)
@@ -404,7 +448,7 @@ def test_mixture_is_the_moment_matched_gaussian() -> None:
     xm_ref = sum(mu[i] * x[first + i] for i in range(4))
     Pm_ref = sum(mu[i] * (P[first + i] + np.outer(x[first + i] - xm_ref, x[first + i] - xm_ref)) for i in range(4))
     xm, Pm = np.empty(n), np.empty((n, n))
-    kernels.mixture(x, P, first, np.log(mu), xm, Pm)
+    mixture_aos(x, P, first, np.log(mu), xm, Pm)
     np.testing.assert_allclose(xm, xm_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_allclose(Pm, Pm_ref, rtol=1e-13, atol=1e-14)
     np.testing.assert_array_equal(Pm, Pm.T)
@@ -631,10 +675,9 @@ def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> No
     # what the stale (prior) expected model, health 1, would do to the actuator bank's nominal model
     dragged_x, dragged_P = before_x[ab.first : ab.first + 1].copy(), before_P[ab.first : ab.first + 1].copy()
     zeros = np.zeros((1, 3))
-    kernels.scalar_updates(
+    scalar_updates_aos(
         dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros((1, 7)),
         np.ones((1, 3)), zeros, np.ones((1, 3)), zeros, True, np.zeros(1), math.inf, False, zeros, zeros, zeros,
-        np.arange(1), zeros,
     )
     assert abs(dragged_x[0, ipsi] - before_x[ab.first, ipsi]) > math.radians(20.0)
 
@@ -799,9 +842,8 @@ def test_a_frozen_channel_scores_its_repeat_by_hand_and_leaves_the_state_alone()
     offset = z_prev[None, :]
     loglik = np.zeros(1)
     zeros = np.zeros((1, 3))
-    kernels.scalar_updates(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, np.zeros((1, 7)), health, offset, variance,
-                           zeros, False, loglik, math.inf, False, zeros, zeros.copy(), zeros.copy(), np.arange(1),
-                           np.zeros((1, 3)))
+    scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, np.zeros((1, 7)), health, offset, variance,
+                           zeros, False, loglik, math.inf, False, zeros, zeros.copy(), zeros.copy())
     by_hand = sum(-0.5 * ((ch.z[c] - z_prev[c]) ** 2 / (f * ch.r[c]) + math.log(2 * math.pi * f * ch.r[c]))
                   for c in range(3))
     assert loglik[0] == pytest.approx(by_hand, rel=1e-12)
@@ -823,9 +865,8 @@ def test_a_biased_channel_updates_its_bias_by_hand() -> None:
     x_ref = x[0] + P[0] @ c * nu / s
     b_ref, pb_ref = b[0, 0] + pb[0, 0] * nu / s, pb[0, 0] - pb[0, 0] ** 2 / s
     loglik = np.zeros(1)
-    kernels.scalar_updates(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 1)), b.copy(),
-                           np.ones((1, 1)), pb.copy(), False, loglik, math.inf, True, np.ones((1, 1)), b, pb,
-                           np.arange(1), np.zeros((1, 1)))
+    scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 1)), b.copy(),
+                           np.ones((1, 1)), pb.copy(), False, loglik, math.inf, True, np.ones((1, 1)), b, pb)
     assert b[0, 0] == pytest.approx(b_ref, rel=1e-12)
     assert pb[0, 0] == pytest.approx(pb_ref, rel=1e-12)
     np.testing.assert_allclose(x[0], x_ref, rtol=1e-12, atol=1e-14)

@@ -76,7 +76,6 @@ class _SensorArgs(NamedTuple):
     extra: FloatArray
     log_mu: FloatArray
     w_self: FloatArray
-    channel_loglik: FloatArray
 
 
 def _aliases(banks: tuple[Bank, ...], n_models: int) -> NDArray[np.int64]:
@@ -111,8 +110,15 @@ class CoupledImm:
         self._Q = config.process_noise_scale * model.Qd
         self._log_floor = math.log(config.probability_floor)
         self._gate = config.innovation_gate_sigma
-        self.x = np.zeros((self.n_models, n))
-        self.P = np.tile(np.diag(np.square(config.initial_sigma)), (self.n_models, 1, 1))
+        # the compiled kernels keep the model axis last (``(n, N)``, ``(n, n, N)``: every product a
+        # contiguous sweep over the models); ``x`` and ``P`` are the same memory seen model by model
+        self._xs = np.zeros((n, self.n_models))
+        self._Ps = np.ascontiguousarray(np.broadcast_to(np.diag(np.square(config.initial_sigma))[:, :, None],
+                                                        (n, n, self.n_models)))
+        #: every model's state estimate, ``x[m]`` (a view of the kernels' arrays: writes go through)
+        self.x: FloatArray = self._xs.T
+        #: every model's covariance, ``P[m]`` (a view, as ``x``)
+        self.P: FloatArray = self._Ps.transpose(2, 0, 1)
         # every bank's log-probabilities, in bank order; ``log_mu[b]`` is bank b's view of them
         self._log_mu_all = np.empty(self.n_models)
         self.log_mu: list[FloatArray] = []
@@ -133,7 +139,8 @@ class CoupledImm:
         self._u_last = np.zeros(model.n_actuators)
         self._u_predicted: object = None  # the command object of the last predict (updates reuse its inputs)
         #: each model's effective actuator input over the current tick (:func:`kernels.effective_inputs`)
-        self.u_eff = np.zeros((self.n_models, model.n_actuators))
+        self._u_eff_s = np.zeros((model.n_actuators, self.n_models))
+        self.u_eff: FloatArray = self._u_eff_s.T
         self._w_self = np.zeros(max(b.size for b in self.banks))
         # measurement rows per sensor: c0, C, and D taken from the *continuous* B rows (accelerometer)
         self._c0 = [s.c0 for s in model.sensors]
@@ -180,7 +187,6 @@ class CoupledImm:
                 bank.channel_health, bank.channel_variance, bank.channel_held, bank.channel_biased,
                 self.bias[i], self.bias_var[i], prior_var, self.z_prev[i],
                 np.zeros((bank.size, m)), np.zeros((bank.size, m)), self.log_mu[i], self._w_self[: bank.size],
-                np.zeros((bank.size, m)),
             ))
 
     # ------------------------------------------------------------------ probabilities
@@ -231,7 +237,7 @@ class CoupledImm:
         sensor through the sensor banks' expected models and every actuator hypothesis)."""
         n = self.model.n_states
         xm, Pm = np.empty(n), np.empty((n, n))
-        kernels.mixture(self.x, self.P, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
+        kernels.mixture(self._xs, self._Ps, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
         return xm, Pm
 
     def restart_partial_estimates(self) -> None:
@@ -270,7 +276,7 @@ class CoupledImm:
         ab = self.actuator_bank
         self._u_predicted = u
         kernels.predict_step(
-            self.x, self.P, self._Ad, self._Bd, self._Q, self.u_eff, np.asarray(u, dtype=np.float64),
+            self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._u_eff_s, np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
             self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
             self.alias,
@@ -285,16 +291,16 @@ class CoupledImm:
         ab = self.actuator_bank
         if u is not self._u_predicted and not np.array_equal(u, self._u_last):  # not the last predict's command
             kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1],
-                                     self._act_health_own, self._act_held_own, self.u_held, self.u_eff)
+                                     self._act_health_own, self._act_held_own, self.u_held, self._u_eff_s)
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
         exp_h, exp_f, exp_o, exp_e = self._expected_rows[sensor]
         kernels.update_step(
-            self.x, self.P, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
-            self.u_eff, a.health, a.variance, a.held, a.biased, a.bias, a.bias_var, a.prior_var, a.z_prev,
+            self._xs, self._Ps, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
+            self._u_eff_s, a.health, a.variance, a.held, a.biased, a.bias, a.bias_var, a.prior_var, a.z_prev,
             a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
-            a.w_self, self.bias_allowed, self.alias, a.channel_loglik,
+            a.w_self, self.bias_allowed, self.alias,
         )

@@ -2,8 +2,12 @@
 
 The IMM's matrices are small (10 states, 1-3 channels, 11-36 models per bank) and numerous (100 models),
 so numpy's per-call overhead dominates a vectorised formulation (about 1 ms per 100 Hz tick here).
-These kernels run the same algebra as explicit loops over models, in place on the stacked arrays,
-compiled once (``cache=True`` keeps the machine code next to this file between runs).
+These kernels run the same algebra as explicit loops, in place on the stacked arrays, compiled once
+(``cache=True`` keeps the machine code next to this file between runs).
+
+Layout: the model axis last (``x (n, M)``, ``P (n, n, M)``, inputs ``(n_act, M)``): every model takes
+the same products, so each is one contiguous (vectorised) sweep over the models; ``CoupledImm`` shows
+the same memory model by model (``x[m]``, ``P[m]``).
 
 Every kernel is the textbook formula written out; :mod:`fdi_monitor.fdi.imm` documents the cycle.
 """
@@ -38,65 +42,71 @@ def _jit_contract(f: F) -> F:
     return cast(F, numba.njit(cache=True, nogil=True, fastmath={"contract"})(f))
 
 
-@_jit_fast
-def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, alias: I) -> None:
-    """``x_m <- Ad x_m + Bd u_eff_m``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
-    exactly symmetric) for every model ``m``; ``u_eff_m`` is model ``m``'s effective actuator input
-    (:func:`effective_inputs`). Models with ``alias[m] != m`` have no state of their own (they use
-    their twin's) and are skipped.
+@numba.njit(inline="always", fastmath={"contract"})
+def _axpy(dst: A, a: float, src: A) -> None:
+    """``dst += a src`` (equal lengths): the one inner loop of the sweeps over models."""
+    for m in range(dst.shape[0]):
+        dst[m] += a * src[m]
 
-    Only the nonzero entries of ``Ad`` enter the products (a hover model's discrete dynamics are
-    mostly decoupled: 30 of the Eagle-Eye's 100 entries are nonzero), found once per call."""
-    n_models, n = x.shape
-    n_act = u_eff.shape[1]
-    # row i of Ad as (column, value) pairs
-    nz_count = np.zeros(n, dtype=np.int64)
-    nz_col = np.empty((n, n), dtype=np.int64)
-    nz_val = np.empty((n, n))
+
+@_jit_fast
+def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A) -> None:
+    """``x_m <- Ad x_m + Bd u_eff_m``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
+    exactly symmetric) for every model ``m``; ``u_eff[:, m]`` is model ``m``'s effective actuator
+    input (:func:`effective_inputs`). Layout: the model axis last (``x (n, M)``, ``P (n, n, M)``,
+    ``u_eff (n_act, M)``), so every product is a contiguous sweep over the models.
+
+    Only the nonzero entries of ``Ad`` and ``Bd`` enter the products (a hover model's discrete
+    dynamics are mostly decoupled: 30 of the Eagle-Eye's 100 entries of ``Ad`` are nonzero)."""
+    n, n_models = x.shape
+    ad_count, ad_col, ad_val = _row_nonzeros(Ad)
+    bd_count, bd_col, bd_val = _row_nonzeros(Bd)
+    xn = np.zeros((n, n_models))
     for i in range(n):
-        c = 0
-        for k in range(n):
-            if Ad[i, k] != 0.0:
-                nz_col[i, c] = k
-                nz_val[i, c] = Ad[i, k]
-                c += 1
-        nz_count[i] = c
-    xn = np.empty(n)
-    T = np.empty((n, n))
-    for m in range(n_models):
-        if alias[m] != m:
-            continue
-        for i in range(n):
-            acc = 0.0
-            for c in range(nz_count[i]):
-                acc += nz_val[i, c] * x[m, nz_col[i, c]]
-            for j in range(n_act):
-                acc += Bd[i, j] * u_eff[m, j]
-            xn[i] = acc
-        x[m, :] = xn
-        # T = Ad P: row i of T combines the rows of P that row i of Ad picks
-        for i in range(n):
+        row = xn[i]
+        for c in range(ad_count[i]):
+            _axpy(row, ad_val[i, c], x[ad_col[i, c]])
+        for c in range(bd_count[i]):
+            _axpy(row, bd_val[i, c], u_eff[bd_col[i, c]])
+    x[:, :] = xn
+    # T = Ad P: row i of T combines the rows of P that row i of Ad picks
+    T = np.zeros((n, n, n_models))
+    for i in range(n):
+        for c in range(ad_count[i]):
             for j in range(n):
-                T[i, j] = 0.0
-            for c in range(nz_count[i]):
-                a = nz_val[i, c]
-                k = nz_col[i, c]
-                for j in range(n):
-                    T[i, j] += a * P[m, k, j]
-        # P = T Ad' + Q: element (i, j) is row i of T dotted with row j of Ad
-        for i in range(n):
-            for j in range(i, n):
-                acc = 0.0
-                for c in range(nz_count[j]):
-                    acc += T[i, nz_col[j, c]] * nz_val[j, c]
-                v = acc + 0.5 * (Q[i, j] + Q[j, i])
-                P[m, i, j] = v
-                P[m, j, i] = v
+                _axpy(T[i, j], ad_val[i, c], P[ad_col[i, c], j])
+    # P = T Ad' + Q: element (i, j) is row i of T dotted with row j of Ad (upper triangle, mirrored)
+    for i in range(n):
+        for j in range(i, n):
+            dst = P[i, j]
+            dst[:] = 0.5 * (Q[i, j] + Q[j, i])
+            for c in range(ad_count[j]):
+                _axpy(dst, ad_val[j, c], T[i, ad_col[j, c]])
+            if j != i:
+                P[j, i, :] = dst
+
+
+@_jit
+def _row_nonzeros(M: A) -> tuple[I, I, A]:
+    """Each row's nonzero entries of ``M`` as (count, columns, values)."""
+    rows, cols = M.shape
+    count = np.zeros(rows, dtype=np.int64)
+    col = np.empty((rows, cols), dtype=np.int64)
+    val = np.empty((rows, cols))
+    for i in range(rows):
+        c = 0
+        for k in range(cols):
+            if M[i, k] != 0.0:
+                col[i, c] = k
+                val[i, c] = M[i, k]
+                c += 1
+        count[i] = c
+    return count, col, val
 
 
 @_jit
 def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_held: A, u_held: A, u_eff: A) -> None:
-    """Each model's effective actuator input: actuator-bank model ``i`` applies
+    """Each model's effective actuator input ``u_eff[:, m]``: actuator-bank model ``i`` applies
     ``a_i * u + s_i * u_held_i`` (effectiveness ``a``; a stuck actuator, ``s = 1``, applies its held
     position, an affine term ``B_j u_held``); every other model (``0..act_first-1``) the actuator
     bank's posterior-expected input ``sum_i mu_i (a_i * u + s_i * u_held_i)`` (the paper's expected
@@ -108,124 +118,113 @@ def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_hel
         mu = math.exp(act_log_mu[i])
         for j in range(n_act):
             v = own_health[i, j] * u[j] + own_held[i, j] * u_held[i, j]
-            u_eff[act_first + i, j] = v
+            u_eff[j, act_first + i] = v
             bar[j] += mu * v
-    for m in range(act_first):
-        for j in range(n_act):
-            u_eff[m, j] = bar[j]
+    for j in range(n_act):
+        u_eff[j, :act_first] = bar[j]
 
 
 @_jit_contract
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u_eff: A,
     health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A, gate: float,
-    update_bias: bool, biased: A, bias: A, bias_var: A, alias: I, channel_loglik: A,
+    update_bias: bool, biased: A, bias: A, bias_var: A, ll_from: int = 0,
 ) -> None:
-    """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample.
+    """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample
+    (layout: the model axis last, as :func:`predict`).
 
     Model ``m`` sees channel ``c`` as ``h (c0_c + C_c x + D_c u_eff_m) + o + v``,
     ``v ~ N(0, f r_c + e)``, with ``(h, o, f, e) = (health, offset, variance, extra)[row, c]`` and
     ``row = 0`` if ``shared`` else ``m - lo``. ``o`` is a frozen channel's previous reading or a
     biased channel's bias estimate, ``e`` that estimate's variance. Adds each model's log-likelihood to
-    ``loglik[m]``. With ``update_bias``, a channel with ``biased[row, c] = 1`` updates its bias
-    estimate ``bias[row, c]`` (variance ``bias_var``) instead of the state: gain ``bias_var / s``, with
-    ``s = c P c' + f r + bias_var``. The state of a bias hypothesis comes from the other channels and
-    sensors only, so the pair stays honest without a state-bias cross-covariance (updating both from
-    the same innovation without it made both overconfident: a bias model absorbing a transient then
-    passed its wrong state to the nominal model through mixing, and never let go).
-    Models with ``alias[m] != m`` (no state of their own) are skipped; ``channel_loglik[m - lo, c]``
-    keeps each updated model's per-channel log-likelihood when not ``shared`` (an aliased model's
-    likelihood is assembled from its twin's, :func:`update_step`).
+    ``loglik[m]`` (for ``m >= ll_from``: the others' are not wanted). With ``update_bias``, a channel
+    with ``biased[row, c] = 1`` updates its bias estimate ``bias[row, c]`` (variance ``bias_var``)
+    instead of the state: gain ``bias_var / s``, with ``s = c P c' + f r + bias_var``. The state of a
+    bias hypothesis comes from the other channels and sensors only, so the pair stays honest without a
+    state-bias cross-covariance (updating both from the same innovation without it made both
+    overconfident: a bias model absorbing a transient then passed its wrong state to the nominal model
+    through mixing, and never let go).
 
     ``P <- P - (P c)(P c)' / s`` is computed element by element as ``P_ij - (pc_i pc_j) (1 / s)``: the
     product ``pc_i pc_j`` is the same number for ``(i, j)`` and ``(j, i)``, so a symmetric ``P`` stays
-    exactly symmetric while every row is updated whole (contiguous, vectorised). Measurement rows are
-    mostly unit vectors: only the nonzero entries of ``C`` and ``D`` enter the products. A channel with
-    ``h = 0`` (dead or frozen) carries no information about the state: only its likelihood is taken.
+    exactly symmetric. Measurement rows are mostly unit vectors: only the nonzero entries of ``C`` and
+    ``D`` enter the products. A channel with ``h = 0`` (dead or frozen) carries no information about
+    the state (its ``P c`` is zero, so the update adds exactly nothing): only its likelihood is taken.
 
     Validation gate: an innovation beyond ``gate`` standard deviations does not update that model's
     state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
     innovation at the gate, which still rules the model out against one that explains the reading.
     """
-    n = x.shape[1]
+    n = x.shape[0]
     n_ch = C.shape[0]
-    n_act = u_eff.shape[1]
-    # the nonzero entries of each channel's C and D rows
-    c_count = np.zeros(n_ch, dtype=np.int64)
-    c_col = np.empty((n_ch, n), dtype=np.int64)
-    d_count = np.zeros(n_ch, dtype=np.int64)
-    d_col = np.empty((n_ch, n_act), dtype=np.int64)
+    nm = hi - lo
+    if nm <= 0:
+        return
+    c_count, c_col, c_val = _row_nonzeros(C)
+    d_count, d_col, d_val = _row_nonzeros(D)
+    pc = np.empty((n, nm))
+    nu, gain, inv_s, hv, tmp = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm)
+    gate2 = gate * gate
     for ch in range(n_ch):
-        for k in range(n):
-            if C[ch, k] != 0.0:
-                c_col[ch, c_count[ch]] = k
-                c_count[ch] += 1
-        for j in range(n_act):
-            if D[ch, j] != 0.0:
-                d_col[ch, d_count[ch]] = j
-                d_count[ch] += 1
-    pc = np.empty(n)
-    for m in range(lo, hi):
-        if alias[m] != m:
-            continue
-        row = 0 if shared else m - lo
-        for ch in range(n_ch):
-            h = health[row, ch]
-            var = variance[row, ch] * r[ch] + extra[row, ch]
-            if h == 0.0:
-                nu = z[ch] - offset[row, ch]
-                nis = nu * nu / var
-                ll = -0.5 * (min(nis, gate * gate) + math.log(var) + _LOG_2PI)
-                loglik[m] += ll
-                if not shared:
-                    channel_loglik[row, ch] = ll
-                continue
-            pred = c0[ch]
-            for q in range(c_count[ch]):
-                k = c_col[ch, q]
-                pred += C[ch, k] * x[m, k]
-            for q in range(d_count[ch]):
-                j = d_col[ch, q]
-                pred += D[ch, j] * u_eff[m, j]
-            nu = z[ch] - h * pred - offset[row, ch]
-            # P c from the rows of P that c picks (P is exactly symmetric)
-            for i in range(n):
-                pc[i] = 0.0
-            for q in range(c_count[ch]):
-                k = c_col[ch, q]
-                c = C[ch, k]
-                for i in range(n):
-                    pc[i] += P[m, k, i] * c
-            for i in range(n):
-                pc[i] *= h
+        for q in range(nm):
+            row = 0 if shared else q
+            hv[q] = health[row, ch]
+        # the prediction of the reading: c0 + C x + D u, then the innovation
+        nu[:] = c0[ch]
+        for e in range(c_count[ch]):
+            _axpy(nu, c_val[ch, e], x[c_col[ch, e], lo:hi])
+        for e in range(d_count[ch]):
+            _axpy(nu, d_val[ch, e], u_eff[d_col[ch, e], lo:hi])
+        for q in range(nm):
+            row = 0 if shared else q
+            nu[q] = z[ch] - hv[q] * nu[q] - offset[row, ch]
+        # P c from the rows of P that c picks (P is exactly symmetric), times h
+        for i in range(n):
+            dst = pc[i]
+            dst[:] = 0.0
+            for e in range(c_count[ch]):
+                _axpy(dst, c_val[ch, e], P[c_col[ch, e], i, lo:hi])
+            for q in range(nm):
+                dst[q] *= hv[q]
+        for q in range(nm):
+            row = 0 if shared else q
             cpc = 0.0
-            for q in range(c_count[ch]):
-                k = c_col[ch, q]
-                cpc += C[ch, k] * pc[k]
-            s = var + h * cpc
-            nis = nu * nu / s
-            if nis > gate * gate:
-                ll = -0.5 * (gate * gate + math.log(s) + _LOG_2PI)
-                loglik[m] += ll
-                if not shared:
-                    channel_loglik[row, ch] = ll
-                continue
-            g = nu / s
-            inv_s = 1.0 / s
-            ll = -0.5 * (nis + math.log(s) + _LOG_2PI)
-            loglik[m] += ll
-            if not shared:
-                channel_loglik[row, ch] = ll
-            if update_bias and biased[row, ch] != 0.0:
-                pb = bias_var[row, ch]
-                bias[row, ch] += pb * g
-                bias_var[row, ch] = pb - pb * pb * inv_s
-            for i in range(n):
-                x[m, i] += pc[i] * g
-            for i in range(n):
-                pci = pc[i]
-                for j in range(n):
-                    P[m, i, j] -= (pci * pc[j]) * inv_s
+            for e in range(c_count[ch]):
+                cpc += c_val[ch, e] * pc[c_col[ch, e], q]
+            s = variance[row, ch] * r[ch] + extra[row, ch] + hv[q] * cpc
+            nis = nu[q] * nu[q] / s
+            gated = nis > gate2
+            if lo + q >= ll_from:
+                loglik[lo + q] += -0.5 * ((gate2 if gated else nis) + math.log(s) + _LOG_2PI)
+            if gated:
+                gain[q] = 0.0
+                inv_s[q] = 0.0
+            else:
+                gain[q] = nu[q] / s
+                inv_s[q] = 1.0 / s
+                if update_bias and hv[q] != 0.0 and biased[row, ch] != 0.0:
+                    pb = bias_var[row, ch]
+                    bias[row, ch] += pb * gain[q]
+                    bias_var[row, ch] = pb - pb * pb * inv_s[q]
+        for i in range(n):
+            dst = x[i, lo:hi]
+            src = pc[i]
+            for q in range(nm):
+                dst[q] += src[q] * gain[q]
+        # P_ij and P_ji take the same product (upper triangle computed once: exactly symmetric)
+        for i in range(n):
+            pci = pc[i]
+            for j in range(i, n):
+                pcj = pc[j]
+                for q in range(nm):
+                    tmp[q] = (pci[q] * pcj[q]) * inv_s[q]
+                dst = P[i, j, lo:hi]
+                for q in range(nm):
+                    dst[q] -= tmp[q]
+                if j != i:
+                    dst = P[j, i, lo:hi]
+                    for q in range(nm):
+                        dst[q] -= tmp[q]
 
 
 @_jit
@@ -312,24 +311,23 @@ def mix_fresh(value: A, var: A, mask: A, w_self: A, fresh: A, fresh_var: A) -> N
 
 @_jit
 def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
-    """Posterior mixture of one bank: ``xm = sum mu_i x_i``, ``Pm = sum mu_i (P_i + d_i d_i')``."""
+    """Posterior mixture of one bank: ``xm = sum mu_i x_i``, ``Pm = sum mu_i (P_i + d_i d_i')``
+    (layout: the model axis last, as :func:`predict`)."""
     size = log_mu.shape[0]
-    n = x.shape[1]
-    xm[:] = 0.0
-    Pm[:, :] = 0.0
-    for i in range(size):
-        mu = math.exp(log_mu[i])
-        for a in range(n):
-            xm[a] += mu * x[first + i, a]
-    for i in range(size):
-        mu = math.exp(log_mu[i])
-        for a in range(n):
-            da = x[first + i, a] - xm[a]
-            for b in range(a, n):
-                Pm[a, b] += mu * (P[first + i, a, b] + da * (x[first + i, b] - xm[b]))
+    n = x.shape[0]
+    mu = np.exp(log_mu)
     for a in range(n):
-        for b in range(a + 1, n):
-            Pm[b, a] = Pm[a, b]
+        acc = 0.0
+        for i in range(size):
+            acc += mu[i] * x[a, first + i]
+        xm[a] = acc
+    for a in range(n):
+        for b in range(a, n):
+            acc = 0.0
+            for i in range(size):
+                acc += mu[i] * (P[a, b, first + i] + (x[a, first + i] - xm[a]) * (x[b, first + i] - xm[b]))
+            Pm[a, b] = acc
+            Pm[b, a] = acc
 
 
 #: mixing weights below this are left out of a mixed estimate (the kept ones renormalised): with 36
@@ -340,73 +338,96 @@ MIX_MIN_WEIGHT = 1e-7
 
 @_jit_contract
 def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
-    """IMM interaction for one bank (models ``first..first+len(mu)-1``), in place.
+    """IMM interaction for one bank (models ``first..first+len(mu)-1``), in place (layout: the model
+    axis last, as :func:`predict`).
 
     ``w[i, j] = mu_{i|j}`` are the mixing weights. ``x0_j = sum_i w_ij x_i`` and
     ``P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)')`` (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6),
     over the weights of at least :data:`MIX_MIN_WEIGHT` (renormalised); a model whose only such weight
     is its own keeps its estimate as it is. A model without a state of its own (``alias[m] != m``)
-    contributes its twin's estimate and receives none. Each term ``w_ij (P_i[a, b] + d_a d_b)`` is the same number
-    for ``(a, b)`` and ``(b, a)``, so the whole rows are accumulated (vectorised) and every ``P0_j`` is
-    exactly symmetric.
+    contributes its twin's estimate and receives its twin's mixed one (the two slots stay equal). The
+    spread term is taken about the bank's mean ``r`` (``P0_j = sum_i w_ij (P_i + e_i e_i') - e0_j e0_j'``,
+    ``e = x - r``: the same sum, each source's term computed once); every term is the same number for
+    ``(a, b)`` and ``(b, a)``, so every ``P0_j`` is exactly symmetric.
     """
     size = mu.shape[0]
-    n = x.shape[1]
-    keep = np.empty(size, dtype=np.int64)
+    n = x.shape[0]
+    nn = n * n
+    keep = np.empty((size, size), dtype=np.int64)
+    n_keep = np.zeros(size, dtype=np.int64)
+    used = np.zeros(size, dtype=np.bool_)
     changed = np.zeros(size, dtype=np.bool_)
+    any_changed = False
     for j in range(size):
         if alias[first + j] != first + j:
             continue
-        n_keep = 0
+        k = 0
         for i in range(size):
             if w[i, j] >= MIX_MIN_WEIGHT:
-                keep[n_keep] = i
-                n_keep += 1
-        if n_keep == 0 or (n_keep == 1 and alias[first + keep[0]] == first + j):
+                keep[j, k] = i
+                k += 1
+        n_keep[j] = k
+        if k == 0 or (k == 1 and alias[first + keep[j, 0]] == first + j):
             continue
         changed[j] = True
-    n_changed = 0
-    for j in range(size):
-        if changed[j]:
-            n_changed += 1
-    if n_changed == 0:
+        any_changed = True
+        for q in range(k):
+            used[alias[first + keep[j, q]] - first] = True
+    if not any_changed:
         return
-    x0 = np.zeros((size, n))
-    P0 = np.zeros((size, n, n))
-    d = np.empty(n)
-    for j in range(size):
-        if not changed[j]:
-            continue
-        n_keep = 0
-        total = 0.0
-        for i in range(size):
-            if w[i, j] >= MIX_MIN_WEIGHT:
-                keep[n_keep] = i
-                n_keep += 1
-                total += w[i, j]
-        for q in range(n_keep):
-            i = keep[q]
-            wij = w[i, j] / total
-            src = alias[first + i]
-            for k in range(n):
-                x0[j, k] += wij * x[src, k]
-        for q in range(n_keep):
-            i = keep[q]
-            wij = w[i, j] / total
-            src = alias[first + i]
-            for k in range(n):
-                d[k] = x[src, k] - x0[j, k]
-            for a in range(n):
-                da = d[a]
-                for b in range(n):
-                    P0[j, a, b] += wij * (P[src, a, b] + da * d[b])
-    for j in range(size):
-        if not changed[j]:
+    # the estimates that enter a mixture, model by model (their own slot, i.e. their twin's), and each
+    # one's second moment about the bank's mean r: S_i = P_i + e_i e_i', e_i = x_i - r. Then
+    # P0_j = sum_i w_ij S_i - (x0_j - r)(x0_j - r)' is the same sum as above, each term a contiguous
+    # n x n sweep computed once per source instead of once per (source, target) pair.
+    xb = np.empty((size, n))
+    Sb = np.empty((size, nn))
+    r = np.zeros(n)
+    for i in range(size):
+        src = alias[first + i]
+        for a in range(n):
+            xb[i, a] = x[a, src]
+            r[a] += mu[i] * x[a, src]
+    e = np.empty(n)
+    for i in range(size):
+        if not used[i]:
             continue
         for a in range(n):
-            x[first + j, a] = x0[j, a]
+            e[a] = xb[i, a] - r[a]
+        for a in range(n):
+            ea = e[a]
             for b in range(n):
-                P[first + j, a, b] = P0[j, a, b]
+                Sb[i, a * n + b] = P[a, b, first + i] + ea * e[b]
+    x0, P0 = np.empty(n), np.empty(nn)
+    for j in range(size):
+        if not changed[j]:
+            continue
+        total = 0.0
+        for q in range(n_keep[j]):
+            total += w[keep[j, q], j]
+        x0[:] = 0.0
+        P0[:] = 0.0
+        for q in range(n_keep[j]):
+            i = keep[j, q]
+            wij = w[i, j] / total
+            src = alias[first + i] - first
+            xrow = xb[src]
+            for a in range(n):
+                x0[a] += wij * xrow[a]
+            row = Sb[src]
+            for k in range(nn):
+                P0[k] += wij * row[k]
+        for a in range(n):
+            e[a] = x0[a] - r[a]
+        for a in range(n):
+            x[a, first + j] = x0[a]
+            ea = e[a]
+            for b in range(n):
+                P[a, b, first + j] = P0[a * n + b] - ea * e[b]
+    for j in range(size):
+        twin = alias[first + j]
+        if twin != first + j:
+            x[:, first + j] = x[:, twin]
+            P[:, :, first + j] = P[:, :, twin]
 
 
 # ---------------------------------------------------------------------------- fused steps
@@ -428,7 +449,7 @@ def predict_step(
     mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self, alias)
     mix_fresh(u_held, held_var, own_held, w_self, u_last, np.zeros(u.shape[0]))
     effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff)
-    predict(x, P, Ad, Bd, Q, u_eff, alias)
+    predict(x, P, Ad, Bd, Q, u_eff)
     u_last[:] = u
 
 
@@ -454,7 +475,7 @@ def update_step(
     log_mu: A, act_log_mu: A,
     pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
     expected_health: A, expected_variance: A, expected_offset: A, expected_extra: A, loglik: A, w_self: A,
-    bias_allowed: bool, alias: I, channel_loglik: A,
+    bias_allowed: bool, alias: I,
 ) -> None:
     """One sample of the sensor whose bank is models ``first..stop-1`` (see
     :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``; its
@@ -465,7 +486,9 @@ def update_step(
     likelihoods, and keep ``z`` as the next ``z_prev``. Without ``bias_allowed`` the bias hypotheses
     are held at the probability floor (their likelihood is taken as nil). A model without a state of
     its own (``alias[m] != m``: a frozen sensor's or channel's, whose twin is the dead sensor's or
-    channel's model) takes its twin's log-likelihood on the channels it reads as its twin does and
+    channel's model) holds a copy of its twin's state (:func:`mix` keeps the two slots equal, and
+    every other step treats them alike: they read the same channels as their twin with the same
+    health), so its likelihood, taken like any model's, is its twin's on the channels it reads and
     its own frozen one on the others."""
     size = stop - first
     n_ch = channel_health.shape[1]
@@ -486,28 +509,15 @@ def update_step(
                 bias[i, c] = 0.0
                 bias_var[i, c] = bias_prior_var[c]
         if is_bias:
-            x[first + i, :] = x[first, :]
-            P[first + i, :, :] = P[first, :, :]
+            x[:, first + i] = x[:, first]
+            P[:, :, first + i] = P[:, :, first]
     for i in range(size):
         for c in range(n_ch):
             offset[i, c] = channel_held[i, c] * z_prev[c] + channel_biased[i, c] * bias[i, c]
             extra[i, c] = channel_biased[i, c] * bias_var[i, c]
     loglik[:] = 0.0
     scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
-                   False, loglik, gate, True, channel_biased, bias, bias_var, alias, channel_loglik)
-    for i in range(size):
-        twin = alias[first + i] - first
-        if twin == i:
-            continue
-        acc = 0.0
-        for c in range(n_ch):
-            if channel_health[i, c] == 0.0:
-                var = channel_variance[i, c] * r[c]
-                nu = z[c] - offset[i, c]
-                acc += -0.5 * (min(nu * nu / var, gate * gate) + math.log(var) + _LOG_2PI)
-            else:
-                acc += channel_loglik[twin, c]
-        loglik[first + i] = acc
+                   False, loglik, gate, True, channel_biased, bias, bias_var)
     if not bias_allowed:
         for i in range(size):
             for c in range(n_ch):
@@ -531,15 +541,16 @@ def update_step(
         expected_variance[0, c] = f
         expected_offset[0, c] = o
         expected_extra[0, c] = e
-    n_models = x.shape[0]
+    # every other model, with the bank's expected model (only the actuator bank's likelihoods are used)
+    n_models = x.shape[1]
     if first > 0:
         scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
                        expected_extra, True, loglik, gate, False, expected_extra, expected_extra, expected_extra,
-                       alias, channel_loglik)
+                       act_first)
     if stop < n_models:
         scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
                        expected_variance, expected_extra, True, loglik, gate, False, expected_extra, expected_extra,
-                       expected_extra, alias, channel_loglik)
+                       expected_extra, act_first)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
     for c in range(n_ch):
