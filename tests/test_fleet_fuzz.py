@@ -9,53 +9,17 @@ import socket
 import time
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink2
 
+from benchmarks.fuzz import bad_datagrams, expected_events, good_stream
 from fdi_monitor.config import DEFAULT_MONITOR, load_monitor_config
-from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.live.fleet import FleetService
 from fdi_monitor.live.service import ServiceOptions
 from fdi_monitor.mavlink.sensor_map import parse_sensor_map
-from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.model.vehicle import VehicleModel
-from fdi_monitor.runs.trace import PipelineDriver
 from tests.conftest import free_udp_port
 
 N_FUZZ = 20_000
 EVERY = 20  # a good sample of vehicles 1 and 3 after every EVERY bad datagrams of vehicle 2
-
-
-def _bad_datagrams(rng: np.random.Generator, n: int) -> list[bytes]:
-    codec = mavlink2.MAVLink(None, 2, 1)
-    out: list[bytes] = []
-    for i in range(n):
-        kind = i % 5
-        if kind == 0:
-            out.append(rng.bytes(int(rng.integers(1, 400))))
-        elif kind == 1:
-            t = float(rng.choice([np.nan, np.inf, -1.0, 1e12, rng.uniform(0, 1e3)]))
-            vals = [float(v) for v in rng.choice([np.nan, 1e30, -1e30, 0.0], 13)]
-            us = max(0, min(2**63, int(t * 1e6))) if np.isfinite(t) else 0
-            out.append(bytes(codec.highres_imu_encode(us, *vals, 0xFFFF, 0).pack(codec)))
-        elif kind == 2:
-            frame = bytearray(codec.attitude_encode(int(rng.integers(0, 2**32)), 0, 0, 0, 0, 0, 0).pack(codec))
-            frame[int(rng.integers(10, len(frame)))] ^= 0xFF  # bad CRC (or a changed field)
-            out.append(bytes(frame))
-        elif kind == 3:
-            out.append(bytes(codec.actuator_output_status_encode(int(rng.integers(0, 2**40)), 0xFF,
-                                                                 [float(v) for v in rng.normal(0, 1e9, 32)])
-                             .pack(codec)))
-        else:
-            frame = bytearray(codec.heartbeat_encode(1, 2, 3, 4, 5).pack(codec))
-            frame[7:10] = int(rng.integers(50_000, 2**24)).to_bytes(3, "little")  # unknown message id
-            out.append(bytes(frame))
-    return out
-
-
-def _good_stream(sysid: int, k0: int, n: int) -> list[bytes]:
-    """A plausible ATTITUDE stream of vehicle ``sysid`` (25 Hz of vehicle time)."""
-    codec = mavlink2.MAVLink(None, sysid, 1)
-    return [bytes(codec.attitude_encode((k0 + k) * 40, 0.01, 0.02, 0.03, 0, 0, 0).pack(codec)) for k in range(n)]
 
 
 async def test_vehicle_2_garbage_never_reaches_vehicles_1_and_3(model: VehicleModel) -> None:
@@ -70,8 +34,8 @@ async def test_vehicle_2_garbage_never_reaches_vehicles_1_and_3(model: VehicleMo
         async with asyncio.timeout(10.0):
             await fleet.ready.wait()
         rng = np.random.default_rng(12)
-        good = {k: _good_stream(k, 1, N_FUZZ // EVERY) for k in (1, 3)}
-        bad = _bad_datagrams(rng, N_FUZZ)
+        good = {k: good_stream(k, N_FUZZ // EVERY) for k in (1, 3)}
+        bad = list(bad_datagrams(rng, N_FUZZ))
         t0 = time.monotonic()
         for i, datagram in enumerate(bad):
             sock.sendto(datagram, ("127.0.0.1", port))
@@ -101,14 +65,7 @@ async def test_vehicle_2_garbage_never_reaches_vehicles_1_and_3(model: VehicleMo
         assert v.counters["restarts"] == 0
         # the same events as the good stream alone gives a fresh reader and pipeline (the sensors it
         # never sends go stale by vehicle time): vehicle 2 changed nothing
-        reader = TelemetryReader(model, smap, vehicle_sysid=k)
-        driver = PipelineDriver(FdiPipeline(model, config), record=False)
-        decoder = mavlink2.MAVLink(None)
-        expected = []
-        for datagram in good[k]:
-            for msg in decoder.parse_buffer(datagram) or ():
-                for item in reader.decode(msg):
-                    expected += driver.feed(item)
+        expected = expected_events(model, config, k, good[k])
         assert [(e.t_s, e.action, e.target, e.mode) for e in v.events] == [
             (e.t_s, e.action, e.target, e.mode) for e in expected], k
     v2 = fleet.vehicles[2]

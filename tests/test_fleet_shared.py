@@ -1,5 +1,6 @@
-"""Two fleet monitors share one vehicle network by sysid ranges and one MQTT broker (127.0.0.1): the
-SITL fleet's two links fan every vehicle's traffic out to both; monitor A watches 1-2, B watches 3-4.
+"""Two fleet monitors share one vehicle network by sysid ranges and one MQTT broker (127.0.0.1): every
+vehicle's traffic fans out to both, either from the SITL fleet's two links or through a real MAVProxy
+with two outputs (the SITL's one link is MAVProxy's master); monitor A watches 1-2, B watches 3-4.
 A is killed (SIGKILL, no goodbye): the broker says A's vehicles are offline (their Wills), B keeps its
 own vehicles online and declares their failure on time."""
 
@@ -7,6 +8,7 @@ from __future__ import annotations
 
 import asyncio
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -39,13 +41,42 @@ def _monitor(port: int, sysids: str, broker_port: int) -> subprocess.Popen[str]:
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
 
 
-async def test_two_monitors_split_a_fleet_and_one_dies(tmp_path: Path, broker: MosquittoBroker) -> None:
+def _mavproxy() -> str | None:
+    found = shutil.which("mavproxy.py")
+    local = Path(sys.executable).parent / "mavproxy.py"
+    return found or (str(local) if local.exists() else None)
+
+
+def _router(tmp_path: Path, master: int, outs: tuple[int, ...]) -> subprocess.Popen[str]:
+    """A real MAVProxy: master link udpin on ``master``, one udpout per monitor."""
+    state = tmp_path / "mavproxy"
+    state.mkdir()
+    mavproxy = _mavproxy()
+    assert mavproxy is not None
+    return subprocess.Popen(
+        [sys.executable, mavproxy, f"--master=udpin:127.0.0.1:{master}",
+         *(f"--out=udpout:127.0.0.1:{p}" for p in outs), "--daemon", "--nowait", "--default-modules=link",
+         f"--state-basedir={state}", f"--logfile={state / 'mav.tlog'}"],
+        cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL, text=True)
+
+
+@pytest.mark.parametrize("fanout", [
+    "sitl",
+    pytest.param("mavproxy", marks=pytest.mark.skipif(_mavproxy() is None, reason="MAVProxy is not installed")),
+])
+async def test_two_monitors_split_a_fleet_and_one_dies(tmp_path: Path, broker: MosquittoBroker, fanout: str) -> None:
     scenario = tmp_path / "ahrs.toml"
     scenario.write_text(AHRS_FAULT_SCENARIO)
     port_a, port_b = free_udp_port(), free_udp_port()
     a = _monitor(port_a, "1-2", broker.port)
     b = _monitor(port_b, "3,4", broker.port)
-    sitl = None
+    sitl = router = None
+    if fanout == "mavproxy":
+        master = free_udp_port()
+        router = _router(tmp_path, master, (port_a, port_b))
+        sitl_links = ["--out", f"udpout:127.0.0.1:{master}"]
+    else:
+        sitl_links = ["--out", f"udpout:127.0.0.1:{port_a}", "--out", f"udpout:127.0.0.1:{port_b}"]
     try:
         out_a, out_b = Output(a.stdout, "a"), Output(b.stdout, "b")
         err_b = Output(b.stderr, "b-err")
@@ -57,8 +88,7 @@ async def test_two_monitors_split_a_fleet_and_one_dies(tmp_path: Path, broker: M
             await wait_until(lambda: all(sub.texts(f"fdi/{k}/status")[-1:] == ["online"] for k in (1, 2, 3, 4)),
                              20.0, "all four online")
             sitl = subprocess.Popen(
-                [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--vehicles", "4",
-                 "--out", f"udpout:127.0.0.1:{port_a}", "--out", f"udpout:127.0.0.1:{port_b}"],
+                [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--vehicles", "4", *sitl_links],
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
             await asyncio.sleep(3.0)  # well before the AHRS fails at 4 s
             a.send_signal(signal.SIGKILL)
@@ -76,8 +106,10 @@ async def test_two_monitors_split_a_fleet_and_one_dies(tmp_path: Path, broker: M
         assert sitl.returncode == 0, sitl_err
         stop_process(b)
         text_b = out_b.close()
+        if router is not None:
+            stop_process(router, sig=signal.SIGTERM)
     finally:
-        kill_leftovers(sitl, a, b)
+        kill_leftovers(sitl, a, b, router)
     assert b.returncode == 0, err_b.text()
     assert "vehicle 3: t=" in text_b and "vehicle 4: t=" in text_b and "vehicle 1:" not in text_b, text_b
     # B ignored the other monitor's vehicles on its link (counted), its own were never disturbed
