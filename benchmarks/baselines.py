@@ -246,6 +246,7 @@ class ChiSquareGatedKf:
         self._x = self._xs.T
         self._P = self._Ps.transpose(2, 0, 1)
         self._u_eff = np.zeros((model.n_actuators, 1))  # the one model's effective input: the command
+        self._var_max = np.square(fdi.max_sigma_factor * sigma0)  # the IMM's ceiling (kernels.predict)
         self._xt = np.empty(n)
         self._Pt = np.empty((n, n))
         self._gates = {s.name: _SensorGate(model, s.index, self.gate) for s in model.sensors}
@@ -278,7 +279,7 @@ class ChiSquareGatedKf:
         while self.k < target_k:
             self._u = self._u_next
             self._u_eff[:, 0] = self._u
-            kernels.predict(self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._u_eff)
+            kernels.predict(self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._u_eff, self._var_max)
             self.k += 1
 
     # ------------------------------------------------------------------ input

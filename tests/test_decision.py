@@ -68,6 +68,32 @@ def test_declares_only_after_the_confirmation_time(ahrs: Bank) -> None:
     assert d.evaluate(1.05, mu) == []  # declared once, not again
 
 
+def test_a_frozen_sensor_mode_is_confirmed_in_its_own_samples(banks: dict[str, Bank]) -> None:
+    """A sensor bank given its period (a 100 Hz gyro: 0.01 s) confirms ``stuck`` and ``stuck:<c>`` after
+    ``frozen_confirm_samples`` (2) periods, 0.02 s, and every other mode after ``declare_confirm_s``."""
+    gyro = banks["sensor:gyro"]
+    for mode, expected in (("stuck", 0.02), ("stuck:p", 0.02), ("no_signal", 0.04), ("channel:q", 0.04)):
+        d = BankDecision(gyro, CONFIG, period_s=0.01)
+        events = feed(d, 1.0, [_with(gyro, mode, 0.95)] * 10)
+        assert declared_at(events) == [pytest.approx(1.0 + expected)], mode
+        assert events[0].mode == mode
+    # a slow sensor keeps declare_confirm_s (2 samples of 25 Hz is longer than 0.04 s), and so does a bank
+    # without a period (the actuator bank)
+    ahrs = banks["sensor:ahrs"]
+    d = BankDecision(ahrs, CONFIG, period_s=0.04)
+    assert declared_at(feed(d, 1.0, [probs(ahrs, stuck=0.95)] * 10)) == [pytest.approx(1.04)]
+    d = BankDecision(gyro, CONFIG)
+    assert declared_at(feed(d, 1.0, [probs(gyro, stuck=0.95)] * 10)) == [pytest.approx(1.04)]
+
+
+def _with(bank: Bank, label: str, p: float) -> NDArray[np.float64]:
+    labels = [h.label for h in bank.hypotheses]
+    mu = np.zeros(bank.size)
+    mu[labels.index(label)] = p
+    mu[0] = 1.0 - p
+    return mu
+
+
 def test_confirmation_counts_from_the_first_crossing_at_any_cadence(ahrs: Bank) -> None:
     """The 25 Hz ahrs bank is evaluated every 0.04 s: crossed at 2.00, declared at 2.04."""
     d = BankDecision(ahrs, CONFIG)

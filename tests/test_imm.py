@@ -15,7 +15,7 @@ from hypothesis import Phase, given, settings
 from hypothesis import strategies as st
 from numpy.typing import NDArray
 
-from fdi_monitor.fdi import kernels
+from fdi_monitor.fdi import kernels, mixing
 from fdi_monitor.fdi.imm import CoupledImm
 from fdi_monitor.model.monitor_config import FdiConfig
 from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
@@ -59,9 +59,11 @@ def _back(xs: Array, Ps: Array, x: Array, P: Array) -> None:
     P[...] = np.transpose(Ps, (2, 0, 1))
 
 
-def predict_aos(x: Array, P: Array, Ad: Array, Bd: Array, Q: Array, u_eff: Array) -> None:
+def predict_aos(x: Array, P: Array, Ad: Array, Bd: Array, Q: Array, u_eff: Array,
+                var_max: Array | None = None) -> None:
     xs, Ps = _soa(x, P)
-    kernels.predict(xs, Ps, Ad, Bd, Q, np.ascontiguousarray(u_eff.T))
+    ceiling = np.full(x.shape[1], np.inf) if var_max is None else var_max
+    kernels.predict(xs, Ps, Ad, Bd, Q, np.ascontiguousarray(u_eff.T), ceiling)
     _back(xs, Ps, x, P)
 
 
@@ -74,19 +76,19 @@ def scalar_updates_aos(x: Array, P: Array, lo: int, hi: int, C: Array, c0: Array
 
 def mix_aos(x: Array, P: Array, *rest: object) -> None:
     xs, Ps = _soa(x, P)
-    kernels.mix(xs, Ps, *rest)
+    mixing.mix(xs, Ps, *rest)
     _back(xs, Ps, x, P)
 
 
 def mix_bank_aos(x: Array, P: Array, *rest: object) -> None:
     xs, Ps = _soa(x, P)
-    kernels.mix_bank(xs, Ps, *rest)
+    mixing.mix_bank(xs, Ps, *rest)
     _back(xs, Ps, x, P)
 
 
 def mixture_aos(x: Array, P: Array, *rest: object) -> None:
     xs, Ps = _soa(x, P)
-    kernels.mixture(xs, Ps, *rest)
+    mixing.mixture(xs, Ps, *rest)
 
 
 # ====================================================================================== kernels.predict
@@ -127,6 +129,48 @@ def test_predict_symmetrises_an_unsymmetric_q() -> None:
     predict_aos(x, P, Ad, np.zeros((n, 7)), Q_skewed, np.zeros((1, 7)))
     np.testing.assert_allclose(P[0], P_ref, rtol=1e-13, atol=1e-15)
     np.testing.assert_array_equal(P[0], P[0].T)
+
+
+def test_predict_ceiling_scales_a_runaway_variance_back_and_holds_the_estimate() -> None:
+    """A variance above the ceiling is scaled onto it (``P <- S P S``): the other variances and every
+    correlation stay, P stays exactly symmetric and positive definite; an estimate beyond
+    ``sqrt(ceiling)`` is held at it."""
+    rng = np.random.default_rng(4)
+    n = 6
+    P = stack_spd(rng, 2, n)
+    P[0, 0, :] *= 1e5
+    P[0, :, 0] *= 1e5  # a runaway state 0 (variance x 1e10), still positive definite
+    x = np.zeros((2, n))
+    x[0, 0], x[1, 3] = 1e7, -5.0
+    var_max = np.full(n, 1e4)
+    before = P.copy()
+    corr = before[0] / np.sqrt(np.outer(np.diag(before[0]), np.diag(before[0])))
+    predict_aos(x, P, np.eye(n), np.zeros((n, 1)), np.zeros((n, n)), np.zeros((2, 1)), var_max)
+    assert P[0, 0, 0] == pytest.approx(1e4, rel=1e-12)
+    np.testing.assert_allclose(np.diag(P[0])[1:], np.diag(before[0])[1:], rtol=1e-14)
+    np.testing.assert_allclose(P[0] / np.sqrt(np.outer(np.diag(P[0]), np.diag(P[0]))), corr, rtol=1e-12, atol=1e-15)
+    np.testing.assert_array_equal(P[1], before[1])  # within the ceiling: untouched
+    np.testing.assert_array_equal(P, np.transpose(P, (0, 2, 1)))
+    assert np.all(np.linalg.eigvalsh(P) > 0.0)
+    assert x[0, 0] == 100.0 and x[1, 3] == -5.0
+
+
+def test_an_unobserved_imm_stays_finite_and_positive_definite_under_the_ceiling(model: VehicleModel) -> None:
+    """No sample for 300 s (30,000 base ticks): the open-loop hover dynamics are unstable, so without
+    the ceiling the covariances grow without bound (1e124 after 800 s of attitude-only data); with it
+    every variance stays at or below ``(max_sigma_factor * initial_sigma)^2``."""
+    config = FdiConfig()
+    imm = CoupledImm(model, config)
+    u = np.zeros(model.n_actuators)
+    for _ in range(30_000):
+        imm.predict(u)
+    var_max = np.square(config.max_sigma_factor * np.asarray(config.initial_sigma))
+    diag = np.diagonal(imm.P, axis1=1, axis2=2)
+    assert np.all(np.isfinite(imm.P)) and np.all(np.isfinite(imm.x))
+    assert np.all(diag <= var_max * (1 + 1e-9))
+    assert np.any(np.isclose(diag, var_max, rtol=1e-6))  # the ceiling was reached: it did something
+    np.testing.assert_array_equal(imm.P, np.transpose(imm.P, (0, 2, 1)))
+    assert np.all(np.linalg.eigvalsh(imm.P) > 0.0)
 
 
 # ================================================================================ kernels.scalar_updates
@@ -302,7 +346,7 @@ def test_d_term_uses_the_model_actuator_health() -> None:
     assert abs(loglik[0] - loglik[1]) > 1e-3  # the actuator's column matters
 
 
-# ============================================================================ kernels.mix / mix_bank
+# ============================================================================= mixing.mix / mix_bank
 
 
 def two_model_bank() -> tuple[Array, Array, Array, Array]:
@@ -383,7 +427,7 @@ def test_log_normalise_is_log_sum_exp() -> None:
     rng = np.random.default_rng(9)
     raw = rng.uniform(-800.0, -700.0, 6)  # exp() of these underflows: only log-sum-exp copes
     log_mu = raw.copy()
-    kernels.log_normalise(log_mu, math.log(1e-300))
+    mixing.log_normalise(log_mu, math.log(1e-300))
     np.testing.assert_allclose(log_mu, raw - scipy.special.logsumexp(raw), rtol=0, atol=1e-12)
     np.testing.assert_allclose(np.exp(log_mu).sum(), 1.0, rtol=0, atol=1e-12)
 
@@ -400,7 +444,7 @@ def test_log_normalise_is_log_sum_exp() -> None:
 def test_log_normalise_sums_to_one_and_respects_the_floor(floor: float) -> None:
     raw = np.log(np.array([1.0, 1e-20, 1e-30, 1e-25, 1e-40, 1e-22, 1e-50, 1e-21]))
     log_mu = raw.copy()
-    kernels.log_normalise(log_mu, math.log(floor))
+    mixing.log_normalise(log_mu, math.log(floor))
     mu = np.exp(log_mu)
     assert np.all(mu >= floor * (1.0 - 1e-12))
     np.testing.assert_allclose(mu.sum(), 1.0, rtol=0, atol=1e-13)
@@ -409,7 +453,7 @@ def test_log_normalise_sums_to_one_and_respects_the_floor(floor: float) -> None:
 def test_log_normalise_keeps_ratios_above_the_floor() -> None:
     raw = np.log(np.array([0.5, 0.3, 0.2, 1e-30]))
     log_mu = raw.copy()
-    kernels.log_normalise(log_mu, math.log(1e-9))
+    mixing.log_normalise(log_mu, math.log(1e-9))
     mu = np.exp(log_mu)
     np.testing.assert_allclose(mu[:3] / mu[0], [1.0, 0.6, 0.4], rtol=1e-12)
     np.testing.assert_allclose(mu[3], 1e-9, rtol=1e-12)
@@ -429,7 +473,7 @@ def test_log_normalise_keeps_ratios_above_the_floor() -> None:
 )
 def test_log_normalise_is_exact_at_large_log_likelihoods(raw: list[float]) -> None:
     log_mu = np.array(raw)
-    kernels.log_normalise(log_mu, math.log(1e-9))
+    mixing.log_normalise(log_mu, math.log(1e-9))
     expected = scipy.special.softmax(np.array(raw))  # subtracts the maximum first
     np.testing.assert_allclose(np.exp(log_mu), expected, rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(np.exp(log_mu).sum(), 1.0, rtol=0, atol=1e-13)
@@ -594,7 +638,7 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     own = twin == np.arange(bank.size)
     assert (~own).sum() == 1 + ahrs.size  # stuck and stuck:<c>
     xs, Ps = x[sl][twin], P[sl][twin]
-    w_mix = np.where(w >= kernels.MIX_MIN_WEIGHT, w, 0.0)  # the kernel's documented pruning
+    w_mix = np.where(w >= mixing.MIX_MIN_WEIGHT, w, 0.0)  # the kernel's documented pruning
     w_mix /= w_mix.sum(axis=0, keepdims=True)
     for j in range(bank.size):  # a model whose only weight is its own (its twin's) keeps its estimate
         if np.count_nonzero(w_mix[:, j]) == 1 and twin[np.flatnonzero(w_mix[:, j])[0]] == j:
@@ -876,7 +920,7 @@ def test_a_biased_channel_updates_its_bias_by_hand() -> None:
 def test_mix_fresh_is_the_moment_matched_own_and_new_mixture() -> None:
     value, var = np.array([[2.0, 5.0]]), np.array([[0.5, 9.0]])
     mask = np.array([[1.0, 0.0]])
-    kernels.mix_fresh(value, var, mask, np.array([0.8]), np.array([-1.0, 0.0]), np.array([4.0, 4.0]))
+    mixing.mix_fresh(value, var, mask, np.array([0.8]), np.array([-1.0, 0.0]), np.array([4.0, 4.0]))
     v0 = 0.8 * 2.0 + 0.2 * -1.0
     assert value[0, 0] == pytest.approx(v0)
     assert var[0, 0] == pytest.approx(0.8 * (0.5 + (2.0 - v0) ** 2) + 0.2 * (4.0 + (-1.0 - v0) ** 2))

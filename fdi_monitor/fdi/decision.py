@@ -74,14 +74,20 @@ class BankDecision:
       of the group's mass for ``mode_switch_confirm_s``, at most ``max_mode_changes`` times per
       declaration (a cleared and a declared event at the same instant).
     * **Clear**: when the group's mass stays below ``clear_probability`` for ``clear_confirm_s``.
+    * **Frozen sensors**: a sensor bank (``period_s`` given) confirms a frozen mode (``stuck``,
+      ``stuck:<c>``) after ``frozen_confirm_samples`` sample periods where that is shorter than
+      ``declare_confirm_s``: an exact repeat of the previous reading is decisive evidence at once.
 
     Event probabilities are the group mass (declared, cleared) or the mode's mass (mode changes).
     """
 
-    def __init__(self, bank: Bank, config: DecisionConfig) -> None:
+    def __init__(self, bank: Bank, config: DecisionConfig, period_s: float | None = None) -> None:
         self.bank = bank
         self.config = config
         hyps = bank.hypotheses
+        #: the confirmation of a frozen sensor mode (:attr:`DecisionConfig.frozen_confirm_samples`)
+        self._frozen_confirm_s = (config.declare_confirm_s if period_s is None
+                                  else min(config.declare_confirm_s, config.frozen_confirm_samples * period_s))
         targets = [h.target for h in hyps]
         self._group = [
             np.array([j for j in range(1, len(targets)) if targets[j] == targets[i]]) for i in range(len(targets))
@@ -176,7 +182,9 @@ class BankDecision:
                 waited = t_s - self._candidate_since
                 mode, mode_mass, member = self._leading_mode(mu, best)
                 settled = mode_mass >= cfg.mode_share * mass - eps or waited >= cfg.mode_wait_s - eps
-                if waited >= cfg.declare_confirm_s - eps and settled:
+                confirm_s = (self._frozen_confirm_s if mode == "stuck" or mode.startswith("stuck:")
+                             else cfg.declare_confirm_s)
+                if waited >= confirm_s - eps and settled:
                     if declared is not None:
                         events.append(self._event(t_s, "cleared", declared, self.group_mass(mu, declared), mu))
                     events.append(self._event(t_s, "declared", member, mass, mu))

@@ -17,7 +17,7 @@ control using IMM approach", IEEE TAES 37(4)):
   ``P c' / S``; the state-bias cross-covariance of a full augmented filter is neglected). A bias
   hypothesis on the probability floor is "a bias appearing now": the nominal model's estimate and a new
   bias from the prior ``N(0, (bias_prior_sigma_factor sigma)^2)``; above it its estimate mixes with that
-  prior by its own mixing weight (:func:`fdi_monitor.fdi.kernels.mix_fresh`).
+  prior by its own mixing weight (:func:`fdi_monitor.fdi.mixing.mix_fresh`).
 * the actuator bank holds ``nominal``, then per actuator ``floating`` (its column of ``B`` and ``D``
   zeroed: no moment), ``stuck`` (held at its onset position: the column fed ``u_held`` instead of the
   command, an affine term ``B_j u_held``; ``u_held`` is the command of the tick before, mixed in by the

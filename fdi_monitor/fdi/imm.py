@@ -34,7 +34,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.fdi import kernels
+from fdi_monitor.fdi import kernels, mixing
 from fdi_monitor.fdi.hypotheses import Bank, build_banks
 from fdi_monitor.model.monitor_config import FdiConfig
 from fdi_monitor.model.vehicle import VehicleModel
@@ -108,6 +108,8 @@ class CoupledImm:
         self._Ad = np.ascontiguousarray(model.Ad)
         self._Bd = np.ascontiguousarray(model.Bd)
         self._Q = config.process_noise_scale * model.Qd
+        #: the predict's ceiling on each state's variance (:func:`kernels.predict`)
+        self._var_max = np.square(config.max_sigma_factor * np.asarray(config.initial_sigma, dtype=float))
         self._log_floor = math.log(config.probability_floor)
         self._gate = config.innovation_gate_sigma
         # the compiled kernels keep the model axis last (``(n, N)``, ``(n, n, N)``: every product a
@@ -237,7 +239,7 @@ class CoupledImm:
         sensor through the sensor banks' expected models and every actuator hypothesis)."""
         n = self.model.n_states
         xm, Pm = np.empty(n), np.empty((n, n))
-        kernels.mixture(self._xs, self._Ps, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
+        mixing.mixture(self._xs, self._Ps, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
         return xm, Pm
 
     def restart_partial_estimates(self) -> None:
@@ -276,7 +278,8 @@ class CoupledImm:
         ab = self.actuator_bank
         self._u_predicted = u
         kernels.predict_step(
-            self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._u_eff_s, np.asarray(u, dtype=np.float64),
+            self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._var_max, self._u_eff_s,
+            np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
             self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
             self.alias,

@@ -1,4 +1,4 @@
-"""Compiled inner loops of the batched IMM (numba): predict, scalar measurement updates, mixing.
+"""Compiled inner loops of the batched IMM (numba): predict, scalar measurement updates, the fused steps.
 
 The IMM's matrices are small (10 states, 1-3 channels, 11-36 models per bank) and numerous (100 models),
 so numpy's per-call overhead dominates a vectorised formulation (about 1 ms per 100 Hz tick here).
@@ -9,37 +9,19 @@ Layout: the model axis last (``x (n, M)``, ``P (n, n, M)``, inputs ``(n_act, M)`
 the same products, so each is one contiguous (vectorised) sweep over the models; ``CoupledImm`` shows
 the same memory model by model (``x[m]``, ``P[m]``).
 
-Every kernel is the textbook formula written out; :mod:`fdi_monitor.fdi.imm` documents the cycle.
+Every kernel is the textbook formula written out; :mod:`fdi_monitor.fdi.imm` documents the cycle, and
+:mod:`fdi_monitor.fdi.mixing` holds the IMM interaction (mixing) and the probability kernels.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from typing import Any, TypeVar, cast
 
 import numba
 import numpy as np
-from numpy.typing import NDArray
 
-F = TypeVar("F", bound=Callable[..., Any])
-_LOG_2PI = math.log(2.0 * math.pi)
-A = NDArray[np.float64]
-I = NDArray[np.int64]
-
-
-def _jit(f: F) -> F:
-    return cast(F, numba.njit(cache=True, nogil=True)(f))
-
-
-def _jit_fast(f: F) -> F:
-    """Reassociation and contraction allowed (vectorised sums); no assumptions about NaN or inf."""
-    return cast(F, numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract"})(f))
-
-
-def _jit_contract(f: F) -> F:
-    """Multiply-adds fused (``fma``), nothing reordered: ``P - (a b) k`` stays exactly symmetric."""
-    return cast(F, numba.njit(cache=True, nogil=True, fastmath={"contract"})(f))
+from fdi_monitor.fdi.jit import LOG_2PI, A, I, jit, jit_contract, jit_fast
+from fdi_monitor.fdi.mixing import log_normalise, mix_bank, mix_fresh
 
 
 @numba.njit(inline="always", fastmath={"contract"})
@@ -49,15 +31,20 @@ def _axpy(dst: A, a: float, src: A) -> None:
         dst[m] += a * src[m]
 
 
-@_jit_fast
-def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A) -> None:
+@jit_fast
+def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A) -> None:
     """``x_m <- Ad x_m + Bd u_eff_m``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
     exactly symmetric) for every model ``m``; ``u_eff[:, m]`` is model ``m``'s effective actuator
     input (:func:`effective_inputs`). Layout: the model axis last (``x (n, M)``, ``P (n, n, M)``,
     ``u_eff (n_act, M)``), so every product is a contiguous sweep over the models.
 
     Only the nonzero entries of ``Ad`` and ``Bd`` enter the products (a hover model's discrete
-    dynamics are mostly decoupled: 30 of the Eagle-Eye's 100 entries of ``Ad`` are nonzero)."""
+    dynamics are mostly decoupled: 30 of the Eagle-Eye's 100 entries of ``Ad`` are nonzero).
+
+    Ceiling: a state the data stopped observing (its sensors silent) grows with the open-loop dynamics,
+    unstable in hover, until its variance overflows; so a variance above ``var_max[i]`` is scaled back
+    onto it (``P <- S P S``, ``S`` diagonal and positive: symmetric positive definite stays so, and
+    exactly symmetric) and the estimate is held within ``+-sqrt(var_max[i])``."""
     n, n_models = x.shape
     ad_count, ad_col, ad_val = _row_nonzeros(Ad)
     bd_count, bd_col, bd_val = _row_nonzeros(Bd)
@@ -84,9 +71,37 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A) -> None:
                 _axpy(dst, ad_val[j, c], T[i, ad_col[j, c]])
             if j != i:
                 P[j, i, :] = dst
+    _ceiling(x, P, var_max)
 
 
-@_jit
+@jit
+def _ceiling(x: A, P: A, var_max: A) -> None:
+    """:func:`predict`'s ceiling on every variance and estimate."""
+    n, n_models = x.shape
+    over = False
+    for i in range(n):
+        lim = math.sqrt(var_max[i])
+        row = x[i]
+        for m in range(n_models):
+            row[m] = min(max(row[m], -lim), lim)
+            if P[i, i, m] > var_max[i]:
+                over = True
+    if not over:
+        return
+    scale = np.ones((n, n_models))
+    for i in range(n):
+        for m in range(n_models):
+            v = P[i, i, m]
+            if v > var_max[i]:
+                scale[i, m] = math.sqrt(var_max[i] / v)
+    for i in range(n):
+        for j in range(n):
+            dst = P[i, j]
+            for m in range(n_models):
+                dst[m] *= scale[i, m] * scale[j, m]
+
+
+@jit
 def _row_nonzeros(M: A) -> tuple[I, I, A]:
     """Each row's nonzero entries of ``M`` as (count, columns, values)."""
     rows, cols = M.shape
@@ -104,7 +119,7 @@ def _row_nonzeros(M: A) -> tuple[I, I, A]:
     return count, col, val
 
 
-@_jit
+@jit
 def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_held: A, u_held: A, u_eff: A) -> None:
     """Each model's effective actuator input ``u_eff[:, m]``: actuator-bank model ``i`` applies
     ``a_i * u + s_i * u_held_i`` (effectiveness ``a``; a stuck actuator, ``s = 1``, applies its held
@@ -124,7 +139,7 @@ def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_hel
         u_eff[j, :act_first] = bar[j]
 
 
-@_jit_contract
+@jit_contract
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u_eff: A,
     health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A, gate: float,
@@ -195,7 +210,7 @@ def scalar_updates(
             nis = nu[q] * nu[q] / s
             gated = nis > gate2
             if lo + q >= ll_from:
-                loglik[lo + q] += -0.5 * ((gate2 if gated else nis) + math.log(s) + _LOG_2PI)
+                loglik[lo + q] += -0.5 * ((gate2 if gated else nis) + math.log(s) + LOG_2PI)
             if gated:
                 gain[q] = 0.0
                 inv_s[q] = 0.0
@@ -227,218 +242,15 @@ def scalar_updates(
                         dst[q] -= tmp[q]
 
 
-@_jit
-def log_normalise(log_mu: A, log_floor: float) -> None:
-    """Normalise log-probabilities in place (log-sum-exp, shifting by the maximum first so large
-    magnitudes lose nothing), then floor them: floored entries sit exactly at the floor and the others
-    are rescaled to share what is left, repeated until no further entry falls below it."""
-    n = log_mu.shape[0]
-    top = log_mu.max()
-    total = 0.0
-    for i in range(n):
-        total += math.exp(log_mu[i] - top)
-    log_total = math.log(total)
-    for i in range(n):
-        log_mu[i] = (log_mu[i] - top) - log_total
-    floored = np.zeros(n, dtype=np.bool_)
-    floor_mass = math.exp(log_floor)
-    for _ in range(n):
-        changed = False
-        k = 0
-        free = 0.0
-        for i in range(n):
-            if floored[i]:
-                k += 1
-            elif log_mu[i] < log_floor:
-                floored[i] = True
-                changed = True
-                k += 1
-            else:
-                free += math.exp(log_mu[i])
-        if not changed:
-            return
-        if free <= 0.0:
-            for i in range(n):
-                log_mu[i] = -math.log(n)
-            return
-        shift = math.log(1.0 - k * floor_mass) - math.log(free)
-        for i in range(n):
-            log_mu[i] = log_floor if floored[i] else log_mu[i] + shift
-
-
-@_jit
-def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self: A, alias: I) -> None:
-    """The IMM interaction step of one bank with transition matrix ``pi``: mixed estimates in place and
-    the predicted mode probabilities ``c_j = sum_i pi_ij mu_i`` written back to ``log_mu``;
-    ``w_self[j] = mu_{j|j}``, the weight of model ``j``'s own estimate in its mixed one (what its
-    per-model quantities, a held actuator position or a bias estimate, keep)."""
-    size = log_mu.shape[0]
-    mu = np.exp(log_mu)
-    w = np.empty((size, size))
-    for j in range(size):
-        c = 0.0
-        for i in range(size):
-            w[i, j] = pi[i, j] * mu[i]
-            c += w[i, j]
-        for i in range(size):
-            w[i, j] /= c
-        log_mu[j] = math.log(c)
-        w_self[j] = w[j, j]
-    log_normalise(log_mu, log_floor)
-    mix(x, P, first, w, mu, alias)
-
-
-@_jit
-def mix_fresh(value: A, var: A, mask: A, w_self: A, fresh: A, fresh_var: A) -> None:
-    """Mix a per-model quantity that exists only in its own model (a bias estimate, a held actuator
-    position): model ``j`` keeps its own ``(value, var)`` with weight ``w_self[j]``; the rest of its
-    mixed estimate comes from the other models, which hold no such quantity: there a failure starting
-    now would begin, at ``(fresh, fresh_var)`` (a bias: zero mean and its prior variance; a stuck
-    actuator: the position it is at). Moment-matched, only where ``mask`` is nonzero:
-    ``v0 = w v + (1 - w) v_f``, ``var0 = w (var + (v - v0)^2) + (1 - w) (var_f + (v_f - v0)^2)``."""
-    size, n = value.shape
-    for j in range(size):
-        w = w_self[j]
-        for c in range(n):
-            if mask[j, c] == 0.0:
-                continue
-            v = value[j, c]
-            vf = fresh[c]
-            v0 = w * v + (1.0 - w) * vf
-            var[j, c] = w * (var[j, c] + (v - v0) ** 2) + (1.0 - w) * (fresh_var[c] + (vf - v0) ** 2)
-            value[j, c] = v0
-
-
-@_jit
-def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
-    """Posterior mixture of one bank: ``xm = sum mu_i x_i``, ``Pm = sum mu_i (P_i + d_i d_i')``
-    (layout: the model axis last, as :func:`predict`)."""
-    size = log_mu.shape[0]
-    n = x.shape[0]
-    mu = np.exp(log_mu)
-    for a in range(n):
-        acc = 0.0
-        for i in range(size):
-            acc += mu[i] * x[a, first + i]
-        xm[a] = acc
-    for a in range(n):
-        for b in range(a, n):
-            acc = 0.0
-            for i in range(size):
-                acc += mu[i] * (P[a, b, first + i] + (x[a, first + i] - xm[a]) * (x[b, first + i] - xm[b]))
-            Pm[a, b] = acc
-            Pm[b, a] = acc
-
-
-#: mixing weights below this are left out of a mixed estimate (the kept ones renormalised): with 36
-#: models in a bank most weights are 1e-9 to 1e-7 (floored hypotheses), and each term costs an n x n
-#: accumulation; a term of weight 1e-7 moves a mixed estimate by 1e-7 of its spread
-MIX_MIN_WEIGHT = 1e-7
-
-
-@_jit_contract
-def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
-    """IMM interaction for one bank (models ``first..first+len(mu)-1``), in place (layout: the model
-    axis last, as :func:`predict`).
-
-    ``w[i, j] = mu_{i|j}`` are the mixing weights. ``x0_j = sum_i w_ij x_i`` and
-    ``P0_j = sum_i w_ij (P_i + (x_i - x0_j)(x_i - x0_j)')`` (Bar-Shalom, Li, Kirubarajan 2001, 11.6.6),
-    over the weights of at least :data:`MIX_MIN_WEIGHT` (renormalised); a model whose only such weight
-    is its own keeps its estimate as it is. A model without a state of its own (``alias[m] != m``)
-    contributes its twin's estimate and receives its twin's mixed one (the two slots stay equal). The
-    spread term is taken about the bank's mean ``r`` (``P0_j = sum_i w_ij (P_i + e_i e_i') - e0_j e0_j'``,
-    ``e = x - r``: the same sum, each source's term computed once); every term is the same number for
-    ``(a, b)`` and ``(b, a)``, so every ``P0_j`` is exactly symmetric.
-    """
-    size = mu.shape[0]
-    n = x.shape[0]
-    nn = n * n
-    keep = np.empty((size, size), dtype=np.int64)
-    n_keep = np.zeros(size, dtype=np.int64)
-    used = np.zeros(size, dtype=np.bool_)
-    changed = np.zeros(size, dtype=np.bool_)
-    any_changed = False
-    for j in range(size):
-        if alias[first + j] != first + j:
-            continue
-        k = 0
-        for i in range(size):
-            if w[i, j] >= MIX_MIN_WEIGHT:
-                keep[j, k] = i
-                k += 1
-        n_keep[j] = k
-        if k == 0 or (k == 1 and alias[first + keep[j, 0]] == first + j):
-            continue
-        changed[j] = True
-        any_changed = True
-        for q in range(k):
-            used[alias[first + keep[j, q]] - first] = True
-    if not any_changed:
-        return
-    # the estimates that enter a mixture, model by model (their own slot, i.e. their twin's), and each
-    # one's second moment about the bank's mean r: S_i = P_i + e_i e_i', e_i = x_i - r. Then
-    # P0_j = sum_i w_ij S_i - (x0_j - r)(x0_j - r)' is the same sum as above, each term a contiguous
-    # n x n sweep computed once per source instead of once per (source, target) pair.
-    xb = np.empty((size, n))
-    Sb = np.empty((size, nn))
-    r = np.zeros(n)
-    for i in range(size):
-        src = alias[first + i]
-        for a in range(n):
-            xb[i, a] = x[a, src]
-            r[a] += mu[i] * x[a, src]
-    e = np.empty(n)
-    for i in range(size):
-        if not used[i]:
-            continue
-        for a in range(n):
-            e[a] = xb[i, a] - r[a]
-        for a in range(n):
-            ea = e[a]
-            for b in range(n):
-                Sb[i, a * n + b] = P[a, b, first + i] + ea * e[b]
-    x0, P0 = np.empty(n), np.empty(nn)
-    for j in range(size):
-        if not changed[j]:
-            continue
-        total = 0.0
-        for q in range(n_keep[j]):
-            total += w[keep[j, q], j]
-        x0[:] = 0.0
-        P0[:] = 0.0
-        for q in range(n_keep[j]):
-            i = keep[j, q]
-            wij = w[i, j] / total
-            src = alias[first + i] - first
-            xrow = xb[src]
-            for a in range(n):
-                x0[a] += wij * xrow[a]
-            row = Sb[src]
-            for k in range(nn):
-                P0[k] += wij * row[k]
-        for a in range(n):
-            e[a] = x0[a] - r[a]
-        for a in range(n):
-            x[a, first + j] = x0[a]
-            ea = e[a]
-            for b in range(n):
-                P[a, b, first + j] = P0[a * n + b] - ea * e[b]
-    for j in range(size):
-        twin = alias[first + j]
-        if twin != first + j:
-            x[:, first + j] = x[:, twin]
-            P[:, :, first + j] = P[:, :, twin]
-
-
 # ---------------------------------------------------------------------------- fused steps
 # One compiled call per base tick and one per sample: the Python side of the IMM then costs a few
 # microseconds of dispatch instead of one per kernel and per numpy temporary (the per-call overhead
 # was most of the pipeline's time). They call the kernels above, so the algebra is theirs.
 
 
-@_jit
+@jit
 def predict_step(
-    x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, u: A,
+    x: A, P: A, Ad: A, Bd: A, Q: A, var_max: A, u_eff: A, u: A,
     act_first: int, act_log_mu: A, act_pi: A, own_health: A, own_held: A, u_held: A, held_var: A, u_last: A,
     log_floor: float, w_self: A, alias: I,
 ) -> None:
@@ -449,11 +261,11 @@ def predict_step(
     mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self, alias)
     mix_fresh(u_held, held_var, own_held, w_self, u_last, np.zeros(u.shape[0]))
     effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff)
-    predict(x, P, Ad, Bd, Q, u_eff)
+    predict(x, P, Ad, Bd, Q, u_eff, var_max)
     u_last[:] = u
 
 
-@_jit
+@jit
 def _take_likelihoods(log_mu: A, loglik: A, first: int, log_floor: float) -> None:
     """Bayes' rule for one bank (models ``first..``) in the log domain: add the models' log-likelihoods
     (less their maximum: only differences matter, and log_mu stays small), then normalise and floor."""
@@ -466,7 +278,7 @@ def _take_likelihoods(log_mu: A, loglik: A, first: int, log_floor: float) -> Non
     log_normalise(log_mu, log_floor)
 
 
-@_jit
+@jit
 def update_step(
     x: A, P: A, first: int, stop: int, act_first: int,
     C: A, c0: A, D: A, r: A, z: A, u_eff: A,

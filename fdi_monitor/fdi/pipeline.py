@@ -63,7 +63,10 @@ class FdiPipeline:
         model, config = self.model, self.config
         self.imm = CoupledImm(model, config.fdi)
         self.imm.learning = config.fdi.warmup_s <= 0.0
-        self.decisions = [BankDecision(b, config.decision) for b in self.imm.banks]
+        self.decisions = [
+            BankDecision(b, config.decision, None if b.sensor_index is None else model.sensors[b.sensor_index].period_s)
+            for b in self.imm.banks
+        ]
         self.columns = tuple(h.column for b in self.imm.banks for h in b.hypotheses)
         self._tracks = {
             s.name: _SensorTrack(s.index, s.name, s.size, s.period_s, config.stale.limit_s(s.period_s))

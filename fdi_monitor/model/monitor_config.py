@@ -22,6 +22,10 @@ class FdiConfig:
     process_noise_scale: float = 2.0
     probability_floor: float = 1e-9
     initial_sigma: tuple[float, ...] = (1.0, 1.0, 1.0, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1, 2.0)
+    #: no state's sigma grows beyond this many of its ``initial_sigma``, nor its estimate beyond as many
+    #: (a state its silent sensors stopped observing grows with the unstable open-loop dynamics until
+    #: the covariance overflows: 1e124 after 800 s of attitude-only data)
+    max_sigma_factor: float = 1e4
     #: sensor name -> factor on its R in the filter (model-error allowance; the SITL's noise is unchanged)
     measurement_variance_scale: tuple[tuple[str, float], ...] = ()
     #: seconds after the first sample during which mode probabilities are not updated and nothing is
@@ -78,6 +82,11 @@ class DecisionConfig:
     loss_max_effectiveness: float = 0.6
     #: a stuck actuator held within this fraction of its half-travel of trim counts as floating
     stuck_near_trim_fraction: float = 0.05
+    #: a frozen sensor mode (``stuck``, ``stuck:<c>``) is confirmed after this many of the sensor's
+    #: sample periods when that is shorter than ``declare_confirm_s``: a frozen reading repeats its
+    #: predecessor exactly, which a healthy noisy sensor never does, so its evidence is decisive at once
+    #: (a 100 Hz gyro was declared at its 5th frozen sample with 0.04 s alone)
+    frozen_confirm_samples: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -115,6 +124,7 @@ _FDI_RULES: dict[str, tuple[float, float, bool]] = {
     "noisy_variance_factor": (1.0, math.inf, False),
     "failed_variance_factor": (0.0, math.inf, False),
     "process_noise_scale": (0.0, math.inf, False),
+    "max_sigma_factor": (1.0, 1e12, True),
     "probability_floor": (0.0, 0.01, False),
     "warmup_s": (0.0, 600.0, True),
     "innovation_gate_sigma": (1.0, math.inf, False),
@@ -136,6 +146,7 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "bias_nominal_probability": (0.0, 1.0, True),
     "loss_max_effectiveness": (0.0, 1.0, True),
     "stuck_near_trim_fraction": (0.0, 1.0, True),
+    "frozen_confirm_samples": (0.0, 1000.0, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
