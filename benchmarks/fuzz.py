@@ -194,6 +194,8 @@ async def flood(model: VehicleModel, config: MonitorConfig, n_inputs: int, seed:
         v = fleet.vehicles[k]
         checks[f"vehicle {k}: every good sample decoded"] = v.decoder.decoded["ahrs"] == n_good
         checks[f"vehicle {k}: no drop, no restart"] = v.total_drops() == 0 and v.counters["restarts"] == 0
+        checks[f"vehicle {k}: nothing counted but other vehicles' traffic ignored"] = all(
+            name.startswith("ignored") for name in v.decoder.counters)
         want = [(e.t_s, e.action, e.target, e.mode) for e in expected_events(model, config, k, good[k])]
         checks[f"vehicle {k}: the events of its good stream alone"] = [
             (e.t_s, e.action, e.target, e.mode) for e in v.events] == want
