@@ -16,7 +16,8 @@ from fdi_monitor.fdi.hypotheses import Bank, build_banks
 from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig
 from fdi_monitor.model.vehicle import VehicleModel
 
-CONFIG = DecisionConfig(declare_probability=0.9, declare_confirm_s=0.04, clear_probability=0.5, clear_confirm_s=0.5)
+CONFIG = DecisionConfig(declare_probability=0.9, declare_confirm_s=0.04, clear_probability=0.5, clear_confirm_s=0.5,
+                        frozen_confirm_samples=2.0)
 DT = 0.01
 
 
@@ -70,7 +71,7 @@ def test_declares_only_after_the_confirmation_time(ahrs: Bank) -> None:
 
 def test_a_frozen_sensor_mode_is_confirmed_in_its_own_samples(banks: dict[str, Bank]) -> None:
     """A sensor bank given its period (a 100 Hz gyro: 0.01 s) confirms ``stuck`` and ``stuck:<c>`` after
-    ``frozen_confirm_samples`` (2) periods, 0.02 s, and every other mode after ``declare_confirm_s``."""
+    ``frozen_confirm_samples`` (here 2) periods, 0.02 s, and every other mode after ``declare_confirm_s``."""
     gyro = banks["sensor:gyro"]
     for mode, expected in (("stuck", 0.02), ("stuck:p", 0.02), ("no_signal", 0.04), ("channel:q", 0.04)):
         d = BankDecision(gyro, CONFIG, period_s=0.01)

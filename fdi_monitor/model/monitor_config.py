@@ -86,7 +86,7 @@ class DecisionConfig:
     #: sample periods when that is shorter than ``declare_confirm_s``: a frozen reading repeats its
     #: predecessor exactly, which a healthy noisy sensor never does, so its evidence is decisive at once
     #: (a 100 Hz gyro was declared at its 5th frozen sample with 0.04 s alone)
-    frozen_confirm_samples: float = 2.0
+    frozen_confirm_samples: float = 1.0
 
 
 @dataclass(frozen=True)
