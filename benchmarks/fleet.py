@@ -1,7 +1,7 @@
 """The fleet monitor in real time: ``eagle-eye-sitl --vehicles N`` and ``fdi-monitor run --sysid 1-N``
 as two processes on 127.0.0.1, for N = 1, 10, 50, 100, 200 (or ``--fleets``).
 
-    .venv/bin/python -m benchmarks.fleet [--fleets 1,10,50] [--duration-s 20] [--out FILE]
+    .venv/bin/python -m benchmarks.fleet [--fleets 1,10,50] [--duration-s 20] [--source sitl|recorded] [--out FILE]
 
 Each vehicle flies a hover-to-climb in which the AHRS and then the GPS lose their signal and recover
 (four events per vehicle). The SITL also sends everything to a recorder in this process (a second
@@ -22,6 +22,14 @@ socket on one clock. Measured per fleet size:
 * pipeline cost per vehicle-tick: in this process, one vehicle's 10 s of items fed through the one
   drive step (``PipelineDriver``), the total divided by the base ticks (every bank, every sample:
   what each vehicle costs the monitor per base tick, excluding MAVLink decoding).
+
+``--source recorded`` takes the SITL out of the measurement (at 50 vehicles it cannot keep real time on
+this machine, and its CPU is the monitor's competitor): every vehicle's flight is first flown offline
+by the SITL's own simulation and message encoder (vehicle k: system id k, seed k, the same scenario),
+each base tick's messages of one vehicle packed into datagrams as the SITL sends them; then a player
+thread in this process sends tick k's datagrams of every vehicle at 10 ms x k of wall time to the
+monitor and the recorder. Its columns: "source CPU" is this process's (player and recorder), "late
+ticks" the ticks it sent more than one period late.
 """
 
 from __future__ import annotations
@@ -179,17 +187,83 @@ def pipeline_cost_us_per_tick(work: Path) -> float:
     return best / ticks * 1e6
 
 
+def record_fleet(n: int, scenario: Path) -> list[list[bytes]]:
+    """Every vehicle's flight of ``scenario`` flown offline by the SITL's own simulation and encoder: per
+    base tick, the datagrams of every vehicle (vehicle k: system id k, seed k; each vehicle's messages
+    of the tick packed as the SITL's links pack them)."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    from fdi_monitor.config import DEFAULT_VEHICLE, load_scenario, load_vehicle
+    from fdi_monitor.mavlink.framing import pack_datagrams
+    from sim_bridge.messages import MessageEncoder
+    from sim_bridge.sim import Simulation
+
+    model = load_vehicle(DEFAULT_VEHICLE)
+    spec = load_scenario(scenario, model.sensor_channels(), model.actuators.names)
+    rate = round(model.spec.base_rate_hz)
+    ticks: list[list[bytes]] = []
+    for k in range(1, n + 1):
+        sim = Simulation(model, spec, seed=spec.seed + k - 1)
+        codec = mavlink2.MAVLink(None, k, 1)
+        encoder = MessageEncoder(model, codec)
+        i = 0
+        while not sim.finished:
+            out = sim.tick()
+            encoder.advance_position(out.x_true, model.dt_s)
+            messages = [*encoder.sensor_messages(out.samples, out.x_true),
+                        encoder.actuator_status(out.t_s, out.command_rad)]
+            if i % rate == 0:
+                messages.insert(0, encoder.heartbeat())
+            if i == len(ticks):
+                ticks.append([])
+            ticks[i].extend(pack_datagrams([bytes(m.pack(codec)) for m in messages], 1200))
+            i += 1
+    return ticks
+
+
+class Player:
+    """Sends recorded ticks at real time (tick k at ``t0 + k dt``) to ``ports`` on 127.0.0.1, in a thread;
+    counts the ticks it sent more than one period late."""
+
+    def __init__(self, ticks: list[list[bytes]], ports: tuple[int, ...], dt_s: float = 0.01) -> None:
+        self.ticks, self.ports, self.dt_s = ticks, ports, dt_s
+        self.late_ticks = 0
+        self._sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._thread = threading.Thread(target=self._run, daemon=True)
+
+    def start(self) -> None:
+        self._thread.start()
+
+    def running(self) -> bool:
+        return self._thread.is_alive()
+
+    def _run(self) -> None:
+        t0 = time.monotonic()
+        for k, datagrams in enumerate(self.ticks):
+            due = t0 + k * self.dt_s
+            now = time.monotonic()
+            if now < due:
+                time.sleep(due - now)
+            elif now > due + self.dt_s:
+                self.late_ticks += 1
+            for d in datagrams:
+                for port in self.ports:
+                    self._sock.sendto(d, ("127.0.0.1", port))
+        self._sock.close()
+
+
 def _percentile(values: list[float], q: float) -> float:
     s = sorted(values)
     return s[min(len(s) - 1, round(q * (len(s) - 1)))] if s else float("nan")
 
 
-def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
+def measure(n: int, duration_s: float, work: Path, source: str = "sitl") -> dict[str, Any]:
     scenario = work / f"fleet-{n}.toml"
     d = duration_s
     scenario.write_text(SCENARIO.format(duration=d, ahrs_start=0.25 * d, ahrs_end=0.45 * d, gps_start=0.55 * d,
                                         gps_end=0.8 * d))
     link_port, rec_port = _free_port(), _free_port()
+    recorded = record_fleet(n, scenario) if source == "recorded" else None
     recorder = Recorder(rec_port)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     monitor = subprocess.Popen(
@@ -197,6 +271,7 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
          "--sysid", f"1-{n}" if n > 1 else "1", "--out", f"udpout:127.0.0.1:{rec_port}"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
     sitl = None
+    player = None
     lines: list[str] = []
     reader = None
     try:
@@ -208,23 +283,36 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         reader = threading.Thread(target=lambda: lines.extend(monitor.stdout), daemon=True)  # type: ignore[arg-type]
         reader.start()
         time.sleep(1.0 + n / 50)  # its event loop starts once every vehicle's pipeline is built
-        sitl = subprocess.Popen(
-            [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--vehicles", str(n),
-             "--out", f"udpout:127.0.0.1:{link_port}", "--out", f"udpout:127.0.0.1:{rec_port}"],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
-        while not recorder.first_at and sitl.poll() is None:
-            time.sleep(0.01)
-        t0, m0, s0 = time.monotonic(), _cpu_s(monitor.pid), _cpu_s(sitl.pid)
-        s1 = s0
-        while sitl.poll() is None:
-            try:
-                s1 = _cpu_s(sitl.pid)
-            except OSError:  # it just ended
-                break
-            time.sleep(0.05)
-        wall = time.monotonic() - t0
-        m1 = _cpu_s(monitor.pid)
-        sitl_out = sitl.communicate()[0]
+        if recorded is not None:
+            player = Player(recorded, (link_port, rec_port))
+            player.start()
+            while not recorder.first_at and player.running():
+                time.sleep(0.01)
+            t0, m0, s0 = time.monotonic(), _cpu_s(monitor.pid), time.process_time()
+            while player.running():
+                time.sleep(0.05)
+            s1 = time.process_time()
+            wall = time.monotonic() - t0
+            m1 = _cpu_s(monitor.pid)
+            sitl_out = f"'late_ticks': {player.late_ticks}"
+        else:
+            sitl = subprocess.Popen(
+                [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--vehicles", str(n),
+                 "--out", f"udpout:127.0.0.1:{link_port}", "--out", f"udpout:127.0.0.1:{rec_port}"],
+                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+            while not recorder.first_at and sitl.poll() is None:
+                time.sleep(0.01)
+            t0, m0, s0 = time.monotonic(), _cpu_s(monitor.pid), _cpu_s(sitl.pid)
+            s1 = s0
+            while sitl.poll() is None:
+                try:
+                    s1 = _cpu_s(sitl.pid)
+                except OSError:  # it just ended
+                    break
+                time.sleep(0.05)
+            wall = time.monotonic() - t0
+            m1 = _cpu_s(monitor.pid)
+            sitl_out = sitl.communicate()[0]
         time.sleep(0.5)
         socket_drops = _udp_drops(link_port)
         monitor.send_signal(2)
@@ -267,6 +355,7 @@ def measure(n: int, duration_s: float, work: Path) -> dict[str, Any]:
         "latency_max_ms": max(latencies) if latencies else float("nan"), "unmatched": unmatched,
         "socket_drops": socket_drops, "monitor_drops": sum(dd for dd, _ in stops.values()),
         "sent": sent, "read": read, "loadavg_1min": float(Path("/proc/loadavg").read_text().split()[0]),
+        "source": source,
     }
 
 
@@ -276,6 +365,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=20.0)
     p.add_argument("--out", type=Path, help="append the markdown table to this file")
     p.add_argument("--no-cost", action="store_true", help="skip the in-process pipeline cost")
+    p.add_argument("--source", choices=("sitl", "recorded"), default="sitl",
+                   help="the vehicles: the SITL as a process (default), or their flights recorded offline and "
+                        "played at real time by this process")
     args = p.parse_args(argv)
     import tempfile
 
@@ -283,11 +375,12 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         cost = None if args.no_cost else pipeline_cost_us_per_tick(Path(tmp))
         for n in (int(x) for x in args.fleets.split(",")):
-            r = measure(n, args.duration_s, Path(tmp))
+            r = measure(n, args.duration_s, Path(tmp), args.source)
             rows.append(r)
             print(r, flush=True)
-    lines = ["| vehicles | monitor CPU (cores) | SITL CPU (cores) | SITL late ticks | events | latency p50 / p99 / max "
-             "(ms) | socket drops | monitor drops | messages sent / read | load avg |",
+    src = "SITL" if args.source == "sitl" else "player"
+    lines = [f"| vehicles | monitor CPU (cores) | {src} CPU (cores) | {src} late ticks | events | latency p50 / p99 / "
+             "max (ms) | socket drops | monitor drops | messages sent / read | load avg |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         read = "" if r["read"] < 0 else f" / {r['read']}"
@@ -301,7 +394,8 @@ def main(argv: list[str] | None = None) -> int:
     print(table)
     if args.out is not None:
         with args.out.open("a") as f:
-            f.write(f"\n`python -m benchmarks.fleet --fleets {args.fleets} --duration-s {args.duration_s:g}`"
+            f.write(f"\n`python -m benchmarks.fleet --fleets {args.fleets} --duration-s {args.duration_s:g} "
+                    f"--source {args.source}`"
                     f" ({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})\n\n{table}\n")
     return 0
 
