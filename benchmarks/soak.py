@@ -1,7 +1,8 @@
 """Soak: a long simulated flight with a random fault injected and recovered about every minute.
 
     .venv/bin/python -m benchmarks.soak [--vehicle-hours 1.0] [--speedup 5] [--seed N] [--fault-every-s 60]
-                                        [--climb-rate-mps 0.5] [--ftc] [--out FILE] [--events FILE]
+                                        [--climb-rate-mps 0.5] [--ftc] [--kinds total|partial|all]
+                                        [--out FILE] [--events FILE]
 
 Speed-up: the SITL and the monitor each take about 6 % of a core per 1x. On a 2-core machine shared with
 other work, 20x does not fit: the monitor falls behind, the kernel drops datagrams, the filter restarts
@@ -25,7 +26,9 @@ Monte-Carlo table documents as detected *and* identified in 100 % of runs: every
 and ``noisy``, the channel failures of the channels a hover-to-climb excites (not ``ay``, not ``tas``),
 and ``floating`` collectives and longitudinal cyclics (not the flaperons nor the elevator, which hover
 does not move). A dead accelerometer is documented as reported ``channel:az``; it counts as
-declared (right target), its mode is recorded separately.
+declared (right target), its mode is recorded separately. ``--kinds partial`` draws the partial
+failures instead (:func:`partial_kinds`: frozen sensors and channels, 10-sigma biases, stuck and
+half-effective collectives, a stuck one documented as possibly named ``floating``), ``all`` both.
 
 While it flies, a side task in the monitor's event loop samples every 2 s of vehicle time: this
 process's resident memory (``VmRSS``), the SITL's, every model covariance of the IMM (relative asymmetry
@@ -83,6 +86,7 @@ from typing import Any
 
 import numpy as np
 
+from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.campaign import Campaign
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -105,15 +109,19 @@ class FaultKind:
     """One injectable failure the monitor is documented to detect and identify."""
 
     target: str
-    mode: str                 # scenario mode: no_signal | channel | noisy | floating
+    mode: str                 # scenario mode: no_signal | channel | noisy | floating | stuck | bias | loss
     channel: str | None = None
     #: the mode README documents the monitor reports, when it is not the injected one
     documented_label: str | None = None
+    value: float | None = None  # mode bias: the offset
+    scale: float | None = None  # mode loss: the remaining effectiveness
 
     @property
     def label(self) -> str:
-        """The IMM's hypothesis label for this failure (``channel:theta``, ``no_signal``, ...)."""
-        return f"channel:{self.channel}" if self.mode == "channel" else self.mode
+        """The IMM's event mode for this failure (``channel:theta``, ``no_signal``, ``stuck:p``, ...)."""
+        if self.mode == "channel" or (self.channel is not None and self.mode in ("stuck", "bias")):
+            return f"{self.mode}:{self.channel}"
+        return self.mode
 
     @property
     def expected_labels(self) -> tuple[str, ...]:
@@ -144,6 +152,38 @@ FAULT_KINDS: tuple[FaultKind, ...] = (
 )
 
 
+def partial_kinds(model: VehicleModel) -> tuple[FaultKind, ...]:
+    """The partial failures ``benchmarks/results/partial_failures.md`` finds identified in 100 % of its
+    Monte-Carlo runs (or detected, named as documented): every frozen sensor and channel; biases of 10
+    sensor sigma of the whole gyro, AHRS, gps and air data and of each AHRS and air-data channel; stuck
+    collectives (named ``floating`` when held near trim) and collectives at 0.5 effectiveness."""
+    out: list[FaultKind] = []
+    for sensor in model.sensors:
+        target = f"sensor:{sensor.name}"
+        out.append(FaultKind(target, "stuck"))
+        out += [FaultKind(target, "stuck", c) for c in sensor.channels]
+        if sensor.name != "accel":
+            out.append(FaultKind(target, "bias", value=10.0 * float(np.max(sensor.sigma))))
+        if sensor.name in ("ahrs", "air_data"):
+            out += [FaultKind(target, "bias", c, value=10.0 * float(sensor.sigma[i]))
+                    for i, c in enumerate(sensor.channels)]
+    for a in ("coll_L", "coll_R"):
+        out += [FaultKind(f"actuator:{a}", "stuck", documented_label="floating"),
+                FaultKind(f"actuator:{a}", "loss", scale=0.5)]
+    return tuple(out)
+
+
+def fault_kinds(which: str, model: VehicleModel) -> tuple[FaultKind, ...]:
+    """``total`` (the default set above), ``partial`` or ``all`` (both)."""
+    if which == "total":
+        return FAULT_KINDS
+    if which == "partial":
+        return partial_kinds(model)
+    if which == "all":
+        return FAULT_KINDS + partial_kinds(model)
+    raise ValueError(f"kinds: expected total, partial or all, got {which!r}")
+
+
 @dataclass(frozen=True)
 class PlannedFault:
     index: int
@@ -172,6 +212,7 @@ class SoakOptions:
     climb_rate_mps: float = 0.5       # see the module docstring: the decoder refuses h beyond 3 km of trim
     ftc: bool = False
     drain_timeout_s: float = 30.0      # wall time the monitor gets to finish its backlog after the SITL exits
+    kinds: str = "total"               # which failures: total | partial | all (fault_kinds)
 
     def check(self) -> None:
         need = self.onset_jitter_s + self.fault_max_s + self.min_gap_s
@@ -223,6 +264,10 @@ def scenario_toml(opts: SoakOptions, faults: Sequence[PlannedFault]) -> str:
             lines.append(f'channel = "{f.kind.channel}"')
         if f.kind.mode == "noisy":
             lines.append("scale = 10.0")
+        if f.kind.value is not None:
+            lines.append(f"value = {f.kind.value!r}")
+        if f.kind.scale is not None:
+            lines.append(f"scale = {f.kind.scale!r}")
         lines += [f"start_s = {f.start_s!r}", f"end_s = {f.end_s!r}"]
     return "\n".join(lines) + "\n"
 
@@ -813,8 +858,10 @@ def report(res: SoakResult, command: str) -> str:
 
 def run_soak(opts: SoakOptions) -> SoakResult:
     """Plan, fly and score one soak (blocking; runs its own event loop)."""
+    from fdi_monitor.config import DEFAULT_VEHICLE, load_vehicle
+
     opts.check()
-    faults = plan_faults(opts)
+    faults = plan_faults(opts, fault_kinds(opts.kinds, load_vehicle(DEFAULT_VEHICLE)))
     started = time.monotonic()
     with tempfile.TemporaryDirectory(prefix="fdi-soak-") as tmp:
         raw = asyncio.run(_fly(opts, faults, Path(tmp)))
@@ -837,6 +884,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--climb-rate-mps", type=float, default=d.climb_rate_mps,
                    help="climb-rate command from 2 s (default 0.5: stays within the decoder's 3 km altitude gate)")
     p.add_argument("--ftc", action="store_true", help="run the MM-FTC too (it then flies the vehicle)")
+    p.add_argument("--kinds", choices=("total", "partial", "all"), default=d.kinds,
+                   help="the failures drawn: total (default), partial (frozen, biased, stuck, weakened) or all")
     p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="Markdown results file ('-': none)")
     p.add_argument("--events", type=Path, help="also write the monitor's events (JSON lines) to this file")
     p.add_argument("--seeds", help="several soaks, one task each (e.g. 1,2,3): on --scheduler or a local cluster")
@@ -860,7 +909,7 @@ def main(argv: list[str] | None = None) -> int:
         vehicle_s=args.vehicle_hours * 3600.0, speedup=args.speedup, seed=args.seed, fault_every_s=args.fault_every_s,
         fault_min_s=args.fault_s[0], fault_max_s=args.fault_s[1], first_fault_s=args.first_fault_s,
         min_gap_s=args.min_gap_s, warmup_s=args.warmup_s, derivative_scatter=args.scatter, ftc=args.ftc,
-        climb_rate_mps=args.climb_rate_mps,
+        climb_rate_mps=args.climb_rate_mps, kinds=args.kinds,
     )
     try:
         opts.check()

@@ -11,10 +11,23 @@ seed as long as no input is lost, which is asserted too.
 from __future__ import annotations
 
 import itertools
+import tomllib
 
 import pytest
 
-from benchmarks.soak import RSS_GROWTH_TARGET_MB, Ev, SoakOptions, plan_faults, report, run_soak, score
+from benchmarks.soak import (
+    RSS_GROWTH_TARGET_MB,
+    Ev,
+    SoakOptions,
+    fault_kinds,
+    plan_faults,
+    report,
+    run_soak,
+    scenario_toml,
+    score,
+)
+from fdi_monitor.model.scenario import parse_scenario
+from fdi_monitor.model.vehicle import VehicleModel
 
 pytestmark = [pytest.mark.network, pytest.mark.slow]
 
@@ -37,6 +50,29 @@ def test_plan_is_seeded_spaced_and_drawn_from_the_detectable_faults() -> None:
         assert OPTIONS.fault_min_s <= f.end_s - f.start_s <= OPTIONS.fault_max_s + 0.01
         assert f.kind.label not in ("channel:ay", "channel:tas")
         assert f.kind.target not in ("actuator:flap_L", "actuator:flap_R", "actuator:elev")
+
+
+def test_partial_kinds_are_valid_scenario_faults_with_the_event_modes_they_should_give(model: VehicleModel) -> None:
+    """``--kinds partial``: every frozen sensor and channel, biases of 10 sigma, stuck and 0.5-effective
+    collectives; the generated scenario parses against the vehicle, each fault with its value or scale."""
+    kinds = fault_kinds("partial", model)
+    labels = {(k.target, k.label) for k in kinds}
+    assert ("sensor:gyro", "stuck:q") in labels and ("sensor:ahrs", "bias:theta") in labels
+    assert ("sensor:gps", "bias") in labels and ("actuator:coll_R", "loss") in labels
+    assert ("sensor:accel", "bias") not in labels  # not identified in the Monte-Carlo
+    ahrs_theta = next(k for k in kinds if k.label == "bias:theta")
+    assert ahrs_theta.value == pytest.approx(10.0 * model.sensor("ahrs").sigma[1])
+    assert len(fault_kinds("all", model)) == len(fault_kinds("total", model)) + len(kinds)
+    opts = SoakOptions(vehicle_s=len(kinds) * 60.0 + 40.0, kinds="partial")
+    faults = plan_faults(opts, kinds)
+    assert {f.kind for f in faults} == set(kinds)  # one round draws every kind once
+    scenario = parse_scenario(tomllib.loads(scenario_toml(opts, faults)), source="<soak>",
+                              sensors=model.sensor_channels(), actuators=model.actuators.names)
+    by_start = {round(f.start_s, 6): f.kind for f in faults}
+    for spec in scenario.faults:
+        kind = by_start[round(spec.start_s, 6)]
+        assert (spec.target, spec.mode, spec.channel) == (kind.target, kind.mode, kind.channel)
+        assert spec.value == kind.value and (kind.scale is None or spec.scale == kind.scale)
 
 
 def test_scoring_counts_declarations_off_their_fault_as_false() -> None:
