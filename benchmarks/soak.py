@@ -319,6 +319,7 @@ class Probe:
     cholesky_failures: int = 0
     nonfinite: int = 0
     checks: int = 0
+    models: int = 0                   # how many covariances each check saw
     max_backlog: int = 0              # messages in the service's input queue
     max_rx_queue: int = 0             # bytes waiting in the monitor's UDP socket (kernel)
     kernel_drops: int = 0             # datagrams the kernel dropped on that socket (receive buffer full)
@@ -411,6 +412,7 @@ def _container_sizes(service: Any) -> dict[str, int]:
 
 def _check_covariances(P: np.ndarray, probe: Probe) -> None:
     probe.checks += 1
+    probe.models = len(P)
     if not np.all(np.isfinite(P)):
         probe.nonfinite += 1
         return
@@ -790,7 +792,8 @@ def report(res: SoakResult, command: str) -> str:
         ("RSS growth after warm-up (max - at warm-up)", f"**{_fmt(res.rss_growth_mb, 'MB', 2)}**",
          f"<= {RSS_GROWTH_TARGET_MB:g} MB"),
         ("  the SITL process's RSS growth", _fmt(sitl_growth, "MB", 2), ""),
-        ("covariance checks (all 36 models each)", f"{p.checks} (every {o.sample_every_s:g} s vehicle time)", ""),
+        (f"covariance checks (all {p.models} models each)", f"{p.checks} (every {o.sample_every_s:g} s vehicle time)",
+         ""),
         ("  worst relative asymmetry max abs(P - P')/max abs(P)", f"{p.worst_asym:.1e}", "symmetric"),
         ("  smallest eigenvalue (smallest / largest of one model)",
          f"{p.min_eig:.2e} ({p.min_eig_rel:.1e}); Cholesky failures {p.cholesky_failures}, non-finite "
