@@ -11,6 +11,10 @@ The weights ``w`` follow the actuator IMM's posteriors through a rate limit (``b
 largest change of any weight per second), so a switch of belief is bumpless; the output is saturated
 at the actuator ranges and the integrator is held while integrating would push a saturated actuator
 further (conditional-integration anti-windup, as the built-in FCS does).
+
+With a probe (:mod:`fdi_monitor.control.probe`) the designed auxiliary signal is added to the saturated
+blend and the sum saturated again; the caller passes the command on as sent, so every model of the FDI
+sees the probe.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from numpy.typing import NDArray
 
 from fdi_monitor.control import kernels
 from fdi_monitor.control.lqr import LqrGain, design_lqr
+from fdi_monitor.control.probe import ProbeGenerator
 from fdi_monitor.model.vehicle import ControllerSpec, VehicleModel
 
 FloatArray = NDArray[np.float64]
@@ -63,9 +68,13 @@ class BlendState:
 class MultipleModelController:
     """The posterior-blended LQR bank. :meth:`step` takes the estimate and the blend target."""
 
-    def __init__(self, model: VehicleModel, gains: tuple[LqrGain, ...], *, blend_rate_per_s: float = 4.0) -> None:
+    def __init__(self, model: VehicleModel, gains: tuple[LqrGain, ...], *, blend_rate_per_s: float = 4.0,
+                 probe: ProbeGenerator | None = None) -> None:
         self.model = model
         self.gains = gains
+        self.probe = probe
+        #: the probe added to the latest command (rad; zero without a probe)
+        self.last_probe = np.zeros(model.n_actuators)
         self.K = np.stack([g.K for g in gains])             # (hypotheses, actuators, states + 1)
         self.state_index = list(gains[0].state_index)
         self._state_index = np.array(self.state_index, dtype=np.int64)
@@ -86,8 +95,12 @@ class MultipleModelController:
         out: FloatArray = -(self.K @ z)
         return out
 
-    def step(self, x_est: FloatArray, climb_rate_cmd_mps: float, target_weights: FloatArray) -> FloatArray:
-        """One control period: blend, saturate, update the integrator. Returns the command (rad).
+    def step(self, x_est: FloatArray, climb_rate_cmd_mps: float, target_weights: FloatArray, *, t_s: float = 0.0,
+             failure_mass: FloatArray | None = None) -> FloatArray:
+        """One control period: blend, saturate, update the integrator, add the probe. Returns the command (rad).
+
+        ``t_s`` (vehicle time) is the probe's clock; ``failure_mass`` (per actuator, the FDI's failure mass:
+        ``controller_weights()[1:]``) gates ``--probe auto`` and defaults to ``target_weights[1:]``.
 
         The weights move toward ``target_weights`` by :func:`rate_limited`; the command is the
         saturated ``weights @ outputs(x_est, climb_rate_cmd_mps, xi)``; ``xi`` integrates the
@@ -100,4 +113,8 @@ class MultipleModelController:
             self.max_step, np.asarray(x_est, dtype=np.float64), float(climb_rate_cmd_mps), st.xi, self.low,
             self.high, self.dt_s, command,
         )
+        if self.probe is not None:
+            mass = np.asarray(target_weights, dtype=np.float64)[1:] if failure_mass is None else failure_mass
+            self.last_probe = self.probe.signal(t_s, mass)
+            command = np.clip(command + self.last_probe, self.low, self.high)
         return command

@@ -96,11 +96,32 @@ class FtcConfig:
 
 
 @dataclass(frozen=True)
+class ProbeConfig:
+    """The MM-FTC's probe (``fdi_monitor/control/probe.py``); whether it runs is ``--probe``."""
+
+    #: actuators whose natural excitation information under the nominal LQR in hover is below this
+    #: (per second) are probed
+    starved_information_per_s: float = 10.0
+    #: the probe tops each probed actuator's information up to this (per second): its amplitude
+    information_per_s: float = 40.0
+    #: the first probed actuator's sine frequency, and the step to the next one's
+    frequency_hz: float = 3.0
+    frequency_step_hz: float = 1.5
+    #: the whole probe's peak stays within this fraction of every actuator's half-travel
+    max_travel_fraction: float = 0.8
+    #: ``--probe auto``: an actuator is probed while the FDI's failure mass on it is at least this ...
+    auto_on_mass: float = 0.01
+    #: ... and for this long after
+    auto_hold_s: float = 1.0
+
+
+@dataclass(frozen=True)
 class MonitorConfig:
     fdi: FdiConfig = FdiConfig()
     decision: DecisionConfig = DecisionConfig()
     stale: StaleConfig = StaleConfig()
     ftc: FtcConfig = FtcConfig()
+    probe: ProbeConfig = ProbeConfig()
     source: str = "<defaults>"
 
 
@@ -142,9 +163,18 @@ _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "min_s": (0.0, 600.0, True),
 }
 _FTC_RULES: dict[str, tuple[float, float, bool]] = {"blend_rate_per_s": (0.0, math.inf, False)}
+_PROBE_RULES: dict[str, tuple[float, float, bool]] = {
+    "starved_information_per_s": (0.0, math.inf, True),
+    "information_per_s": (0.0, math.inf, True),
+    "frequency_hz": (0.0, math.inf, False),
+    "frequency_step_hz": (0.0, math.inf, True),
+    "max_travel_fraction": (0.0, 1.0, False),
+    "auto_on_mass": (0.0, 1.0, True),
+    "auto_hold_s": (0.0, 600.0, True),
+}
 #: Keys whose value is a probability (the message says so).
 _PROBABILITIES = frozenset({"probability_floor", "declare_probability", "clear_probability", "mode_share",
-                            "mode_switch_share", "bias_nominal_probability"})
+                            "mode_switch_share", "bias_nominal_probability", "auto_on_mass"})
 #: Sections the file may hold that no code reads yet: they must be empty, lest a setting be silently ignored.
 _RESERVED_SECTIONS: dict[str, str] = {
     "service": "the link and MAVLink options are command-line options (--link, --out, --sysid, --tlog)",
@@ -240,9 +270,10 @@ def parse_monitor_config(
     :func:`fdi_monitor.mavlink.sensor_map.parse_sensor_map`, which needs the whole vehicle model)."""
     problems = Problems(source)
     for key in data:
-        if key not in ("fdi", "decision", "stale", "ftc", "service", "mqtt", "sensor_map"):
+        if key not in ("fdi", "decision", "stale", "ftc", "probe", "service", "mqtt", "sensor_map"):
             problems.lines.append(
-                f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, service, mqtt, sensor_map"
+                f"{source}: {key}: unknown section; expected fdi, decision, stale, ftc, probe, service, mqtt, "
+                "sensor_map"
             )
     for section, why in _RESERVED_SECTIONS.items():
         table = data.get(section)
@@ -278,6 +309,7 @@ def parse_monitor_config(
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
+    probe = _numbers(data.get("probe"), "probe", _PROBE_RULES, source, problems)
     merged = {**DecisionConfig().__dict__, **decision}
     if merged["clear_probability"] > merged["declare_probability"]:
         problems.lines.append(
@@ -291,5 +323,6 @@ def parse_monitor_config(
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
+        probe=ProbeConfig(**probe),
         source=source,
     )

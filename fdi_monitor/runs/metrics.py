@@ -23,7 +23,9 @@ FloatArray = NDArray[np.float64]
 
 def control_metrics(model: VehicleModel, trace: RunTrace, manoeuvre: Manoeuvre) -> dict[str, object]:
     """Issue-4 control metrics: climb-rate RMS error from the first fault onset to the end, attitude
-    and altitude excursions, and stability (attitude < 30 deg and body speeds < 20 m/s throughout)."""
+    and altitude excursions, and stability (attitude < 30 deg and body speeds < 20 m/s throughout);
+    ``attitude_rms_error_deg``: the RMS of the roll and pitch angles (the hover and the vertical climb hold
+    them level) over the same window as the climb-rate error."""
     if trace.x_true is None or trace.climb_rate_cmd_mps is None:
         return {}
     ix = model.state_index
@@ -38,8 +40,11 @@ def control_metrics(model: VehicleModel, trace: RunTrace, manoeuvre: Manoeuvre) 
     speed = float(np.max(np.abs(trace.x_true[:, [ix("u"), ix("v"), ix("w")]])))
     return {
         "controller": trace.controller,
+        "probe": trace.probe,
         "climb_rate_rms_error_mps": float(np.sqrt(np.mean((climb[after] - trace.climb_rate_cmd_mps[after]) ** 2))),
         "max_attitude_deg": attitude,
+        "attitude_rms_error_deg": float(np.degrees(np.sqrt(np.mean(
+            np.sum(trace.x_true[after][:, [ix("phi"), ix("theta")]] ** 2, axis=1))))),
         "max_altitude_error_m": float(np.max(np.abs(trace.x_true[:, ix("h")] - profile))),
         "max_body_speed_mps": speed,
         "stable": bool(attitude < 30.0 and speed < 20.0),

@@ -13,6 +13,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.control.ftc import MultipleModelController, design_gains
+from fdi_monitor.control.probe import DEFAULT_PROBE, check_probe_mode, make_probe
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.fdi.samples import ActuatorCommand
@@ -44,21 +45,27 @@ def run_simulation(
     *,
     seed: int | None = None,
     controller: Controller = "mm-ftc",
+    probe: str = DEFAULT_PROBE,
 ) -> RunTrace:
     """Fly ``scenario`` with the SITL plant, run the FDI pipeline on its samples and close the loop
     with ``controller``: ``mm-ftc`` (the posterior-blended LQR bank on the FDI estimate), ``nominal``
     (the no-failure LQR on the same estimate), ``oracle`` (switches to the true failure's LQR at onset;
-    an upper bound) or ``fcs`` (the SITL's built-in FCS on the true state; no reconfiguration)."""
+    an upper bound) or ``fcs`` (the SITL's built-in FCS on the true state; no reconfiguration).
+    ``probe`` (``off``, ``auto``, ``always``; :mod:`fdi_monitor.control.probe`) adds the designed probe to
+    the three LQR controllers' command (gated by the FDI's actuator posteriors for ``auto``); ``fcs``
+    flies without one."""
     from sim_bridge.plants import make_simulation
 
     if controller not in CONTROLLERS:
         raise ConfigError(f"--controller: expected one of {', '.join(CONTROLLERS)}, got {controller!r}")
+    check_probe_mode(probe)
     sim = make_simulation(model, scenario, seed=seed)
     pipe = FdiPipeline(model, config)
     ftc = None
     if controller != "fcs":
-        ftc = MultipleModelController(model, design_gains(model, model.spec.controller),
-                                      blend_rate_per_s=config.ftc.blend_rate_per_s)
+        gains = design_gains(model, model.spec.controller)
+        ftc = MultipleModelController(model, gains, blend_rate_per_s=config.ftc.blend_rate_per_s,
+                                      probe=make_probe(model, gains[0], config.probe, probe))
     nominal_w = np.zeros(model.n_actuators + 1)
     nominal_w[0] = 1.0
     n_ticks = round(scenario.duration_s * model.spec.base_rate_hz) + 1
@@ -78,13 +85,14 @@ def run_simulation(
             out = sim.actuate(None, tick_samples)
             weights[i] = nominal_w
         else:
+            fdi_weights = pipe.imm.controller_weights()
             if controller == "mm-ftc":
-                target = pipe.imm.controller_weights()
+                target = fdi_weights
             elif controller == "oracle":
                 target = _oracle_weights(model, sim.faults(), sim.t_s)
             else:
                 target = nominal_w
-            u = ftc.step(estimate, sim.climb_rate_cmd_mps(), target)
+            u = ftc.step(estimate, sim.climb_rate_cmd_mps(), target, t_s=sim.t_s, failure_mass=fdi_weights[1:])
             weights[i] = ftc.state.weights
             out = sim.actuate(u, tick_samples)
         driver.feed(ActuatorCommand(out.t_s, out.command_rad))
@@ -96,6 +104,6 @@ def run_simulation(
         cmd[i] = out.climb_rate_cmd_mps
         commands[i] = out.command_rad
     trace = driver.trace(sim.faults(), x_true=x_true, climb_rate_cmd_mps=cmd, controller=controller,
-                         commands=commands, blend_weights=weights)
+                         commands=commands, blend_weights=weights, probe="off" if ftc is None else probe)
     trace.t_s = t  # the plant's clock (the pipeline's tick times are the same grid)
     return trace

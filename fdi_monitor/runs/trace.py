@@ -47,6 +47,7 @@ class RunTrace:
     x_true: FloatArray | None = None
     climb_rate_cmd_mps: FloatArray | None = None
     controller: str = "none"
+    probe: str = "off"              # the MM-FTC's --probe (off when no LQR controller flew)
     commands: FloatArray | None = None
     blend_weights: FloatArray | None = None
 

@@ -1,0 +1,272 @@
+"""Probing benchmark: detection of the excitation-starved actuators against the tracking cost.
+
+    .venv/bin/python -m benchmarks.probe [--seeds N] [--jobs J] [--levels 5,10,20,40] [--quick]
+
+What is flown: ``fdi-monitor simulate``'s code path (:func:`fdi_monitor.runs.simulate.run_simulation`,
+MM-FTC, 5 % plant derivative scatter, the hover-to-climb: 2.5 m/s climb command from 2 s), 12 s runs.
+Failure runs: each probed actuator (flap_L, flap_R, elev, lon_L, lon_R) floating from an onset drawn
+uniformly in [3, 7] s per seed to the end; nominal runs: no fault. Every run is flown with the same seed
+(plant scatter, turbulence, sensor noise, onset) at every probe setting: ``off``, ``always`` at each
+level of ``probe.information_per_s`` (``--levels``; the designed information rate per second, which
+sets each actuator's amplitude, listed in the table) and ``auto`` at the configured level.
+
+Scored with :mod:`fdi_monitor.runs.metrics` (the scorer of ``simulate``): ``metrics()['faults']`` for the
+declaration of the right mode (``floating``) on the failed actuator, the delay from onset, also any mode
+on the right target (``stuck`` for a floating actuator is the named alternative: a floating actuator is
+one stuck at trim); ``false_declarations`` in the nominal runs (and on other targets in the failure
+runs); ``control_metrics()`` for the climb-rate RMS error (m/s) and the roll/pitch RMS (deg) from onset
+(nominal: the whole run) to the end. The cost is the per-seed difference against the ``off`` run on the
+same seed and case (mean and worst).
+
+Results: ``benchmarks/results/probe.md`` and ``probe.png`` (``--quick``: stdout only).
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing
+import statistics
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from fdi_monitor.config import load_monitor_config, load_vehicle
+from fdi_monitor.control.lqr import design_lqr
+from fdi_monitor.control.probe import design_probe
+from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.runs.metrics import control_metrics, metrics
+from fdi_monitor.runs.simulate import run_simulation
+
+RESULTS = Path(__file__).resolve().parent / "results"
+TARGETS = ("flap_L", "flap_R", "elev", "lon_L", "lon_R")
+CASES = (*TARGETS, "nominal")
+WITHIN_S = 1.0
+
+Setting = tuple[str, float]           # (mode, information_per_s)
+Job = tuple[str, int, Setting, float]  # case, seed, setting, duration
+
+
+def onset_s(seed: int) -> float:
+    return float(np.random.default_rng(1000 + seed).uniform(3.0, 7.0))
+
+
+def scenario(case: str, seed: int, duration_s: float) -> Scenario:
+    faults = () if case == "nominal" else (FaultSpec(f"actuator:{case}", "floating", onset_s(seed)),)
+    return Scenario(name=f"probe-{case}", duration_s=duration_s, seed=seed,
+                    manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5),
+                    plant=PlantOptions(derivative_scatter=0.05), faults=faults, source="benchmarks/probe.py")
+
+
+def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
+    case, seed, setting, duration_s = job
+    mode, level = setting
+    model = load_vehicle()
+    config = load_monitor_config()
+    if mode != "off":
+        config = replace(config, probe=replace(config.probe, information_per_s=level))
+    sc = scenario(case, seed, duration_s)
+    trace = run_simulation(model, config, sc, seed=seed, controller="mm-ftc", probe=mode)
+    m = metrics(model, trace)
+    c = control_metrics(model, trace, sc.manoeuvre)
+    row: dict[str, object] = {
+        "climb": float(c["climb_rate_rms_error_mps"]),  # type: ignore[arg-type]
+        "attitude": float(c["attitude_rms_error_deg"]),  # type: ignore[arg-type]
+        "finite": bool(np.all(np.isfinite(trace.x_true))) if trace.x_true is not None else False,
+        "false": len(m["false_declarations"]),  # type: ignore[arg-type]
+        "delay": None, "any_delay": None,
+    }
+    if case != "nominal":
+        f = m["faults"][0]  # type: ignore[index]
+        row["delay"] = f["delay_s"] if f["detected"] else None
+        start = sc.faults[0].start_s
+        anym = [e.t_s - start for e in trace.events
+                if e.action == "declared" and e.target == f"actuator:{case}" and e.t_s >= start]
+        row["any_delay"] = round(anym[0], 6) if anym else None
+        # a declaration on the failed target in another mode is not a false alarm of the probe
+        row["false"] = sum(1 for e in m["false_declarations"]  # type: ignore[attr-defined]
+                           if e["target"] != f"actuator:{case}")
+    return case, seed, setting, row
+
+
+def label(setting: Setting) -> str:
+    mode, level = setting
+    return "off" if mode == "off" else f"{mode} {level:g}/s"
+
+
+def amplitudes(levels: list[float]) -> dict[float, str]:
+    """Per level: each probed actuator's own amplitude (deg) and the travel scale."""
+    model = load_vehicle()
+    config = load_monitor_config()
+    gain = design_lqr(model, model.spec.controller)
+    out = {}
+    for level in levels:
+        d = design_probe(model, gain, replace(config.probe, information_per_s=level))
+        names = [model.actuators.names[j] for j in d.targets]
+        out[level] = ", ".join(f"{n} {np.degrees(a):.1f}" for n, a in zip(names, d.amplitudes_rad, strict=True))
+        if d.scale < 1.0:
+            out[level] += f" (travel-limited x{d.scale:.2f})"
+    return out
+
+
+def summarise(results: list[tuple[str, int, Setting, dict[str, object]]], settings: list[Setting]) -> dict:
+    by = {(c, s, st): r for c, s, st, r in results}
+    seeds = sorted({s for _, s, _, _ in results})
+    out: dict = {}
+    for st in settings:
+        for case in CASES:
+            rows = [by[(case, s, st)] for s in seeds if (case, s, st) in by]
+            base = [by[(case, s, ("off", 0.0))] for s in seeds if (case, s, ("off", 0.0)) in by]
+            d_climb = [r["climb"] - b["climb"] for r, b in zip(rows, base, strict=True)]
+            d_att = [r["attitude"] - b["attitude"] for r, b in zip(rows, base, strict=True)]
+            delays = [r["delay"] for r in rows if r["delay"] is not None]
+            anyd = [r["any_delay"] for r in rows if r["any_delay"] is not None]
+            out[(st, case)] = {
+                "runs": len(rows),
+                "rate": len(delays) / len(rows) if rows else 0.0,
+                "within": sum(1 for d in delays if d <= WITHIN_S) / len(rows) if rows else 0.0,
+                "median": statistics.median(delays) if delays else None,
+                "worst": max(delays) if delays else None,
+                "any_within": sum(1 for d in anyd if d <= WITHIN_S) / len(rows) if rows else 0.0,
+                "any_median": statistics.median(anyd) if anyd else None,
+                "false": sum(int(r["false"]) for r in rows),
+                "finite": all(bool(r["finite"]) for r in rows),
+                "climb": statistics.mean(r["climb"] for r in rows),
+                "attitude": statistics.mean(r["attitude"] for r in rows),
+                "d_climb": statistics.mean(d_climb), "d_climb_worst": max(d_climb),
+                "d_att": statistics.mean(d_att), "d_att_worst": max(d_att),
+            }
+    return out
+
+
+def _f(v: float | None, fmt: str = "{:.2f}") -> str:
+    return "n/a" if v is None else fmt.format(v)
+
+
+def tables(summary: dict, settings: list[Setting]) -> str:
+    lines = ["### Detection (right mode `floating`; in brackets: any mode on the failed actuator)", "",
+             "| probe | actuator | runs | declared | within 1.0 s | median / worst delay (s) | any mode within 1.0 s, median |",
+             "|---|---|---:|---:|---:|---:|---:|"]
+    for st in settings:
+        for case in TARGETS:
+            s = summary[(st, case)]
+            lines.append(f"| {label(st)} | {case} | {s['runs']} | {s['rate']:.0%} | {s['within']:.0%} "
+                         f"| {_f(s['median'])} / {_f(s['worst'])} | {s['any_within']:.0%}, {_f(s['any_median'])} |")
+    lines += ["", "### Tracking cost against `off` on the same seeds (mean / worst of the per-seed differences)", "",
+              "| probe | runs | climb-rate RMS error, m/s | extra | attitude RMS, deg | extra | false declarations "
+              "(other targets) | finite |",
+              "|---|---|---:|---:|---:|---:|---:|---|"]
+    for st in settings:
+        for group, cases in (("nominal", ("nominal",)), ("failure runs", TARGETS)):
+            rows = [summary[(st, c)] for c in cases]
+            n = sum(r["runs"] for r in rows)
+            climb = statistics.mean(r["climb"] for r in rows)
+            att = statistics.mean(r["attitude"] for r in rows)
+            dc = statistics.mean(r["d_climb"] for r in rows)
+            dcw = max(r["d_climb_worst"] for r in rows)
+            da = statistics.mean(r["d_att"] for r in rows)
+            daw = max(r["d_att_worst"] for r in rows)
+            false = sum(r["false"] for r in rows)
+            fin = all(r["finite"] for r in rows)
+            lines.append(f"| {label(st)} | {group} ({n}) | {climb:.4f} | {dc:+.4f} / {dcw:+.4f} | {att:.3f} "
+                         f"| {da:+.3f} / {daw:+.3f} | {false} | {'yes' if fin else 'NO'} |")
+    return "\n".join(lines)
+
+
+def plot(summary: dict, settings: list[Setting], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    always = [st for st in settings if st[0] in ("off", "always")]
+    x = [st[1] for st in always]
+    fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    for case in TARGETS:
+        axes[0].plot(x, [100 * summary[(st, case)]["within"] for st in always], "o-", label=case)
+        axes[1].plot(x, [summary[(st, case)]["median"] if summary[(st, case)]["median"] is not None else np.nan
+                         for st in always], "o-", label=case)
+    axes[0].axhline(99, color="k", ls=":", lw=0.8)
+    axes[0].set_ylabel("declared floating within 1.0 s [%]")
+    axes[1].axhline(1.0, color="k", ls=":", lw=0.8)
+    axes[1].axhline(0.5, color="grey", ls=":", lw=0.8)
+    axes[1].set_ylabel("median delay [s] (declared runs)")
+    for group, cases, marker in (("nominal", ("nominal",), "s"), ("failure runs", TARGETS, "o")):
+        dc = [statistics.mean(summary[(st, c)]["d_climb"] for c in cases) for st in always]
+        da = [statistics.mean(summary[(st, c)]["d_att"] for c in cases) for st in always]
+        axes[2].plot(x, dc, f"{marker}-", color="tab:blue", label=f"climb-rate RMS, m/s ({group})")
+        axes[2].plot(x, [v / 25.0 for v in da], f"{marker}--", color="tab:red",
+                     label=f"attitude RMS / 25, deg ({group})")
+    axes[2].axhline(0.02, color="k", ls=":", lw=0.8)
+    axes[2].set_ylabel("extra error against off (limit 0.02 m/s, 0.5 deg)")
+    for ax in axes:
+        ax.set_xlabel("probe information per second (0 = off)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.suptitle("MM-FTC probing, always on: detection of floating actuators against tracking cost "
+                 "(Eagle-Eye, 5 % scatter, hover-to-climb)", fontsize=10)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--seeds", type=int, default=8)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--duration-s", type=float, default=12.0)
+    p.add_argument("--levels", default="5,10,20,40", help="probe.information_per_s levels for 'always'")
+    p.add_argument("--quick", action="store_true", help="flap_L and nominal, one seed, one level, 9 s")
+    args = p.parse_args(argv)
+    levels = [float(v) for v in args.levels.split(",")]
+    config = load_monitor_config()
+    settings: list[Setting] = [("off", 0.0), *(("always", v) for v in levels),
+                               ("auto", config.probe.information_per_s)]
+    cases = CASES
+    seeds = range(1, args.seeds + 1)
+    duration = args.duration_s
+    if args.quick:
+        settings = [("off", 0.0), ("always", levels[-1])]
+        cases = ("flap_L", "nominal")
+        seeds = range(1, 2)
+        duration = 9.0
+    jobs: list[Job] = [(c, s, st, duration) for c in cases for s in seeds for st in settings]
+    started = time.perf_counter()
+    results = []
+    if args.jobs <= 1:
+        results = [_run(j) for j in jobs]
+    else:
+        with multiprocessing.get_context("spawn").Pool(args.jobs) as pool:
+            for i, r in enumerate(pool.imap_unordered(_run, jobs), 1):
+                results.append(r)
+                print(f"\r{i}/{len(jobs)} runs", end="", flush=True)
+        print()
+    wall = time.perf_counter() - started
+    if args.quick:
+        for c, s, st, r in sorted(results, key=lambda x: (x[0], x[2])):
+            print(c, s, label(st), r)
+        return 0
+    summary = summarise(results, settings)
+    amp = amplitudes(levels + [config.probe.information_per_s])
+    text = (
+        f"Probing benchmark: {len(TARGETS)} floating actuators + nominal, seeds 1-{args.seeds}, {duration:g} s "
+        f"hover-to-climb runs (2.5 m/s from 2 s), onset uniform in [3, 7] s, 5 % plant derivative scatter, "
+        f"MM-FTC; {len(jobs)} runs, wall {wall:.0f} s on {args.jobs} processes.\n\n"
+        "Command: `.venv/bin/python -m benchmarks.probe "
+        f"--seeds {args.seeds} --jobs {args.jobs} --levels {args.levels}`\n\n"
+        "Probe amplitudes per level (each probed actuator's own sine, deg; `information_per_s`, the design "
+        "target, sets them):\n\n" + "\n".join(f"- {v:g}/s: {amp[v]}" for v in amp) + "\n\n"
+        + tables(summary, settings) + "\n"
+    )
+    print(text)
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "probe_table.md").write_text(text)
+    plot(summary, settings, RESULTS / "probe.png")
+    print(f"wrote {RESULTS / 'probe_table.md'} and {RESULTS / 'probe.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
