@@ -146,7 +146,8 @@ def _f(v: float | None, fmt: str = "{:.2f}") -> str:
 
 def tables(summary: dict, settings: list[Setting]) -> str:
     lines = ["### Detection (right mode `floating`; in brackets: any mode on the failed actuator)", "",
-             "| probe | actuator | runs | declared | within 1.0 s | median / worst delay (s) | any mode within 1.0 s, median |",
+             "| probe | actuator | runs | declared | within 1.0 s | median / worst delay (s) "
+             "| any mode within 1.0 s, median |",
              "|---|---|---:|---:|---:|---:|---:|"]
     for st in settings:
         for case in TARGETS:
@@ -249,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
             print(c, s, label(st), r)
         return 0
     summary = summarise(results, settings)
-    amp = amplitudes(levels + [config.probe.information_per_s])
+    amp = amplitudes([*levels, config.probe.information_per_s])
     text = (
         f"Probing benchmark: {len(TARGETS)} floating actuators + nominal, seeds 1-{args.seeds}, {duration:g} s "
         f"hover-to-climb runs (2.5 m/s from 2 s), onset uniform in [3, 7] s, 5 % plant derivative scatter, "

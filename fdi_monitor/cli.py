@@ -19,6 +19,7 @@ from fdi_monitor.config import (
     monitor_config_for,
     read_signing_key,
 )
+from fdi_monitor.control.probe import DEFAULT_PROBE, PROBE_MODES
 from fdi_monitor.errors import ConfigError, FdiError
 
 if TYPE_CHECKING:
@@ -45,6 +46,9 @@ def _broker(text: str) -> tuple[str, int]:
     return host, int(port_text) if sep else 1883
 
 
+PROBE_HELP = (f"the MM-FTC's probe on the actuators it barely moves (flaperons, elevator, cyclics in hover): off, "
+              f"auto (while the FDI is unsure of one), always (default {DEFAULT_PROBE}; amplitude and frequency: "
+              "[probe] of the monitor configuration)")
 CONFIG_HELP = ("monitor configuration file (default: <vehicle>-monitor.toml beside the vehicle file if there is one, "
                "else the bundled config/monitor.toml)")
 
@@ -61,6 +65,7 @@ def build_parser() -> argparse.ArgumentParser:
                      help="who flies: mm-ftc (posterior-blended LQRs on the FDI estimate, default), nominal "
                      "(the no-failure LQR on the same estimate), oracle (the true failure's LQR from onset), "
                      "fcs (the SITL's built-in FCS on the true state)")
+    sim.add_argument("--probe", choices=PROBE_MODES, default=DEFAULT_PROBE, help=PROBE_HELP)
     sim.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE, help="vehicle model file")
     sim.add_argument("--config", type=config_file, help=CONFIG_HELP)
     rp = sub.add_parser("replay", help="run the FDI pipeline on a recorded .tlog and write the report files")
@@ -83,6 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", type=config_file, help=CONFIG_HELP)
     run.add_argument("--vehicle", type=config_file, default=DEFAULT_VEHICLE)
     run.add_argument("--ftc", action="store_true", help="stream SET_ACTUATOR_CONTROL_TARGET from the MM-FTC")
+    run.add_argument("--probe", choices=PROBE_MODES, help=f"with --ftc: {PROBE_HELP}")
     run.add_argument("--out", action="append", default=[], metavar="URL",
                      help="extra link (repeatable, e.g. a GCS) that gets a copy of events, indicators and heartbeats")
     run.add_argument("--scenario", type=config_file,
@@ -186,16 +192,17 @@ def _simulate(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise ConfigError(f"{out}: cannot create the report directory ({exc.strerror or exc})") from exc
     started = time.perf_counter()
-    trace = run_simulation(model, config, scenario, seed=seed, controller=args.controller)
+    trace = run_simulation(model, config, scenario, seed=seed, controller=args.controller, probe=args.probe)
     wall = time.perf_counter() - started
     m = metrics(model, trace)
     m["control"] = control_metrics(model, trace, scenario.manoeuvre)
     m["wall_time_s"] = round(wall, 3)
     report.write_result(out, scenario=scenario.name, seed=seed, duration_s=scenario.duration_s, trace=trace, metrics=m)
     report.write_indicators(out, trace)
-    title = f"{scenario.name} (seed {seed}, {args.controller})"
+    probe = "" if args.controller == "fcs" else f", probe {args.probe}"
+    title = f"{scenario.name} (seed {seed}, {args.controller}{probe})"
     figures = [] if args.no_plots else report.write_figures(out, model, trace, title)
-    print(f"scenario {scenario.name!r} seed {seed}, controller {args.controller}: "
+    print(f"scenario {scenario.name!r} seed {seed}, controller {args.controller}{probe}: "
           f"{scenario.duration_s:g} s simulated in {wall:.2f} s")
     for e in trace.events:
         print(f"  t={e.t_s:7.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.3f}")
@@ -229,6 +236,9 @@ def _run(args: argparse.Namespace) -> int:
     from fdi_monitor.live.fleet import parse_sysids
 
     sysids = parse_sysids(args.sysid)
+    if args.probe is not None and not args.ftc:
+        raise ConfigError(f"--probe {args.probe}: the probe is the MM-FTC's; it needs --ftc")
+    args.probe = args.probe or DEFAULT_PROBE
     for url in (args.link, *args.out):
         parse_url(url)  # a bad connection string fails here, before the tlog is created
     model, config, sensor_map, scenario = _load_configuration(args.vehicle, args.config, args.scenario)
@@ -243,7 +253,7 @@ def _run(args: argparse.Namespace) -> int:
         host, port = args.mqtt
         mqtt = MqttOptions(host=host, port=port, sysid=args.sysid)
     options = ServiceOptions(
-        link=args.link, ftc=args.ftc, manoeuvre=manoeuvre, tlog=args.tlog, vehicle_sysid=args.sysid,
+        link=args.link, ftc=args.ftc, probe=args.probe, manoeuvre=manoeuvre, tlog=args.tlog, vehicle_sysid=args.sysid,
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key), mqtt=mqtt,
         mirrors=tuple(args.out),
     )
@@ -272,7 +282,8 @@ def _run_fleet(args: argparse.Namespace, sysids: tuple[int, ...], model: Vehicle
         host, port = args.mqtt
         mqtt = MqttOptions(host=host, port=port, sysid=sysids[0])  # each vehicle gets its own sysid
     options = ServiceOptions(
-        link=args.link, ftc=args.ftc, manoeuvre=None if scenario is None else scenario.manoeuvre, tlog=args.tlog,
+        link=args.link, ftc=args.ftc, probe=args.probe, manoeuvre=None if scenario is None else scenario.manoeuvre,
+        tlog=args.tlog,
         signing_key=None if args.signing_key is None else read_signing_key(args.signing_key), mqtt=mqtt,
         mirrors=tuple(args.out),
     )

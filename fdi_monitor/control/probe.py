@@ -44,7 +44,6 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-import scipy.linalg
 from numpy.typing import NDArray
 
 from fdi_monitor.control.lqr import LqrGain, augmented_system
@@ -90,6 +89,8 @@ def _noise_weight(model: VehicleModel) -> FloatArray:
 def natural_information(model: VehicleModel, nominal: LqrGain) -> FloatArray:
     """Per actuator, the Fisher information per second its own motion under the nominal LQR closed loop
     in hover gives about its effectiveness: ``E[u_j^2] b_j' Qc^-1 b_j`` (module docstring)."""
+    import scipy.linalg  # here: the command line imports this module for its option names
+
     spec = model.spec.controller
     phi, gamma = augmented_system(model, spec, model.Bd)
     idx = list(nominal.state_index)
@@ -155,7 +156,7 @@ def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -
     peak = np.abs(directions).sum(axis=1) / half if len(targets) else np.zeros(m)
     limit = settings.max_travel_fraction
     scale = 1.0 if not len(targets) or float(peak.max()) <= limit else limit / float(peak.max())
-    freqs = settings.frequency_hz + settings.frequency_step_hz * np.arange(len(targets))
+    freqs: FloatArray = settings.frequency_hz + settings.frequency_step_hz * np.arange(len(targets), dtype=np.float64)
     if len(targets) and float(freqs.max()) >= 0.5 / model.dt_s:
         raise ConfigError(
             f"probe: the highest probe frequency {float(freqs.max()):g} Hz is not below the control rate's "

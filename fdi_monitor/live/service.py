@@ -39,6 +39,7 @@ from pathlib import Path
 from typing import Any
 
 from fdi_monitor.control.ftc import MultipleModelController, design_gains
+from fdi_monitor.control.probe import DEFAULT_PROBE, make_probe
 from fdi_monitor.control.reference import climb_rate_command
 from fdi_monitor.errors import InputError
 from fdi_monitor.fdi.decision import Event
@@ -73,6 +74,7 @@ _NOT_DROPS = frozenset({"control_sent", "mirror_input_ignored", "restarts", "sta
 class ServiceOptions:
     link: str
     ftc: bool = False
+    probe: str = DEFAULT_PROBE             # with ftc: the MM-FTC's --probe (off | auto | always)
     manoeuvre: Manoeuvre | None = None     # the climb-rate reference the MM-FTC tracks (None: hover)
     tlog: Path | None = None
     signing_key: bytes | None = None
@@ -127,7 +129,7 @@ class MonitorService:
             gains = self.ftc_gains
             if gains is None:
                 gains = design_gains(self.model, self.model.spec.controller)
-            self.ftc = MultipleModelController(self.model, gains, blend_rate_per_s=self.config.ftc.blend_rate_per_s)
+            self.ftc = self._controller(gains)
         self._bank_of = {b.name: i for i, b in enumerate(self.pipeline.imm.banks)}
         if self.warm:
             warm_up(self.model, self.config)
@@ -291,8 +293,13 @@ class MonitorService:
         self._emit(self.driver.feed(restart))
         self.watchdog.forget()  # the new timeline's sensors are watched from their first sample on
         if self.ftc is not None:
-            self.ftc = MultipleModelController(self.model, self.ftc.gains,
-                                               blend_rate_per_s=self.config.ftc.blend_rate_per_s)
+            self.ftc = self._controller(self.ftc.gains)
+
+    def _controller(self, gains: Any) -> MultipleModelController:
+        """A fresh MM-FTC (blend, integrator and probe as new) on the designed LQR bank."""
+        probe = make_probe(self.model, gains[0], self.config.probe, self.options.probe)
+        return MultipleModelController(self.model, gains, blend_rate_per_s=self.config.ftc.blend_rate_per_s,
+                                       probe=probe)
 
     def _send(self, msgs: Sequence[Any], mirror: bool) -> None:
         """To the vehicle's link, its tlog and (unless ``mirror`` is False) the mirrors, packed into as
@@ -319,7 +326,7 @@ class MonitorService:
         ramp = self.model.spec.controller.climb_ramp_s
         climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp)
         weights = self.pipeline.imm.controller_weights()
-        u = ftc.step(self.pipeline.estimate(), climb, weights)
+        u = ftc.step(self.pipeline.estimate(), climb, weights, t_s=t)
         self.outputs.control(t, self.model.actuators.normalise(u))
         self.counters["control_sent"] += 1
 
