@@ -147,7 +147,8 @@ def test_bad_flag_value_exits_2(tmp_path, capsys) -> None:  # type: ignore[no-un
 
 def test_probe_settings_are_checked() -> None:
     with pytest.raises(ConfigError) as exc:
-        parse_monitor_config({"probe": {"frequency_hz": 0, "max_travel_fraction": 1.5, "amplitude": 1}}, source="m.toml")
+        parse_monitor_config({"probe": {"frequency_hz": 0, "max_travel_fraction": 1.5, "amplitude": 1}},
+                             source="m.toml")
     text = str(exc.value)
     assert "m.toml: probe.frequency_hz: expected a number > 0, got 0" in text
     assert "m.toml: probe.max_travel_fraction: expected a number in (0, 1), got 1.5" in text
@@ -162,7 +163,8 @@ def test_nyquist_is_refused(model: VehicleModel, nominal: LqrGain) -> None:
 
 
 def _floating(name: str, seed: int) -> Scenario:
-    return Scenario(name="probe-test", duration_s=8.0, seed=seed, manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5),
+    return Scenario(name="probe-test", duration_s=8.0, seed=seed,
+                    manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5),
                     plant=PlantOptions(derivative_scatter=0.05),
                     faults=(FaultSpec(f"actuator:{name}", "floating", 4.0),), source="test")
 
