@@ -105,8 +105,8 @@ def amplitudes(levels: list[float]) -> dict[float, str]:
         d = design_probe(model, gain, replace(config.probe, information_per_s=level))
         names = [model.actuators.names[j] for j in d.targets]
         out[level] = ", ".join(f"{n} {np.degrees(a):.1f}" for n, a in zip(names, d.amplitudes_rad, strict=True))
-        if d.scale < 1.0:
-            out[level] += f" (travel-limited x{d.scale:.2f})"
+        if np.any(d.scales < 1.0):
+            out[level] += " (travel-limited: x" + ", x".join(f"{v:.2f}" for v in d.scales) + ")"
     return out
 
 

@@ -52,7 +52,7 @@ def test_the_starved_actuators_come_from_the_model(model: VehicleModel, nominal:
 def test_amplitude_tops_the_information_up_to_the_design_rate(model: VehicleModel, nominal: LqrGain) -> None:
     settings = ProbeConfig(information_per_s=5.0, max_travel_fraction=0.99)
     d = design_probe(model, nominal, settings)
-    assert d.scale == 1.0  # not travel-limited at this level
+    assert np.all(d.scales == 1.0)  # not travel-limited at this level
     info = natural_information(model, nominal)
     G = model.B.T @ (_weight(model)[:, None] * model.B)
     for k, j in enumerate(d.targets):
@@ -107,7 +107,7 @@ def test_off_is_no_probe_at_all(model: VehicleModel, nominal: LqrGain) -> None:
 
 
 def test_auto_probes_only_while_the_fdi_is_unsure(model: VehicleModel, nominal: LqrGain) -> None:
-    settings = ProbeConfig(auto_on_mass=0.02, auto_hold_s=0.5)
+    settings = ProbeConfig(auto_on_mass=0.02, auto_hold_s=0.5, auto_period_s=0.0)
     d = design_probe(model, nominal, settings)
     gen = ProbeGenerator(d, "auto", settings)
     quiet = np.full(model.n_actuators, 0.001)

@@ -31,10 +31,14 @@ Everything comes from the vehicle model (:func:`design_probe`):
 - The whole probe is scaled down, if need be, so that its peak stays within ``max_travel_fraction`` of
   every actuator's half-travel.
 
-Gating (:class:`ProbeGenerator`): ``off`` (no probe), ``always``, or ``auto``: a target is probed while the
-FDI's failure mass on it (the MM-FTC's blend target for that actuator's controller) is at least
-``auto_on_mass``, and for ``auto_hold_s`` after; it fades in and out over ``_RAMP_S``. The core takes
-the FDI's output as numbers (``failure_mass``) and never imports the FDI.
+Gating (:class:`ProbeGenerator`): ``off`` (no probe), ``always``, or ``auto``, a built-in test: every
+target is probed for ``auto_burst_s`` out of every ``auto_period_s`` of vehicle time, and besides while
+the FDI's failure mass on it (the MM-FTC's blend target for that actuator's controller) is at least
+``auto_on_mass`` and for ``auto_hold_s`` after, so a burst that finds a failure goes on until the FDI
+has decided. (The failure mass alone cannot start the probe: without excitation there is no evidence,
+and the posterior of an unexcited actuator's failure sits at the prior, about 5e-4 here.) The probe
+fades in and out over ``_RAMP_S``. The core takes the FDI's output as numbers (``failure_mass``) and
+never imports the FDI.
 """
 
 from __future__ import annotations
@@ -61,6 +65,9 @@ PROBE_MODES: tuple[ProbeMode, ...] = ("off", "auto", "always")
 DEFAULT_PROBE: ProbeMode = "always"
 #: the probe fades in and out over this time (a switched-on sine would step the actuators)
 _RAMP_S = 0.05
+#: an actuator cancels a probed one only if its authority (weighted effect at full travel) is at least this
+#: many times the probed one's: a comparable effector would spend its own travel (its own probe's) on it
+_CANCEL_AUTHORITY = 2.0
 #: cancellation regularisation, relative to the target's own weighted effect at full travel: the price of
 #: moving a cancelling effector through its travel. Small enough that the flaperons' effect is cancelled
 #: almost exactly (through the collectives and cyclics: 4 % of it is left), large enough that the cyclics
@@ -114,7 +121,7 @@ class ProbeDesign:
     amplitudes_rad: FloatArray        # per target: its own deflection amplitude
     directions: FloatArray            # (actuators, targets): deflection per unit sine, rad (amplitude in)
     frequencies_hz: FloatArray        # per target
-    scale: float                      # the travel limit's reduction (1: none)
+    scales: FloatArray                # per target: the travel limit's reduction (1: none)
 
     def residual(self, model: VehicleModel) -> FloatArray:
         """The probe's effect through the healthy model: ``B @ directions`` (states x targets, state
@@ -127,7 +134,7 @@ def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -
     """Design the probe from the vehicle model (module docstring). A vehicle with no starved actuator
     gets an empty design (no targets)."""
     natural = natural_information(model, nominal)
-    targets = tuple(int(j) for j in np.flatnonzero(natural < settings.starved_information_per_s))
+    targets = [int(j) for j in np.flatnonzero(natural < settings.starved_information_per_s)]
     m = model.n_actuators
     w = _noise_weight(model)
     B = model.B
@@ -142,10 +149,9 @@ def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -
             raise ConfigError(f"{model.source}: probe: actuator {model.actuators.names[j]!r} has no effect in B")
         deficit = max(settings.information_per_s - float(natural[j]), 0.0)
         amplitudes[k] = math.sqrt(2.0 * deficit / own)
-        # v = e_j + E z over the other actuators, in travel fractions: minimise the weighted effect plus
-        # lambda |z / half|^2 (normal equations of a small symmetric positive-definite system)
-        # a weaker effector cannot cancel a stronger one within its travel: cancel through the stronger
-        others = [i for i in range(m) if i != j and authority[i] > authority[j]]
+        # v = e_j + E z over the cancelling actuators, in travel fractions: minimise the weighted effect
+        # plus lambda |z / half|^2 (normal equations of a small symmetric positive-definite system)
+        others = [i for i in range(m) if i != j and authority[i] >= _CANCEL_AUTHORITY * authority[j]]
         lam = _LAMBDA * own * half[j] ** 2
         v = np.zeros(m)
         v[j] = 1.0
@@ -153,16 +159,30 @@ def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -
             lhs = G[np.ix_(others, others)] + lam * np.diag(1.0 / half[others] ** 2)
             v[others] = -np.linalg.solve(lhs, G[others, j])
         directions[:, k] = amplitudes[k] * v
-    peak = np.abs(directions).sum(axis=1) / half if len(targets) else np.zeros(m)
-    limit = settings.max_travel_fraction
-    scale = 1.0 if not len(targets) or float(peak.max()) <= limit else limit / float(peak.max())
-    freqs: FloatArray = settings.frequency_hz + settings.frequency_step_hz * np.arange(len(targets), dtype=np.float64)
+    # the travel limit: while an actuator's peak (every target's share at once) exceeds it, scale down
+    # the targets that use it (the others keep their amplitude)
+    limit = settings.max_travel_fraction * half
+    scales = np.ones(len(targets))
+    for _ in range(4 * m):
+        peak = np.abs(directions * scales).sum(axis=1)
+        over = peak / limit
+        worst = int(np.argmax(over))
+        if not len(targets) or over[worst] <= 1.0 + 1e-12:
+            break
+        users = np.abs(directions[worst]) > 0.0
+        scales[users] /= over[worst]
+    # distinct frequencies; the highest to the targets whose effect is cancelled least (the effect on the
+    # attitude of an acceleration falls with the square of the frequency)
+    residual = np.linalg.norm(np.sqrt(w)[:, None] * (B @ directions), axis=0)
+    order = np.argsort(residual, kind="stable")        # least residual first: lowest frequency
+    freqs: FloatArray = np.empty(len(targets))
+    freqs[order] = settings.frequency_hz + settings.frequency_step_hz * np.arange(len(targets), dtype=np.float64)
     if len(targets) and float(freqs.max()) >= 0.5 / model.dt_s:
         raise ConfigError(
             f"probe: the highest probe frequency {float(freqs.max()):g} Hz is not below the control rate's "
             f"Nyquist frequency {0.5 / model.dt_s:g} Hz (frequency_hz, frequency_step_hz)"
         )
-    return ProbeDesign(targets, natural, amplitudes * scale, directions * scale, freqs, scale)
+    return ProbeDesign(tuple(targets), natural, amplitudes * scales, directions * scales, freqs, scales)
 
 
 class ProbeGenerator:
@@ -196,9 +216,11 @@ class ProbeGenerator:
         if self.mode == "always":
             want = np.ones(len(d.targets))
         else:
+            st = self.settings
             mass = np.asarray(failure_mass, dtype=float)[self._targets]
-            self._last_uncertain_s[mass >= self.settings.auto_on_mass] = t_s
-            want = (t_s - self._last_uncertain_s <= self.settings.auto_hold_s).astype(float)
+            self._last_uncertain_s[mass >= st.auto_on_mass] = t_s
+            burst = st.auto_period_s > 0 and math.fmod(t_s, st.auto_period_s) < st.auto_burst_s
+            want = ((t_s - self._last_uncertain_s <= st.auto_hold_s) | burst).astype(float)
         step = dt / _RAMP_S if dt > 0 else 1.0
         self._envelope += np.clip(want - self._envelope, -step, step)
         phase = np.sin(2.0 * np.pi * d.frequencies_hz * t_s)

@@ -109,9 +109,13 @@ class ProbeConfig:
     frequency_step_hz: float = 1.5
     #: the whole probe's peak stays within this fraction of every actuator's half-travel
     max_travel_fraction: float = 0.8
-    #: ``--probe auto``: an actuator is probed while the FDI's failure mass on it is at least this ...
+    #: ``--probe auto`` (a built-in test): every probed actuator for ``auto_burst_s`` of every
+    #: ``auto_period_s`` (0: no bursts) ...
+    auto_period_s: float = 2.0
+    auto_burst_s: float = 1.0
+    #: ... and besides while the FDI's failure mass on it is at least ``auto_on_mass`` and for
+    #: ``auto_hold_s`` after
     auto_on_mass: float = 0.01
-    #: ... and for this long after
     auto_hold_s: float = 1.0
 
 
@@ -169,6 +173,8 @@ _PROBE_RULES: dict[str, tuple[float, float, bool]] = {
     "frequency_hz": (0.0, math.inf, False),
     "frequency_step_hz": (0.0, math.inf, True),
     "max_travel_fraction": (0.0, 1.0, False),
+    "auto_period_s": (0.0, 3600.0, True),
+    "auto_burst_s": (0.0, 3600.0, True),
     "auto_on_mass": (0.0, 1.0, True),
     "auto_hold_s": (0.0, 600.0, True),
 }
