@@ -126,6 +126,23 @@ def test_auto_probes_only_while_the_fdi_is_unsure(model: VehicleModel, nominal: 
     assert not np.any(after[-1]) and not gen.active.any()
 
 
+def test_auto_runs_a_periodic_built_in_test(model: VehicleModel, nominal: LqrGain) -> None:
+    settings = ProbeConfig(auto_period_s=2.0, auto_burst_s=0.5)
+    gen = ProbeGenerator(design_probe(model, nominal, settings), "auto", settings)
+    quiet = np.zeros(model.n_actuators)
+    dt = model.dt_s
+    out, active = [], []
+    for k in range(400):  # 0 .. 4 s
+        out.append(gen.signal(k * dt, quiet))
+        active.append(gen.active.all())
+    t = np.arange(400) * dt
+    burst = np.fmod(t, 2.0) < 0.5
+    idle = np.fmod(t, 2.0) >= 0.6  # after the 0.05 s fade-out
+    assert np.all(np.array(active)[burst]) and not np.any(np.array(active)[idle])
+    assert not np.any(np.array(out)[idle])
+    assert np.mean(np.abs(np.array(out)[burst]).max(axis=1) > 1e-3) > 0.9
+
+
 def test_bad_mode_is_a_named_error(model: VehicleModel) -> None:
     with pytest.raises(ConfigError, match=r"--probe: expected one of off, auto, always, got 'sometimes'"):
         check_probe_mode("sometimes")

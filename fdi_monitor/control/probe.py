@@ -132,21 +132,21 @@ class ProbeDesign:
 
 def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -> ProbeDesign:
     """Design the probe from the vehicle model (module docstring). A vehicle with no starved actuator
-    gets an empty design (no targets)."""
+    gets an empty design (no targets: the probe is zero)."""
     natural = natural_information(model, nominal)
-    targets = [int(j) for j in np.flatnonzero(natural < settings.starved_information_per_s)]
     m = model.n_actuators
     w = _noise_weight(model)
     B = model.B
     half = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
     G = B.T @ (w[:, None] * B)                 # b_i' Qc^-1 b_k
+    # an actuator acting only on states the model drives with no turbulence has no such information
+    # measure (G_jj = 0: a JSBSim model's throttle and rudder); it is not probed
+    targets = [int(j) for j in np.flatnonzero((natural < settings.starved_information_per_s) & (np.diag(G) > 0))]
     authority = np.diag(G) * half ** 2       # weighted effect at full travel
     directions = np.zeros((m, len(targets)))
     amplitudes = np.zeros(len(targets))
     for k, j in enumerate(targets):
         own = float(G[j, j])
-        if own <= 0.0:
-            raise ConfigError(f"{model.source}: probe: actuator {model.actuators.names[j]!r} has no effect in B")
         deficit = max(settings.information_per_s - float(natural[j]), 0.0)
         amplitudes[k] = math.sqrt(2.0 * deficit / own)
         # v = e_j + E z over the cancelling actuators, in travel fractions: minimise the weighted effect
