@@ -75,7 +75,7 @@ def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
         "attitude": float(c["attitude_rms_error_deg"]),  # type: ignore[arg-type]
         "finite": bool(np.all(np.isfinite(trace.x_true))) if trace.x_true is not None else False,
         "false": len(m["false_declarations"]),  # type: ignore[arg-type]
-        "delay": None, "any_delay": None,
+        "delay": None, "any_delay": None, "mass_delay": None,
     }
     if case != "nominal":
         f = m["faults"][0]  # type: ignore[index]
@@ -84,6 +84,16 @@ def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
         anym = [e.t_s - start for e in trace.events
                 if e.action == "declared" and e.target == f"actuator:{case}" and e.t_s >= start]
         row["any_delay"] = round(anym[0], 6) if anym else None
+        # the FDI's detection before the naming: the failure mass on the target (every mode) >= the
+        # declaration threshold for the confirmation time (what the decisions then take up to
+        # decision.mode_wait_s more to name)
+        cols = [i for i, name in enumerate(trace.columns) if name.startswith(f"actuator:{case}:")]
+        mass = trace.probabilities[:, cols].sum(axis=1)
+        confirm = round(config.decision.declare_confirm_s / model.dt_s)
+        above = (mass >= config.decision.declare_probability) & (trace.t_s >= start)
+        run = np.convolve(above.astype(float), np.ones(confirm + 1), mode="valid") >= confirm + 1
+        first = np.flatnonzero(run)
+        row["mass_delay"] = round(float(trace.t_s[first[0] + confirm]) - start, 6) if len(first) else None
         # a declaration on the failed target in another mode is not a false alarm of the probe
         row["false"] = sum(1 for e in m["false_declarations"]  # type: ignore[attr-defined]
                            if e["target"] != f"actuator:{case}")
@@ -122,6 +132,7 @@ def summarise(results: list[tuple[str, int, Setting, dict[str, object]]], settin
             d_att = [r["attitude"] - b["attitude"] for r, b in zip(rows, base, strict=True)]
             delays = [r["delay"] for r in rows if r["delay"] is not None]
             anyd = [r["any_delay"] for r in rows if r["any_delay"] is not None]
+            massd = [r["mass_delay"] for r in rows if r["mass_delay"] is not None]
             out[(st, case)] = {
                 "runs": len(rows),
                 "rate": len(delays) / len(rows) if rows else 0.0,
@@ -130,6 +141,8 @@ def summarise(results: list[tuple[str, int, Setting, dict[str, object]]], settin
                 "worst": max(delays) if delays else None,
                 "any_within": sum(1 for d in anyd if d <= WITHIN_S) / len(rows) if rows else 0.0,
                 "any_median": statistics.median(anyd) if anyd else None,
+                "mass_within": sum(1 for d in massd if d <= WITHIN_S) / len(rows) if rows else 0.0,
+                "mass_median": statistics.median(massd) if massd else None,
                 "false": sum(int(r["false"]) for r in rows),
                 "finite": all(bool(r["finite"]) for r in rows),
                 "climb": statistics.mean(r["climb"] for r in rows),
@@ -145,15 +158,17 @@ def _f(v: float | None, fmt: str = "{:.2f}") -> str:
 
 
 def tables(summary: dict, settings: list[Setting]) -> str:
-    lines = ["### Detection (right mode `floating`; in brackets: any mode on the failed actuator)", "",
+    lines = ["### Detection (declared `floating`; also any mode on the failed actuator, and the failure mass "
+             "before the naming)", "",
              "| probe | actuator | runs | declared | within 1.0 s | median / worst delay (s) "
-             "| any mode within 1.0 s, median |",
-             "|---|---|---:|---:|---:|---:|---:|"]
+             "| any mode within 1.0 s, median | failure mass >= 0.9 within 1.0 s, median |",
+             "|---|---|---:|---:|---:|---:|---:|---:|"]
     for st in settings:
         for case in TARGETS:
             s = summary[(st, case)]
             lines.append(f"| {label(st)} | {case} | {s['runs']} | {s['rate']:.0%} | {s['within']:.0%} "
-                         f"| {_f(s['median'])} / {_f(s['worst'])} | {s['any_within']:.0%}, {_f(s['any_median'])} |")
+                         f"| {_f(s['median'])} / {_f(s['worst'])} | {s['any_within']:.0%}, {_f(s['any_median'])} "
+                         f"| {s['mass_within']:.0%}, {_f(s['mass_median'])} |")
     lines += ["", "### Tracking cost against `off` on the same seeds (mean / worst of the per-seed differences)", "",
               "| probe | runs | climb-rate RMS error, m/s | extra | attitude RMS, deg | extra | false declarations "
               "(other targets) | finite |",
