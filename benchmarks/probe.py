@@ -24,6 +24,7 @@ Results: ``benchmarks/results/probe.md`` and ``probe.png`` (``--quick``: stdout 
 from __future__ import annotations
 
 import argparse
+import json
 import multiprocessing
 import statistics
 import time
@@ -199,15 +200,22 @@ def plot(summary: dict, settings: list[Setting], path: Path) -> None:
     always = [st for st in settings if st[0] in ("off", "always")]
     x = [st[1] for st in always]
     fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+    colours = dict(zip(TARGETS, ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple"), strict=True))
     for case in TARGETS:
-        axes[0].plot(x, [100 * summary[(st, case)]["within"] for st in always], "o-", label=case)
+        axes[0].plot(x, [100 * summary[(st, case)]["within"] for st in always], "o-", color=colours[case],
+                     label=f"{case} declared floating")
+        axes[0].plot(x, [100 * summary[(st, case)]["mass_within"] for st in always], "x--", color=colours[case],
+                     lw=0.8, label=f"{case} failure mass >= 0.9")
         axes[1].plot(x, [summary[(st, case)]["median"] if summary[(st, case)]["median"] is not None else np.nan
-                         for st in always], "o-", label=case)
+                         for st in always], "o-", color=colours[case], label=f"{case} declared floating")
+        axes[1].plot(x, [summary[(st, case)]["mass_median"] if summary[(st, case)]["mass_median"] is not None
+                         else np.nan for st in always], "x--", color=colours[case], lw=0.8,
+                     label=f"{case} failure mass >= 0.9")
     axes[0].axhline(99, color="k", ls=":", lw=0.8)
-    axes[0].set_ylabel("declared floating within 1.0 s [%]")
+    axes[0].set_ylabel("within 1.0 s of onset [% of runs]")
     axes[1].axhline(1.0, color="k", ls=":", lw=0.8)
     axes[1].axhline(0.5, color="grey", ls=":", lw=0.8)
-    axes[1].set_ylabel("median delay [s] (declared runs)")
+    axes[1].set_ylabel("median delay [s] (runs that got there)")
     for group, cases, marker in (("nominal", ("nominal",), "s"), ("failure runs", TARGETS, "o")):
         dc = [statistics.mean(summary[(st, c)]["d_climb"] for c in cases) for st in always]
         da = [statistics.mean(summary[(st, c)]["d_att"] for c in cases) for st in always]
@@ -219,7 +227,7 @@ def plot(summary: dict, settings: list[Setting], path: Path) -> None:
     for ax in axes:
         ax.set_xlabel("probe information per second (0 = off)")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6, ncol=2 if ax is not axes[2] else 1)
     fig.suptitle("MM-FTC probing, always on: detection of floating actuators against tracking cost "
                  "(Eagle-Eye, 5 % scatter, hover-to-climb)", fontsize=10)
     fig.tight_layout()
@@ -233,7 +241,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=8)
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--duration-s", type=float, default=12.0)
-    p.add_argument("--levels", default="5,10,20,40", help="probe.information_per_s levels for 'always'")
+    p.add_argument("--levels", default="10,20,40,80", help="probe.information_per_s levels for 'always'")
     p.add_argument("--quick", action="store_true", help="flap_L and nominal, one seed, one level, 9 s")
     args = p.parse_args(argv)
     levels = [float(v) for v in args.levels.split(",")]
@@ -278,9 +286,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "probe_runs.json").write_text(json.dumps(
+        [{"case": c, "seed": s, "probe": st[0], "information_per_s": st[1], **r} for c, s, st, r in
+         sorted(results, key=lambda x: (x[0], x[1], x[2]))], indent=0) + "\n")
     (RESULTS / "probe_table.md").write_text(text)
     plot(summary, settings, RESULTS / "probe.png")
-    print(f"wrote {RESULTS / 'probe_table.md'} and {RESULTS / 'probe.png'}")
+    print(f"wrote {RESULTS / 'probe_table.md'}, probe_runs.json and probe.png")
     return 0
 
 

@@ -103,7 +103,7 @@ class ProbeConfig:
     #: (per second) are probed
     starved_information_per_s: float = 10.0
     #: the probe tops each probed actuator's information up to this (per second): its amplitude
-    information_per_s: float = 40.0
+    information_per_s: float = 80.0
     #: the first probed actuator's sine frequency, and the step to the next one's
     frequency_hz: float = 3.0
     frequency_step_hz: float = 1.5
