@@ -101,6 +101,35 @@ def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
     return case, seed, setting, row
 
 
+def _nominal(job: tuple[int, str, float]) -> tuple[int, str, list[dict[str, object]]]:
+    """One long fault-free run (odd seeds: pure hover, even: the hover-to-climb) at a probe setting."""
+    seed, mode, duration_s = job
+    model = load_vehicle()
+    config = load_monitor_config()
+    sc = replace(scenario("nominal", seed, duration_s),
+                 manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=0.0 if seed % 2 else 2.5))
+    trace = run_simulation(model, config, sc, seed=seed, controller="mm-ftc", probe=mode)
+    return seed, mode, list(metrics(model, trace)["false_declarations"])  # type: ignore[call-overload]
+
+
+def nominal_flight(hours: float, run_s: float, jobs: int) -> str:
+    """False declarations in long nominal flight, off against the default probe on the same seeds."""
+    from fdi_monitor.control.probe import DEFAULT_PROBE
+
+    n = max(1, round(hours * 3600.0 / run_s))
+    work = [(100 + k, mode, run_s) for k in range(n) for mode in ("off", DEFAULT_PROBE)]
+    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+        done = pool.map(_nominal, work)
+    lines = [f"### Nominal flight: {n} runs of {run_s:g} s ({n * run_s / 3600:.2f} h per setting; seeds 100-{99 + n}, "
+             "odd seeds pure hover, even the hover-to-climb; 5 % scatter, MM-FTC)", "",
+             "| probe | false declarations | per hour | which |", "|---|---:|---:|---|"]
+    for mode in ("off", DEFAULT_PROBE):
+        false = [e for _, m, f in done if m == mode for e in f]
+        which = ", ".join(f"{e['target']} {e['mode']} at {e['t_s']:.1f} s" for e in false[:6]) or "none"  # type: ignore[index]
+        lines.append(f"| {mode} | {len(false)} | {len(false) / (n * run_s / 3600):.1f} | {which} |")
+    return "\n".join(lines)
+
+
 def label(setting: Setting) -> str:
     mode, level = setting
     return "off" if mode == "off" else f"{mode} {level:g}/s"
@@ -243,7 +272,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration-s", type=float, default=12.0)
     p.add_argument("--levels", default="10,20,40,80", help="probe.information_per_s levels for 'always'")
     p.add_argument("--quick", action="store_true", help="flap_L and nominal, one seed, one level, 9 s")
+    p.add_argument("--nominal-hours", type=float, default=0.0,
+                   help="only: this much fault-free flight per setting (off, the default probe), false declarations")
+    p.add_argument("--nominal-run-s", type=float, default=300.0)
     args = p.parse_args(argv)
+    if args.nominal_hours > 0:
+        started = time.perf_counter()
+        text = nominal_flight(args.nominal_hours, args.nominal_run_s, args.jobs)
+        wall = time.perf_counter() - started
+        text += (f"\n\nCommand: `.venv/bin/python -m benchmarks.probe --nominal-hours {args.nominal_hours:g} "
+                 f"--nominal-run-s {args.nominal_run_s:g} --jobs {args.jobs}`; wall {wall:.0f} s.\n")
+        print(text)
+        (RESULTS / "probe_nominal.md").write_text(text)
+        return 0
     levels = [float(v) for v in args.levels.split(",")]
     config = load_monitor_config()
     settings: list[Setting] = [("off", 0.0), *(("always", v) for v in levels),
