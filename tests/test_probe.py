@@ -229,3 +229,24 @@ def test_benchmark_smoke(capsys) -> None:  # type: ignore[no-untyped-def]
     lines = [ln for ln in out.splitlines() if ln.startswith(("flap_L 1", "nominal 1"))]
     assert len(lines) == 4
     assert all("'finite': True" in ln for ln in lines)
+
+
+def test_paper_combined_with_the_default_probe(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    """The paper's combined run with the MM-FTC and the default probe: both failures declared on the
+    right targets (lon_L's mode on seed 1 is loss:0.25, the neighbour of floating the bank takes longest
+    to tell apart: benchmarks/results/probe.md), nothing else, and the climb flown as without the probe."""
+    import json
+
+    out = tmp_path / "pc"
+    assert main(["simulate", "--scenario", str(SCENARIOS / "paper-combined.toml"), "--out", str(out),
+                 "--no-plots"]) == 0
+    result = json.loads((out / "result.json").read_text())
+    control = result["metrics"]["control"]
+    assert control["probe"] == "always" and control["stable"] is True
+    assert control["climb_rate_rms_error_mps"] < 0.13 and control["max_attitude_deg"] < 3.0
+    declared = [(e["target"], e["mode"], e["t_s"]) for e in result["events"] if e["action"] == "declared"]
+    assert {t for t, _, _ in declared} == {"actuator:lon_L", "sensor:gps"}
+    lon = next(t for target, _, t in declared if target == "actuator:lon_L")
+    assert 3.0 < lon < 5.0  # onset 3 s; 1.86 s after onset without the probe
+    cleared = [e for e in result["events"] if e["action"] == "cleared" and e["target"] == "actuator:lon_L"]
+    assert cleared and cleared[0]["t_s"] - 10.0 < 1.0  # the probe shows the recovery: 1.96 s without it

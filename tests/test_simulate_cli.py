@@ -87,9 +87,10 @@ def test_bad_scenario_is_a_clear_error(tmp_path: Path, capsys: pytest.CaptureFix
 
 
 def test_mm_ftc_flies_the_combined_scenario(tmp_path: Path) -> None:
-    result, _ = _run(tmp_path, "paper-combined", "--no-plots")  # default controller: mm-ftc
+    # the paper's MM-FTC, without the probe (with it, seed 1's lon_L is named loss:0.25: tests/test_probe.py)
+    result, _ = _run(tmp_path, "paper-combined", "--no-plots", "--probe", "off")  # default controller: mm-ftc
     control = result["metrics"]["control"]  # type: ignore[index]
-    assert control["controller"] == "mm-ftc" and control["stable"] is True
+    assert control["controller"] == "mm-ftc" and control["probe"] == "off" and control["stable"] is True
     assert control["climb_rate_rms_error_mps"] < 0.3
     assert control["max_attitude_deg"] < 10.0
     _event(result, "declared", "actuator:lon_L", "floating")
