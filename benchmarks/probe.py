@@ -46,7 +46,7 @@ CASES = (*TARGETS, "nominal")
 WITHIN_S = 1.0
 
 Setting = tuple[str, float]           # (mode, information_per_s)
-Job = tuple[str, int, Setting, float]  # case, seed, setting, duration
+Job = tuple[str, int, Setting, float, float | None]  # case, seed, setting, duration, stuck_near_trim_fraction
 
 
 def onset_s(seed: int) -> float:
@@ -61,10 +61,12 @@ def scenario(case: str, seed: int, duration_s: float) -> Scenario:
 
 
 def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
-    case, seed, setting, duration_s = job
+    case, seed, setting, duration_s, near_trim = job
     mode, level = setting
     model = load_vehicle()
     config = load_monitor_config()
+    if near_trim is not None:
+        config = replace(config, decision=replace(config.decision, stuck_near_trim_fraction=near_trim))
     if mode != "off":
         config = replace(config, probe=replace(config.probe, information_per_s=level))
     sc = scenario(case, seed, duration_s)
@@ -275,6 +277,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nominal-hours", type=float, default=0.0,
                    help="only: this much fault-free flight per setting (off, the default probe), false declarations")
     p.add_argument("--nominal-run-s", type=float, default=300.0)
+    p.add_argument("--stuck-near-trim", type=float,
+                   help="an experiment: decision.stuck_near_trim_fraction for every run (results to probe_<F>_*)")
     args = p.parse_args(argv)
     if args.nominal_hours > 0:
         started = time.perf_counter()
@@ -297,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
         cases = ("flap_L", "nominal")
         seeds = range(1, 2)
         duration = 9.0
-    jobs: list[Job] = [(c, s, st, duration) for c in cases for s in seeds for st in settings]
+    jobs: list[Job] = [(c, s, st, duration, args.stuck_near_trim) for c in cases for s in seeds for st in settings]
     started = time.perf_counter()
     results = []
     if args.jobs <= 1:
@@ -327,12 +331,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(text)
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "probe_runs.json").write_text(json.dumps(
+    stem = "probe" if args.stuck_near_trim is None else f"probe_near_trim_{args.stuck_near_trim:g}"
+    if args.stuck_near_trim is not None:
+        text = f"Experiment: `decision.stuck_near_trim_fraction = {args.stuck_near_trim:g}` in every run.\n\n" + text
+        text = text.replace("--levels", f"--stuck-near-trim {args.stuck_near_trim:g} --levels")
+    (RESULTS / f"{stem}_runs.json").write_text(json.dumps(
         [{"case": c, "seed": s, "probe": st[0], "information_per_s": st[1], **r} for c, s, st, r in
          sorted(results, key=lambda x: (x[0], x[1], x[2]))], indent=0) + "\n")
-    (RESULTS / "probe_table.md").write_text(text)
-    plot(summary, settings, RESULTS / "probe.png")
-    print(f"wrote {RESULTS / 'probe_table.md'}, probe_runs.json and probe.png")
+    (RESULTS / f"{stem}_table.md").write_text(text)
+    plot(summary, settings, RESULTS / f"{stem}.png")
+    print(f"wrote {RESULTS / stem}_table.md, {stem}_runs.json and {stem}.png")
     return 0
 
 
