@@ -18,6 +18,9 @@ runs); ``control_metrics()`` for the climb-rate RMS error (m/s) and the roll/pit
 (nominal: the whole run) to the end. The cost is the per-seed difference against the ``off`` run on the
 same seed and case (mean and worst).
 
+Cost-only runs: each collective floating (same onsets), whose reconfigured controller needs the
+flaperons' travel.
+
 Results: ``benchmarks/results/probe.md`` and ``probe.png`` (``--quick``: stdout only).
 """
 
@@ -42,7 +45,10 @@ from fdi_monitor.runs.simulate import run_simulation
 
 RESULTS = Path(__file__).resolve().parent / "results"
 TARGETS = ("flap_L", "flap_R", "elev", "lon_L", "lon_R")
-CASES = (*TARGETS, "nominal")
+#: failures of the other actuators, for the cost only: the reconfigured controller then needs the probed
+#: actuators' travel (a floating collective's controller rolls with the flaperons)
+OTHERS = ("coll_L", "coll_R")
+CASES = (*TARGETS, *OTHERS, "nominal")
 WITHIN_S = 1.0
 
 Setting = tuple[str, float]           # (mode, information_per_s)
@@ -80,7 +86,7 @@ def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
         "false": len(m["false_declarations"]),  # type: ignore[arg-type]
         "delay": None, "any_delay": None, "mass_delay": None,
     }
-    if case != "nominal":
+    if case in TARGETS:
         f = m["faults"][0]  # type: ignore[index]
         row["delay"] = f["delay_s"] if f["detected"] else None
         start = sc.faults[0].start_s
@@ -97,6 +103,7 @@ def _run(job: Job) -> tuple[str, int, Setting, dict[str, object]]:
         run = np.convolve(above.astype(float), np.ones(confirm + 1), mode="valid") >= confirm + 1
         first = np.flatnonzero(run)
         row["mass_delay"] = round(float(trace.t_s[first[0] + confirm]) - start, 6) if len(first) else None
+    if case != "nominal":
         # a declaration on the failed target in another mode is not a false alarm of the probe
         row["false"] = sum(1 for e in m["false_declarations"]  # type: ignore[attr-defined]
                            if e["target"] != f"actuator:{case}")
@@ -206,7 +213,7 @@ def tables(summary: dict, settings: list[Setting]) -> str:
               "(other targets) | finite |",
               "|---|---|---:|---:|---:|---:|---:|---|"]
     for st in settings:
-        for group, cases in (("nominal", ("nominal",)), ("failure runs", TARGETS)):
+        for group, cases in (("nominal", ("nominal",)), ("failure runs", TARGETS), ("collective floating", OTHERS)):
             rows = [summary[(st, c)] for c in cases]
             n = sum(r["runs"] for r in rows)
             climb = statistics.mean(r["climb"] for r in rows)

@@ -98,6 +98,31 @@ def test_probe_stays_within_the_travel_limit(model: VehicleModel, nominal: LqrGa
         assert np.abs(signal).max() > 0.5 * peak.max()
 
 
+def test_probe_yields_to_a_controller_that_needs_the_travel(model: VehicleModel, nominal: LqrGain) -> None:
+    """A reconfigured controller driving a flaperon to its limit (a floating collective's controller
+    rolls with it) gets the flaperon: every target whose direction moves it is scaled down to what fits,
+    whole (its cancellation holds), and the sum stays within the travel; the others keep probing."""
+    settings = ProbeConfig()
+    d = design_probe(model, nominal, settings)
+    names = model.actuators.names
+    flap = names.index("flap_L")
+    gen = ProbeGenerator(d, "always", settings)
+    base = np.zeros(model.n_actuators)
+    base[flap] = model.actuators.high[flap]          # at the limit
+    for k in range(100):
+        u = base + gen.signal(k * model.dt_s, np.zeros(model.n_actuators), base)
+        assert np.all(u <= model.actuators.high + 1e-12) and np.all(u >= model.actuators.low - 1e-12)
+    users = np.abs(d.directions[flap]) > 0
+    assert np.all(gen.headroom_scale[users] == 0.0)
+    assert np.all(gen.headroom_scale[~users] == 1.0)
+    # half-way to the limit: scaled to what fits
+    base[flap] = 0.5 * model.actuators.high[flap]
+    gen.signal(1.0, np.zeros(model.n_actuators), base)
+    peak = np.abs(d.directions[flap]).sum()
+    expected = min(1.0, (model.actuators.high[flap] - base[flap]) / peak)
+    assert gen.headroom_scale[users].max() <= expected + 1e-12
+
+
 def test_off_is_no_probe_at_all(model: VehicleModel, nominal: LqrGain) -> None:
     settings = ProbeConfig()
     assert make_probe(model, nominal, settings, "off") is None

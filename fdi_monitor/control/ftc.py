@@ -115,6 +115,6 @@ class MultipleModelController:
         )
         if self.probe is not None:
             mass = np.asarray(target_weights, dtype=np.float64)[1:] if failure_mass is None else failure_mass
-            self.last_probe = self.probe.signal(t_s, mass)
+            self.last_probe = self.probe.signal(t_s, mass, command)
             command = np.clip(command + self.last_probe, self.low, self.high)
         return command

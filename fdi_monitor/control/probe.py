@@ -29,7 +29,9 @@ Everything comes from the vehicle model (:func:`design_probe`):
   frequency_step_hz``, so the floating hypotheses of two actuators sharing a direction still predict
   different signals.
 - The whole probe is scaled down, if need be, so that its peak stays within ``max_travel_fraction`` of
-  every actuator's half-travel.
+  every actuator's half-travel; and at run time it yields to the controller: a target is scaled down
+  while the controller's own command leaves less room to the travel limits than the probe's peak (a
+  reconfigured controller that needs a flaperon's whole travel, after a collective floated, gets it).
 
 Gating (:class:`ProbeGenerator`): ``off`` (no probe), ``always``, or ``auto``, a built-in test: every
 target is probed for ``auto_burst_s`` out of every ``auto_period_s`` of vehicle time, and besides while
@@ -122,6 +124,8 @@ class ProbeDesign:
     directions: FloatArray            # (actuators, targets): deflection per unit sine, rad (amplitude in)
     frequencies_hz: FloatArray        # per target
     scales: FloatArray                # per target: the travel limit's reduction (1: none)
+    low: FloatArray                   # the actuators' travel (perturbation from trim, rad)
+    high: FloatArray
 
     def residual(self, model: VehicleModel) -> FloatArray:
         """The probe's effect through the healthy model: ``B @ directions`` (states x targets, state
@@ -182,7 +186,9 @@ def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -
             f"probe: the highest probe frequency {float(freqs.max()):g} Hz is not below the control rate's "
             f"Nyquist frequency {0.5 / model.dt_s:g} Hz (frequency_hz, frequency_step_hz)"
         )
-    return ProbeDesign(tuple(targets), natural, amplitudes * scales, directions * scales, freqs, scales)
+    low = np.asarray(model.actuators.low, dtype=np.float64)
+    high = np.asarray(model.actuators.high, dtype=np.float64)
+    return ProbeDesign(tuple(targets), natural, amplitudes * scales, directions * scales, freqs, scales, low, high)
 
 
 class ProbeGenerator:
@@ -197,6 +203,10 @@ class ProbeGenerator:
         self._envelope = np.zeros(n)
         self._last_uncertain_s = np.full(n, -math.inf)
         self._last_t: float | None = None
+        self._uses = np.abs(design.directions) > 0.0            # (actuators, targets)
+        self._peak = np.abs(design.directions).sum(axis=1)      # the whole probe's peak per actuator
+        #: per target, the amplitude factor of the latest period (envelope x yield to the controller)
+        self.headroom_scale = np.zeros(n)
 
     @property
     def active(self) -> NDArray[np.bool_]:
@@ -204,9 +214,13 @@ class ProbeGenerator:
         out: NDArray[np.bool_] = self._envelope > 0.0
         return out
 
-    def signal(self, t_s: float, failure_mass: FloatArray) -> FloatArray:
+    def signal(self, t_s: float, failure_mass: FloatArray, base: FloatArray | None = None) -> FloatArray:
         """The probe (rad, per actuator) for the period starting at ``t_s``. ``failure_mass[j]``: the
-        FDI's failure mass on actuator ``j`` (used by ``auto``)."""
+        FDI's failure mass on actuator ``j`` (used by ``auto``). ``base``: the controller's own command
+        for the period; the probe yields to it: each target is scaled down (whole, so its cancellation
+        holds) as far as needed for the probe's peak to fit between ``base`` and the travel limits of the
+        actuators its direction moves (a reconfigured controller that needs a flaperon's whole travel,
+        after a collective floated, gets it: the probe there would cost it authority)."""
         d = self.design
         out = np.zeros(d.directions.shape[0])
         if self.mode == "off" or not len(d.targets):
@@ -223,8 +237,16 @@ class ProbeGenerator:
             want = ((t_s - self._last_uncertain_s <= st.auto_hold_s) | burst).astype(float)
         step = dt / _RAMP_S if dt > 0 else 1.0
         self._envelope += np.clip(want - self._envelope, -step, step)
+        amplitude = self._envelope.copy()
+        if base is not None:
+            b = np.asarray(base, dtype=np.float64)
+            room = np.clip(np.minimum(d.high - b, b - d.low), 0.0, None)
+            ratio = np.divide(room, self._peak, out=np.full_like(room, np.inf), where=self._peak > 0.0)
+            fit = np.where(self._uses, ratio[:, None], np.inf).min(axis=0)
+            amplitude *= np.minimum(fit, 1.0)
+        self.headroom_scale = amplitude
         phase = np.sin(2.0 * np.pi * d.frequencies_hz * t_s)
-        out = d.directions @ (self._envelope * phase)
+        out = d.directions @ (amplitude * phase)
         return out
 
 
