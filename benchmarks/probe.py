@@ -139,6 +139,42 @@ def nominal_flight(hours: float, run_s: float, jobs: int) -> str:
     return "\n".join(lines)
 
 
+def _partial(job: tuple[str, str, str, int]) -> tuple[str, str, str, int, tuple[str, float] | None]:
+    """One run of a stuck or half-effective probed actuator: its first declaration (mode, delay)."""
+    case, mode, probe, seed = job
+    model = load_vehicle()
+    config = load_monitor_config()
+    fault = FaultSpec(f"actuator:{case}", mode, onset_s(seed), scale=0.5 if mode == "loss" else None)
+    sc = replace(scenario("nominal", seed, 12.0), faults=(fault,))
+    trace = run_simulation(model, config, sc, seed=seed, controller="mm-ftc", probe=probe)
+    first = next(((e.mode, round(e.t_s - fault.start_s, 3)) for e in trace.events
+                  if e.action == "declared" and e.target == fault.target and e.t_s >= fault.start_s), None)
+    return case, mode, probe, seed, first
+
+
+def partial_failures(seeds: int, jobs: int) -> str:
+    """Stuck and 0.5-loss probed actuators, off against the default probe (identification, delay)."""
+    from fdi_monitor.control.probe import DEFAULT_PROBE
+
+    work = [(c, mode, probe, s) for c in TARGETS for mode in ("stuck", "loss") for probe in ("off", DEFAULT_PROBE)
+            for s in range(1, seeds + 1)]
+    with multiprocessing.get_context("spawn").Pool(jobs) as pool:
+        done = pool.map(_partial, work)
+    lines = [f"### Stuck and weakened (loss, 0.5 effectiveness) probed actuators: seeds 1-{seeds}, 12 s runs, onset "
+             "in [3, 7] s, 5 % scatter, MM-FTC", "",
+             "| actuator | fault | probe | right mode declared | median delay (s) | first declarations (mode delay) |",
+             "|---|---|---|---:|---:|---|"]
+    for c in TARGETS:
+        for mode in ("stuck", "loss"):
+            for probe in ("off", DEFAULT_PROBE):
+                rows = [f for cc, mm, pp, _, f in done if (cc, mm, pp) == (c, mode, probe)]
+                right = [f[1] for f in rows if f is not None and f[0] == mode]
+                firsts = ", ".join("none" if f is None else f"{f[0]} {f[1]:.2f}" for f in rows)
+                med = f"{statistics.median(right):.2f}" if right else "n/a"
+                lines.append(f"| {c} | {mode} | {probe} | {len(right)}/{len(rows)} | {med} | {firsts} |")
+    return "\n".join(lines)
+
+
 def label(setting: Setting) -> str:
     mode, level = setting
     return "off" if mode == "off" else f"{mode} {level:g}/s"
@@ -286,7 +322,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nominal-run-s", type=float, default=300.0)
     p.add_argument("--stuck-near-trim", type=float,
                    help="an experiment: decision.stuck_near_trim_fraction for every run (results to probe_<F>_*)")
+    p.add_argument("--partial", action="store_true", help="only: stuck and loss faults of the probed actuators")
     args = p.parse_args(argv)
+    if args.partial:
+        started = time.perf_counter()
+        text = partial_failures(args.seeds, args.jobs)
+        text += (f"\n\nCommand: `.venv/bin/python -m benchmarks.probe --partial --seeds {args.seeds} "
+                 f"--jobs {args.jobs}`; wall {time.perf_counter() - started:.0f} s.\n")
+        print(text)
+        (RESULTS / "probe_partial.md").write_text(text)
+        return 0
     if args.nominal_hours > 0:
         started = time.perf_counter()
         text = nominal_flight(args.nominal_hours, args.nominal_run_s, args.jobs)
