@@ -139,8 +139,12 @@ def nominal_flight(hours: float, run_s: float, jobs: int) -> str:
     return "\n".join(lines)
 
 
-def _partial(job: tuple[str, str, str, int]) -> tuple[str, str, str, int, tuple[str, float] | None]:
-    """One run of a stuck or half-effective probed actuator: its first declaration (mode, delay)."""
+Partial = tuple[str, str, str, int, tuple[str, float] | None, float, float]
+
+
+def _partial(job: tuple[str, str, str, int]) -> Partial:
+    """One run of a stuck or half-effective actuator: its first declaration (mode, delay), the climb-rate
+    RMS error (m/s) and the roll/pitch RMS (deg) from onset."""
     case, mode, probe, seed = job
     model = load_vehicle()
     config = load_monitor_config()
@@ -149,29 +153,38 @@ def _partial(job: tuple[str, str, str, int]) -> tuple[str, str, str, int, tuple[
     trace = run_simulation(model, config, sc, seed=seed, controller="mm-ftc", probe=probe)
     first = next(((e.mode, round(e.t_s - fault.start_s, 3)) for e in trace.events
                   if e.action == "declared" and e.target == fault.target and e.t_s >= fault.start_s), None)
-    return case, mode, probe, seed, first
+    c = control_metrics(model, trace, sc.manoeuvre)
+    return (case, mode, probe, seed, first, float(c["climb_rate_rms_error_mps"]),  # type: ignore[arg-type]
+            float(c["attitude_rms_error_deg"]))  # type: ignore[arg-type]
 
 
 def partial_failures(seeds: int, jobs: int) -> str:
-    """Stuck and 0.5-loss probed actuators, off against the default probe (identification, delay)."""
+    """Stuck and 0.5-loss probed actuators (and stuck collectives, for the cost), off against the default
+    probe: identification, delay, tracking cost."""
     from fdi_monitor.control.probe import DEFAULT_PROBE
 
-    work = [(c, mode, probe, s) for c in TARGETS for mode in ("stuck", "loss") for probe in ("off", DEFAULT_PROBE)
-            for s in range(1, seeds + 1)]
+    cases = [(c, mode) for c in TARGETS for mode in ("stuck", "loss")] + [(c, "stuck") for c in OTHERS]
+    work = [(c, mode, probe, s) for c, mode in cases for probe in ("off", DEFAULT_PROBE) for s in range(1, seeds + 1)]
     with multiprocessing.get_context("spawn").Pool(jobs) as pool:
         done = pool.map(_partial, work)
     lines = [f"### Stuck and weakened (loss, 0.5 effectiveness) probed actuators: seeds 1-{seeds}, 12 s runs, onset "
              "in [3, 7] s, 5 % scatter, MM-FTC", "",
-             "| actuator | fault | probe | right mode declared | median delay (s) | first declarations (mode delay) |",
-             "|---|---|---|---:|---:|---|"]
-    for c in TARGETS:
-        for mode in ("stuck", "loss"):
-            for probe in ("off", DEFAULT_PROBE):
-                rows = [f for cc, mm, pp, _, f in done if (cc, mm, pp) == (c, mode, probe)]
-                right = [f[1] for f in rows if f is not None and f[0] == mode]
-                firsts = ", ".join("none" if f is None else f"{f[0]} {f[1]:.2f}" for f in rows)
-                med = f"{statistics.median(right):.2f}" if right else "n/a"
-                lines.append(f"| {c} | {mode} | {probe} | {len(right)}/{len(rows)} | {med} | {firsts} |")
+             "| actuator | fault | probe | right mode declared | median delay (s) | first declarations (mode delay) "
+             "| climb-rate RMS error, m/s (extra vs off: mean / worst) | roll/pitch RMS, deg (extra) |",
+             "|---|---|---|---:|---:|---|---|---|"]
+    by = {(cc, mm, pp, s): (f, cl, at) for cc, mm, pp, s, f, cl, at in done}
+    for c, mode in cases:
+        for probe in ("off", DEFAULT_PROBE):
+            rows = [by[(c, mode, probe, s)] for s in range(1, seeds + 1)]
+            base = [by[(c, mode, "off", s)] for s in range(1, seeds + 1)]
+            right = [f[1] for f, _, _ in rows if f is not None and f[0] == mode]
+            firsts = ", ".join("none" if f is None else f"{f[0]} {f[1]:.2f}" for f, _, _ in rows)
+            med = f"{statistics.median(right):.2f}" if right else "n/a"
+            dc = [r[1] - b[1] for r, b in zip(rows, base, strict=True)]
+            da = [r[2] - b[2] for r, b in zip(rows, base, strict=True)]
+            lines.append(f"| {c} | {mode} | {probe} | {len(right)}/{len(rows)} | {med} | {firsts} "
+                         f"| {statistics.mean(r[1] for r in rows):.3f} ({statistics.mean(dc):+.3f} / {max(dc):+.3f}) "
+                         f"| {statistics.mean(r[2] for r in rows):.2f} ({statistics.mean(da):+.2f} / {max(da):+.2f}) |")
     return "\n".join(lines)
 
 
