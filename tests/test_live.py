@@ -253,15 +253,18 @@ def test_live_monitor_publishes_to_a_real_broker(tmp_path: Path) -> None:
     assert indicators and "air_fail" in json.dumps(indicators[-1])
 
 
-def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path: Path) -> None:
+@pytest.mark.parametrize("probe", ["off", "always"])
+def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path: Path, probe: str) -> None:
     """The closed loop runs across the link: the monitor's MM-FTC flies the SITL (external control),
     a ground station floats lon_L with MAV_CMD_INJECT_FAILURE (SYSTEM_SERVO instance 3), the monitor
-    identifies it and the vehicle stays upright and keeps climbing."""
+    identifies it and the vehicle stays upright and keeps climbing. With the probe (the default) lon_L is
+    declared, but its mode may be a neighbour of floating (loss:0.25, stuck near trim: the naming trade-off
+    of benchmarks/results/probe.md)."""
     p_mon, p_gcs = free_udp_port(), free_udp_port()
     scenario = tmp_path / "live.toml"
     scenario.write_text(SCENARIO)
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
-    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--ftc", "--scenario", str(scenario))
+    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--ftc", "--scenario", str(scenario), "--probe", probe)
     _wait_ready(monitor)
     sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
     attitude: list[tuple[float, float, float]] = []
@@ -303,7 +306,12 @@ def test_vehicle_stays_upright_through_a_live_floating_cyclic_with_ftc(tmp_path:
     assert any("injected actuator:lon_L floating" in t for t in texts)
     declared = [e for e in monitor_events(mon_out) if e[1] == "declared"]
     assert ("sensor:ahrs", "no_signal") not in [e[2:] for e in declared]
-    assert ("actuator:lon_L", "floating") in [e[2:] for e in declared], (mon_out, mon_err)
+    if probe == "off":
+        assert ("actuator:lon_L", "floating") in [e[2:] for e in declared], (mon_out, mon_err)
+    else:
+        lon = [e[3] for e in declared if e[2] == "actuator:lon_L"]
+        assert lon and lon[0] in ("floating", "loss", "stuck"), (mon_out, mon_err)
+        assert {e[2] for e in declared} <= {"actuator:lon_L"}, declared  # nothing else declared
     worst = max(max(abs(r), abs(p)) for _, r, p in attitude)
     assert math.degrees(worst) < 10.0  # upright (the issue's bar is 30 deg)
     late = [c for t, c in climb if t >= 8.0]
