@@ -7,7 +7,8 @@ One :meth:`Simulation.tick` advances vehicle time by one base period (10 ms):
 2. take the actuator command for ``[t_k, t_{k+1})``: the external controller's if one is given,
    otherwise the built-in FCS's (an LQR on the no-failure model using the **true** state: it stands
    in for the vehicle's own autopilot);
-3. apply actuator faults (floating: no effect, i.e. the column of B is zero; stuck: held at its value
+3. apply actuator faults (floating: no effect, i.e. the column of B is zero, or with the vehicle file's
+   ``[actuators] floating_rad`` the actuator at that position; stuck: held at its value
    at onset; loss: the command scaled by the remaining effectiveness ``scale``) and step
    ``x_{k+1} = Ad x_k + Bd u_eff + w_k`` with turbulence ``w_k ~ N(0, Qd)``.
 
@@ -187,7 +188,8 @@ class Simulation:
                 continue
             j = names.index(f.name)
             if f.mode == "floating":
-                effective[j] = 0.0
+                # its floating position: trim (no perturbation) unless the vehicle file gives floating_rad
+                effective[j] = self.model.actuators.floating_delta[j]
             elif f.mode == "stuck":
                 held = self._stuck_actuators.get(f.target, float(self._u_prev[j]))
                 stuck_now[f.target] = held

@@ -19,7 +19,10 @@ control using IMM approach", IEEE TAES 37(4)):
   bias from the prior ``N(0, (bias_prior_sigma_factor sigma)^2)``; above it its estimate mixes with that
   prior by its own mixing weight (:func:`fdi_monitor.fdi.kernels.mix_fresh`).
 * the actuator bank holds ``nominal``, then per actuator ``floating`` (its column of ``B`` and ``D``
-  zeroed: no moment), ``stuck`` (held at its onset position: the column fed ``u_held`` instead of the
+  zeroed: no moment about the trim; with the vehicle file's ``[actuators] floating_rad``, the actuator
+  at that absolute position instead: the column fed the fixed input ``floating_rad - trim_rad``, an
+  affine term ``B_j (floating_j - trim_j)``, ``-B_j u_trim_j`` for a JSBSim aircraft's zero deflection
+  or engine out), ``stuck`` (held at its onset position: the column fed ``u_held`` instead of the
   command, an affine term ``B_j u_held``; ``u_held`` is the command of the tick before, mixed in by the
   model's own mixing weight, so while the hypothesis is improbable it follows the commands and once it
   is probable it freezes at the position it had at onset) and ``loss:<e>`` for each remaining
@@ -29,9 +32,10 @@ control using IMM approach", IEEE TAES 37(4)):
 
 So a sensor hypothesis is a per-channel *health* ``h`` (gain on the model's reading: 1 healthy, 0 dead
 or frozen), *variance factor* ``f`` (``R = f sigma^2``), *frozen* flag and *bias* flag; an actuator
-hypothesis a per-actuator effectiveness ``a`` and *held* flag. Posterior-expected models are the
-posterior-weighted patterns (with the frozen readings and bias estimates as an expected offset), which
-is how the banks pass their belief to each other (docs/architecture.md, "The method").
+hypothesis a per-actuator effectiveness ``a``, *held* flag and fixed *offset* (the floating position).
+Posterior-expected models are the posterior-weighted patterns (with the frozen readings and bias
+estimates as an expected offset), which is how the banks pass their belief to each other
+(docs/architecture.md, "The method").
 
 Transitions: nominal -> each failure mode at ``failure_rate / (number of failure modes)``, each failure
 mode -> nominal at ``recovery_rate``; the transition matrix for an interval ``dt`` is ``expm(G dt)``.
@@ -99,6 +103,7 @@ class Bank:
     channel_biased: FloatArray | None = None    # sensor banks: (n, channels) 1 = offset estimated
     actuator_health: FloatArray | None = None   # actuator bank: (n, actuators) a (effectiveness)
     actuator_held: FloatArray | None = None     # actuator bank: (n, actuators) 1 = held at u_held
+    actuator_offset: FloatArray | None = None   # actuator bank: (n, actuators) fixed input (floating position)
 
     @property
     def size(self) -> int:
@@ -211,9 +216,11 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         first += len(labels)
     names = model.actuators.names
     n_act = len(names)
+    floating_delta = model.actuators.floating_delta
     hyps = [Hypothesis(ACTUATOR_BANK, ACTUATOR_BANK, NOMINAL)]
     health = [np.ones(n_act)]
     held = [np.zeros(n_act)]
+    offset = [np.zeros(n_act)]
     for kind in ("floating", "stuck"):
         for j, name in enumerate(names):
             hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", kind))
@@ -221,9 +228,13 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
             a[j] = 0.0
             health.append(a)
             s = np.zeros(n_act)
+            o = np.zeros(n_act)
             if kind == "stuck":
                 s[j] = 1.0
+            else:
+                o[j] = floating_delta[j]
             held.append(s)
+            offset.append(o)
     for j, name in enumerate(names):
         for e in config.loss_effectiveness_grid:
             hyps.append(Hypothesis(ACTUATOR_BANK, f"actuator:{name}", f"loss:{e:g}", grid=e))
@@ -231,6 +242,7 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
             a[j] = e
             health.append(a)
             held.append(np.zeros(n_act))
+            offset.append(np.zeros(n_act))
     banks.append(
         Bank(
             name=ACTUATOR_BANK,
@@ -240,6 +252,7 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
                                  config.actuator_recovery_rate_per_h),
             actuator_health=np.array(health),
             actuator_held=np.array(held),
+            actuator_offset=np.array(offset),
         )
     )
     return tuple(banks)

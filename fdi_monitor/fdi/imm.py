@@ -8,7 +8,7 @@ Cycle, on vehicle time:
 
 * :meth:`CoupledImm.predict` (every base tick, command ``u`` held over the tick): the actuator bank
   mixes (IMM interaction, Bar-Shalom, Li and Kirubarajan 2001, section 11.6.6); every sensor-bank
-  model takes the actuator bank's posterior-expected input (``sum_i mu_i (a_i u + s_i u_held_i)``)
+  model takes the actuator bank's posterior-expected input (``sum_i mu_i (a_i u + s_i u_held_i + o_i)``)
   while each actuator model keeps its own; then ``x <- Ad x + Bd u_eff`` and ``P <- Ad P Ad' + Q``.
 * :meth:`CoupledImm.update` (one sensor sample): the bank that hypothesises about that sensor mixes
   (with the transition matrix of the time since its own last sample: a sensor without a sample gives
@@ -123,10 +123,13 @@ class CoupledImm:
             view[:] = np.log(mu)
             self.log_mu.append(view)
         ab = self.actuator_bank
-        if ab.actuator_health is None or ab.actuator_held is None:  # build_banks sets them
+        # build_banks sets them
+        if ab.actuator_health is None or ab.actuator_held is None or ab.actuator_offset is None:
             raise RuntimeError("actuator bank without actuator health")
         self._act_health_own = ab.actuator_health
         self._act_held_own = ab.actuator_held
+        #: each floating model's fixed input (its actuator's floating position less trim; zero without one)
+        self._act_offset_own = np.ascontiguousarray(ab.actuator_offset)
         #: each stuck model's held actuator positions (rad; only its stuck actuator's entry is used)
         self.u_held = np.zeros((ab.size, model.n_actuators))
         self._held_var = np.zeros((ab.size, model.n_actuators))
@@ -273,7 +276,7 @@ class CoupledImm:
             self.x, self.P, self._Ad, self._Bd, self._Q, self.u_eff, np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
             self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
-            self.alias,
+            self.alias, self._act_offset_own,
         )
 
     # ------------------------------------------------------------------ update
@@ -285,7 +288,8 @@ class CoupledImm:
         ab = self.actuator_bank
         if u is not self._u_predicted and not np.array_equal(u, self._u_last):  # not the last predict's command
             kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1],
-                                     self._act_health_own, self._act_held_own, self.u_held, self.u_eff)
+                                     self._act_health_own, self._act_held_own, self.u_held, self.u_eff,
+                                     self._act_offset_own)
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s

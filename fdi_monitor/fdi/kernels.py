@@ -95,19 +95,21 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, alias: I) -> None:
 
 
 @_jit
-def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_held: A, u_held: A, u_eff: A) -> None:
+def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_held: A, u_held: A, u_eff: A,
+                     own_offset: A) -> None:
     """Each model's effective actuator input: actuator-bank model ``i`` applies
-    ``a_i * u + s_i * u_held_i`` (effectiveness ``a``; a stuck actuator, ``s = 1``, applies its held
-    position, an affine term ``B_j u_held``); every other model (``0..act_first-1``) the actuator
-    bank's posterior-expected input ``sum_i mu_i (a_i * u + s_i * u_held_i)`` (the paper's expected
-    ``B(k)``, extended to the affine term)."""
+    ``a_i * u + s_i * u_held_i + o_i`` (effectiveness ``a``; a stuck actuator, ``s = 1``, applies its held
+    position, an affine term ``B_j u_held``; a floating one its fixed floating position ``o``, an affine
+    term ``B_j o_j``); every other model (``0..act_first-1``) the actuator bank's posterior-expected
+    input ``sum_i mu_i (a_i * u + s_i * u_held_i + o_i)`` (the paper's expected ``B(k)``, extended to
+    the affine terms)."""
     size = act_log_mu.shape[0]
     n_act = u.shape[0]
     bar = np.zeros(n_act)
     for i in range(size):
         mu = math.exp(act_log_mu[i])
         for j in range(n_act):
-            v = own_health[i, j] * u[j] + own_held[i, j] * u_held[i, j]
+            v = own_health[i, j] * u[j] + own_held[i, j] * u_held[i, j] + own_offset[i, j]
             u_eff[act_first + i, j] = v
             bar[j] += mu * v
     for m in range(act_first):
@@ -419,7 +421,7 @@ def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
 def predict_step(
     x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, u: A,
     act_first: int, act_log_mu: A, act_pi: A, own_health: A, own_held: A, u_held: A, held_var: A, u_last: A,
-    log_floor: float, w_self: A, alias: I,
+    log_floor: float, w_self: A, alias: I, own_offset: A,
 ) -> None:
     """One base tick of the coupled IMM: the actuator bank mixes with ``act_pi`` (and its stuck
     models' held positions with it: :func:`mix_fresh`, a stuck actuator starting now holds the
@@ -427,7 +429,7 @@ def predict_step(
     (:func:`effective_inputs`); every model predicts (:func:`predict`); ``u_last <- u``."""
     mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self, alias)
     mix_fresh(u_held, held_var, own_held, w_self, u_last, np.zeros(u.shape[0]))
-    effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff)
+    effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff, own_offset)
     predict(x, P, Ad, Bd, Q, u_eff, alias)
     u_last[:] = u
 

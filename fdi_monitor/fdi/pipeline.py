@@ -81,6 +81,7 @@ class FdiPipeline:
         self._stuck_actuator = np.arange(len(names))
         half_range = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
         self._stuck_near_rad = config.decision.stuck_near_trim_fraction * half_range
+        self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -196,9 +197,10 @@ class FdiPipeline:
         and its mass counts as the nominal's."""
         if bank_index == len(self.decisions) - 1:
             mu = np.exp(self.imm.log_mu[bank_index])
-            # a stuck actuator held near its trim position acts as a floating one (no perturbation moment):
-            # its mass is the floating hypothesis's (the two cannot be told apart, and split the belief)
-            held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator])
+            # a stuck actuator held near its floating position (its trim, unless the vehicle file gives
+            # floating_rad) acts as a floating one: its mass is the floating hypothesis's (the two cannot
+            # be told apart, and split the belief)
+            held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator] - self._floating_delta)
             near = held <= self._stuck_near_rad
             mu[self._floating_rows[near]] += mu[self._stuck_rows[near]]
             mu[self._stuck_rows[near]] = 0.0

@@ -149,6 +149,7 @@ def _trim_and_linearise(aircraft: str, speed_kt: float, altitude_ft: float) -> d
         travel[name] = ends
 
     record["actuator_tau_s"], record["actuator_backlash"] = _actuator_time_constants(aircraft, speed_kt, altitude_ft)
+    record["floating_effect"] = _floating_effects(aircraft, speed_kt, altitude_ft)
     lin_fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
     lin = jsbsim.FGLinearization(lin_fdm)
     record.update(
@@ -201,6 +202,43 @@ def _actuator_time_constants(aircraft: str, speed_kt: float, altitude_ft: float)
         width = abs(fdm[response] - before) / abs(final) * _STEPS[j]
         backlash.append(width if width > 1e-6 else 0.0)
     return taus, backlash
+
+
+#: How long the engine is left to stop, and the window at the end of it over which the thrust is averaged.
+_ENGINE_OUT_S: Final = 6.0
+_ENGINE_OUT_AVERAGE_S: Final = 1.0
+
+
+def _floating_effects(aircraft: str, speed_kt: float, altitude_ft: float) -> list[float]:
+    """Per actuator, the effect of failing floating (to absolute command 0) over what the linear model
+    predicts for it: the secant over the tangent. The throttle: ``(T_out - T_trim) / (0 - throttle_trim)``
+    over ``dT / dthrottle`` at the trim (a 0.02 step, as the lag measurement), with ``T_out`` the thrust
+    of the stopped engine's windmilling propeller, averaged over the last second of 6 s of engine out
+    (the aircraft otherwise at its trim commands; its airspeed falls ~5 %). JSBSim's thrust is far from
+    linear in the throttle: the tangent at the c172x's cruise trim is ~2.7x the secant, so the linear
+    model alone would predict 2.7x the deceleration of an engine out. The surfaces: 1 (their forces
+    are taken linear over their trim deflection; not measured)."""
+    thrust = RESPONSE_PROPERTIES[0]
+    fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
+    dt = fdm.get_delta_t()
+    t_trim, u_trim = fdm[thrust], fdm[COMMANDS[0]]
+    fdm[COMMANDS[0]] = u_trim + _STEPS[0]
+    for _ in range(round(4.0 / dt)):
+        fdm.run()
+    tangent = (fdm[thrust] - t_trim) / _STEPS[0]
+    fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
+    fdm[COMMANDS[0]] = 0.0
+    fdm["propulsion/engine/set-running"] = 0
+    tail: list[float] = []
+    steps = round(_ENGINE_OUT_S / dt)
+    for k in range(steps):
+        fdm.run()
+        if k >= steps - round(_ENGINE_OUT_AVERAGE_S / dt):
+            tail.append(fdm[thrust])
+    secant = (float(np.mean(tail)) - t_trim) / (0.0 - u_trim)
+    if not tangent > 0.0 or not math.isfinite(secant):
+        raise TrimError(f"the throttle's thrust does not respond at the trim (dT/dthrottle = {tangent:.3g})")
+    return [secant / tangent, 1.0, 1.0, 1.0]
 
 
 def _child(conn: Any, fn: Callable[..., Any], args: Sequence[object]) -> None:
@@ -447,6 +485,12 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         f"trim_rad = {_vec(trim.commands)}",
         "min_rad = [0.0, -1.0, -1.0, -1.0]",
         "max_rad = [1.0, 1.0, 1.0, 1.0]",
+        "# a floating actuator's absolute command: a surface at zero deflection, the throttle at 0 (engine out);",
+        "# the actuator bank's floating hypotheses carry the affine term effect_j B_j (floating_j - trim_j).",
+        "# floating_effect [measured]: the engine out's thrust change over the linear model's (secant over",
+        "# tangent: the thrust is not linear in the throttle); surfaces 1 (taken linear, not measured)",
+        "floating_rad = [0.0, 0.0, 0.0, 0.0]",
+        f"floating_effect = {_vec(record['floating_effect'])}",
         "",
         "[model]",
         'states = ["u", "v", "w", "p", "q", "r", "phi", "theta", "psi", "h", "ug", "vg", "wg", "pg", "qg", "rg",',

@@ -117,6 +117,13 @@ class VehicleSpec:
     state_names: tuple[str, ...] = STATES
     #: white-noise PSD driving each disturbance state (after the ten :data:`STATES`)
     disturbance_psd: tuple[float, ...] = ()
+    #: ``[actuators] floating_rad``: the absolute position each actuator takes when it fails floating
+    #: (a JSBSim aircraft: zero deflection, throttle 0 = engine out); ``None``: its trim (no
+    #: perturbation, the paper's zero-moment model, as the Eagle-Eye's)
+    actuator_floating_rad: tuple[float, ...] | None = None
+    #: ``[actuators] floating_effect``: the floating position's measured effect over the linear model's
+    #: (secant over tangent; ``None``: 1 each)
+    actuator_floating_effect: tuple[float, ...] | None = None
 
     def scattered(self, rng: np.random.Generator, relative_sigma: float) -> VehicleSpec:
         """A copy whose stability and control derivatives are each multiplied by ``1 + s N(0, 1)``.
@@ -191,6 +198,22 @@ class ActuatorRanges:
     trim_rad: FloatArray
     min_rad: FloatArray
     max_rad: FloatArray
+    #: absolute position of each actuator when it fails floating (``None``: its trim)
+    floating_rad: FloatArray | None = None
+    #: the floating position's effect over the linear model's, per actuator (``None``: 1)
+    floating_effect: FloatArray | None = None
+
+    @property
+    def floating_delta(self) -> FloatArray:
+        """The perturbation from trim the linear model is fed for each actuator failed floating:
+        ``floating_effect * (floating_rad - trim_rad)`` (zero without ``floating_rad``: floating = no
+        perturbation = the column of B zeroed). A floating hypothesis's affine term is
+        ``B_j floating_delta_j`` (:mod:`fdi_monitor.fdi.hypotheses`)."""
+        if self.floating_rad is None:
+            return np.zeros_like(self.trim_rad)
+        effect = np.ones_like(self.trim_rad) if self.floating_effect is None else self.floating_effect
+        out: FloatArray = effect * (self.floating_rad - self.trim_rad)
+        return out
 
     @property
     def low(self) -> FloatArray:
@@ -414,6 +437,8 @@ def _build(spec: VehicleSpec, states: tuple[str, ...], actuator_names: tuple[str
         trim_rad=np.array(spec.actuator_trim_rad),
         min_rad=np.array(spec.actuator_min_rad),
         max_rad=np.array(spec.actuator_max_rad),
+        floating_rad=None if spec.actuator_floating_rad is None else np.array(spec.actuator_floating_rad),
+        floating_effect=None if spec.actuator_floating_effect is None else np.array(spec.actuator_floating_effect),
     )
     return VehicleModel(spec=spec, states=states, actuators=actuators, A=A, B=B, dt_s=dt_s, Ad=Ad, Bd=Bd,
                         Qc=Qc, Qd=Qd, sensors=tuple(sensors), mixing=np.array(spec.mixing),

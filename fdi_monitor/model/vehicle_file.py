@@ -175,11 +175,13 @@ Floats = tuple[float, ...]
 
 
 def _actuators(data: Mapping[str, object], p: Problems, *, expected: Sequence[str] | None = None,
-               ) -> tuple[tuple[str, ...], Floats, Floats, Floats]:
+               ) -> tuple[tuple[str, ...], Floats, Floats, Floats, Floats | None, Floats | None]:
     """``[actuators]``: names (``expected`` ones in order, or the file's own), trim and travel per actuator,
-    each trim strictly inside its travel: the same in both forms."""
+    each trim strictly inside its travel, and the optional ``floating_rad`` (the absolute position a
+    floating actuator takes, within its travel; absent: its trim) and ``floating_effect`` (>= 0, needs
+    ``floating_rad``; absent: 1 each): the same in both forms."""
     act = _table(data, "actuators", p)
-    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad"), p)
+    _unknown_keys(act, "actuators", ("names", "trim_rad", "min_rad", "max_rad", "floating_rad", "floating_effect"), p)
     names = _names(act, "actuators", "names", p, expected=expected)
     if expected is not None:
         names = tuple(expected)
@@ -191,7 +193,23 @@ def _actuators(data: Mapping[str, object], p: Problems, *, expected: Sequence[st
         lo, mid, hi = min_rad[i], trim_rad[i], max_rad[i]
         if all(math.isfinite(v) for v in (lo, mid, hi)) and not lo < mid < hi:
             p.add(f"actuators.{name}", f"expected min_rad < trim_rad < max_rad, got {lo} / {mid} / {hi}")
-    return names, trim_rad, min_rad, max_rad
+    floating_rad: Floats | None = None
+    if "floating_rad" in act:
+        floating_rad = _vector(act, "actuators", "floating_rad", n_act,
+                               "one per actuator: its absolute position when floating", p)
+        for i, name in enumerate(names):
+            lo, off, hi = min_rad[i], floating_rad[i], max_rad[i]
+            if all(math.isfinite(v) for v in (lo, off, hi)) and not lo <= off <= hi:
+                p.add("actuators.floating_rad", f"expected {name}'s floating position within its travel "
+                      f"[min_rad, max_rad] = [{lo}, {hi}], got {off}")
+    floating_effect: Floats | None = None
+    if "floating_effect" in act:
+        floating_effect = _vector(act, "actuators", "floating_effect", n_act,
+                                  "one per actuator: the floating position's effect over the linear model's",
+                                  p, nonnegative=True)
+        if floating_rad is None:
+            p.add("actuators.floating_effect", "expected floating_rad beside it (the position it scales)")
+    return names, trim_rad, min_rad, max_rad, floating_rad, floating_effect
 
 
 def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
@@ -209,7 +227,7 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     derivatives = _derivatives(_table(data, "derivatives", p), "derivatives", _DYNAMIC_COLUMNS, p)
     control = _derivatives(_table(data, "control_derivatives", p), "control_derivatives", ACTUATORS, p)
 
-    _, trim_rad, min_rad, max_rad = _actuators(data, p, expected=ACTUATORS)
+    _, trim_rad, min_rad, max_rad, floating_rad, floating_effect = _actuators(data, p, expected=ACTUATORS)
 
     mix = _table(data, "mixing", p)
     _unknown_keys(mix, "mixing", ("primary", "matrix"), p)
@@ -236,6 +254,8 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
         actuator_trim_rad=trim_rad,
         actuator_min_rad=min_rad,
         actuator_max_rad=max_rad,
+        actuator_floating_rad=floating_rad,
+        actuator_floating_effect=floating_effect,
         primary=primary,
         mixing=mixing,
         velocity_psd=(vel[0], vel[1], vel[2]),
@@ -360,7 +380,7 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
             else:
                 p.add(f"origin.{key}", f"expected a string or a finite number, got {value!r}")
 
-    names, trim_rad, min_rad, max_rad = _actuators(data, p)
+    names, trim_rad, min_rad, max_rad, floating_rad, floating_effect = _actuators(data, p)
     n_act = len(names)
 
     model = _table(data, "model", p)
@@ -398,6 +418,8 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
         actuator_trim_rad=trim_rad,
         actuator_min_rad=min_rad,
         actuator_max_rad=max_rad,
+        actuator_floating_rad=floating_rad,
+        actuator_floating_effect=floating_effect,
         primary=names,
         mixing=tuple(tuple(1.0 if i == j else 0.0 for j in range(n_act)) for i in range(n_act)),
         velocity_psd=(vel[0], vel[1], vel[2]),
