@@ -211,11 +211,13 @@ def load_monitor_config(
     *,
     n_states: int = 10,
     sensors: Sequence[str] | None = None,
+    actuators: Sequence[str] | None = None,
 ) -> MonitorConfig:
     """Read ``config/monitor.toml`` (FDI tuning, decisions, staleness).
 
     ``sensors`` are the vehicle's sensor names that per-sensor keys (``fdi.measurement_variance_scale``)
-    are checked against (default: the bundled model's, which every valid vehicle file has).
+    are checked against (default: the bundled model's, which every valid vehicle file has); ``actuators``
+    the names ``fdi.actuator_recovery_rates_per_h`` is checked against (default: when the banks are built).
 
     Raises
     ------
@@ -224,8 +226,8 @@ def load_monitor_config(
     """
     data = load_toml(path)
     if sensors is None:
-        return parse_monitor_config(data, source=str(path), n_states=n_states)
-    return parse_monitor_config(data, source=str(path), n_states=n_states, sensors=sensors)
+        return parse_monitor_config(data, source=str(path), n_states=n_states, actuators=actuators)
+    return parse_monitor_config(data, source=str(path), n_states=n_states, sensors=sensors, actuators=actuators)
 
 
 def load_sensor_map(path: str | os.PathLike[str], model: VehicleModel) -> SensorMap:

@@ -38,7 +38,8 @@ estimates as an expected offset), which is how the banks pass their belief to ea
 (docs/architecture.md, "The method").
 
 Transitions: nominal -> each failure mode at ``failure_rate / (number of failure modes)``, each failure
-mode -> nominal at ``recovery_rate``; the transition matrix for an interval ``dt`` is ``expm(G dt)``.
+mode -> nominal at ``recovery_rate`` (an actuator's modes: ``fdi.actuator_recovery_rates_per_h`` of that
+actuator if given); the transition matrix for an interval ``dt`` is ``expm(G dt)``.
 """
 
 from __future__ import annotations
@@ -49,6 +50,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import NDArray
 
+from fdi_monitor.errors import ConfigError
 from fdi_monitor.model.monitor_config import FdiConfig
 from fdi_monitor.model.vehicle import VehicleModel
 
@@ -132,11 +134,12 @@ _TRANSITIONS: dict[tuple[bytes, int, int], FloatArray] = {}
 _MAX_TRANSITIONS = 512
 
 
-def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: float) -> FloatArray:
+def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: float | FloatArray) -> FloatArray:
+    """``recovery_rate_per_h``: one rate, or one per failure mode."""
     n = n_failures + 1
     G = np.zeros((n, n))
     G[0, 1:] = failure_rate_per_h / 3600.0 / n_failures
-    G[1:, 0] = recovery_rate_per_h / 3600.0
+    G[1:, 0] = np.asarray(recovery_rate_per_h, dtype=float) / 3600.0
     G[np.diag_indices(n)] = -G.sum(axis=1)
     return G
 
@@ -243,13 +246,17 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
             health.append(a)
             held.append(np.zeros(n_act))
             offset.append(np.zeros(n_act))
+    unknown = sorted({a for a, _ in config.actuator_recovery_rates_per_h} - set(names))
+    if unknown:
+        raise ConfigError(f"fdi.actuator_recovery_rates_per_h: unknown actuator {unknown[0]!r}; the vehicle has "
+                          f"{', '.join(names)}")
+    recovery = np.array([config.actuator_recovery_rate(h.target.removeprefix("actuator:")) for h in hyps[1:]])
     banks.append(
         Bank(
             name=ACTUATOR_BANK,
             first=first,
             hypotheses=tuple(hyps),
-            generator=_generator(len(hyps) - 1, config.actuator_failure_rate_per_h,
-                                 config.actuator_recovery_rate_per_h),
+            generator=_generator(len(hyps) - 1, config.actuator_failure_rate_per_h, recovery),
             actuator_health=np.array(health),
             actuator_held=np.array(held),
             actuator_offset=np.array(offset),

@@ -39,6 +39,9 @@ class FdiConfig:
     frozen_resolution: tuple[tuple[str, float], ...] = ()
     #: the loss-of-effectiveness hypotheses: remaining effectiveness of each grid point, in (0, 1)
     loss_effectiveness_grid: tuple[float, ...] = (0.25, 0.5, 0.75)
+    #: actuator name -> its failure modes' recovery rate (per hour), in place of
+    #: ``actuator_recovery_rate_per_h`` (the prior on how long that actuator's failures last)
+    actuator_recovery_rates_per_h: tuple[tuple[str, float], ...] = ()
 
     def variance_scale(self, sensor: str) -> float:
         return dict(self.measurement_variance_scale).get(sensor, 1.0)
@@ -46,6 +49,10 @@ class FdiConfig:
     def resolution(self, sensor: str) -> float:
         """The resolution of ``sensor``'s readings (0: unquantised)."""
         return dict(self.frozen_resolution).get(sensor, 0.0)
+
+    def actuator_recovery_rate(self, actuator: str) -> float:
+        """The recovery rate (per hour) of ``actuator``'s failure modes."""
+        return dict(self.actuator_recovery_rates_per_h).get(actuator, self.actuator_recovery_rate_per_h)
 
 
 @dataclass(frozen=True)
@@ -171,7 +178,7 @@ def _numbers(
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
         if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
-                   "frozen_resolution") and section == "fdi":
+                   "frozen_resolution", "actuator_recovery_rates_per_h") and section == "fdi":
             continue
         if key not in rules:
             problems.lines.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -215,6 +222,32 @@ def _variance_scales(
     return tuple(out)
 
 
+def _actuator_rates(
+    raw: object, source: str, actuators: Sequence[str] | None, problems: Problems,
+) -> tuple[tuple[str, float], ...]:
+    """``fdi.actuator_recovery_rates_per_h``: a table of ``<actuator> = number >= 0`` (actuators of the
+    vehicle, when known here; otherwise checked when the banks are built)."""
+    path = f"{source}: fdi.actuator_recovery_rates_per_h"
+    if not isinstance(raw, Mapping):
+        problems.lines.append(f"{path}: expected a table of actuator = rate per hour >= 0, got {raw!r}")
+        return ()
+    out: list[tuple[str, float]] = []
+    for key, value in raw.items():
+        name = str(key)
+        if actuators is not None and name not in actuators:
+            hint = difflib.get_close_matches(name, list(actuators), n=1)
+            suggestion = f" (did you mean {hint[0]!r}?)" if hint else ""
+            problems.lines.append(
+                f"{path}.{name}: unknown actuator {name!r}{suggestion}; the vehicle has {', '.join(actuators)}"
+            )
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value < 0:
+            problems.lines.append(f"{path}.{name}: expected a rate per hour >= 0, got {value!r}")
+            continue
+        out.append((name, float(value)))
+    return tuple(out)
+
+
 def _number_list(
     raw: object, key: str, problems: Problems, ok_length: Callable[[int], bool], ok_value: Callable[[float], bool],
     expected: str, *, distinct: bool = False,
@@ -232,7 +265,8 @@ def _number_list(
 
 
 def parse_monitor_config(
-    data: Mapping[str, object], *, source: str, n_states: int = 10, sensors: Sequence[str] = SENSOR_NAMES
+    data: Mapping[str, object], *, source: str, n_states: int = 10, sensors: Sequence[str] = SENSOR_NAMES,
+    actuators: Sequence[str] | None = None,
 ) -> MonitorConfig:
     """Validate a ``monitor.toml`` mapping; unknown keys, wrong types and out-of-range values are
     reported together, each naming the file and key. Missing keys keep their defaults. ``sensors`` are
@@ -272,6 +306,9 @@ def parse_monitor_config(
             lambda n: 1 <= n <= 8, lambda v: 0.0 < v < 1.0,
             "a list of 1 to 8 distinct numbers in (0, 1) (remaining effectiveness)", distinct=True,
         ) or grid
+    rates: tuple[tuple[str, float], ...] = ()
+    if isinstance(raw_fdi, Mapping) and "actuator_recovery_rates_per_h" in raw_fdi:
+        rates = _actuator_rates(raw_fdi["actuator_recovery_rates_per_h"], source, actuators, problems)
     scales: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _variance_scales(raw_fdi["measurement_variance_scale"], source, tuple(sensors), problems)
@@ -287,7 +324,7 @@ def parse_monitor_config(
     problems.raise_if_any()
     return MonitorConfig(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
-                      frozen_resolution=resolution),
+                      frozen_resolution=resolution, actuator_recovery_rates_per_h=rates),
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
