@@ -4,6 +4,7 @@ trim_j)``; without ``[actuators] floating_rad`` (the Eagle-Eye) nothing changes.
 
 from __future__ import annotations
 
+import re
 import tomllib
 from dataclasses import replace
 from pathlib import Path
@@ -151,7 +152,8 @@ def test_a_floating_effect_needs_its_floating_position() -> None:
     act = dict(data["actuators"])  # type: ignore[call-overload]
     del act["floating_rad"]
     data["actuators"] = act
-    with pytest.raises(ConfigError, match="bad.toml: actuators.floating_effect: expected floating_rad beside it"):
+    message = "bad.toml: actuators.floating_effect: expected floating_rad beside it"
+    with pytest.raises(ConfigError, match=re.escape(message)):
         parse_vehicle(data, source="bad.toml")
 
 
@@ -177,14 +179,14 @@ def test_per_actuator_recovery_rates() -> None:
     for i, h in enumerate(bank.hypotheses[1:], start=1):
         rate = 360.0 if h.target == "actuator:throttle" else 7200.0
         assert bank.generator[i, 0] == pytest.approx(rate / 3600.0), h.column
-    with pytest.raises(ConfigError, match="m.toml: fdi.actuator_recovery_rates_per_h.throtle: unknown actuator "
-                                          "'throtle' \\(did you mean 'throttle'\\?\\)"):
+    with pytest.raises(ConfigError, match=re.escape("m.toml: fdi.actuator_recovery_rates_per_h.throtle: unknown "
+                                                    "actuator 'throtle' (did you mean 'throttle'?)")):
         parse_monitor_config({"fdi": {"actuator_recovery_rates_per_h": {"throtle": 360.0}}}, source="m.toml",
                              actuators=("throttle", "aileron"))
-    with pytest.raises(ConfigError, match="m.toml: fdi.actuator_recovery_rates_per_h.throttle: expected a rate "
-                                          "per hour >= 0, got -1"):
+    with pytest.raises(ConfigError, match=re.escape("m.toml: fdi.actuator_recovery_rates_per_h.throttle: expected a "
+                                                    "rate per hour >= 0, got -1")):
         parse_monitor_config({"fdi": {"actuator_recovery_rates_per_h": {"throttle": -1}}}, source="m.toml")
-    with pytest.raises(ConfigError, match="fdi.actuator_recovery_rates_per_h: unknown actuator 'coll_L'"):
+    with pytest.raises(ConfigError, match=re.escape("fdi.actuator_recovery_rates_per_h: unknown actuator 'coll_L'")):
         build_banks(model, replace(FdiConfig(), actuator_recovery_rates_per_h=(("coll_L", 1.0),)))
 
 
