@@ -18,9 +18,11 @@ Each run feeds the same samples and commands to :class:`~fdi_monitor.fdi.pipelin
 ``config/vehicles/c172x-monitor.toml``) and to :class:`benchmarks.baselines.ChiSquareGatedKf`.
 
 Scores (declarations only): detected = a declaration on the failed target at or after onset;
-identified = a declaration on the failed target with the right mode (a stuck surface: the IMM bank has
-no stuck hypothesis, so ``floating`` is the nearest and is counted, and the table says so); delays to
-the first such declaration; false declarations = declarations before onset or on other targets.
+identified = a declaration on the failed target with the right mode (a stuck surface: ``stuck``; the
+pipeline names a surface stuck within ``decision.stuck_near_trim_fraction`` of its floating position
+``floating``, as the two then explain the data alike, so such a declaration is counted apart, in
+"(as floating)"); delays to the first such declaration; false declarations = declarations before onset
+or on other targets.
 Results: stdout (Markdown) and ``benchmarks/results/jsbsim.md``.
 """
 
@@ -93,7 +95,8 @@ class Outcome:
 def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, duration_s: float,
         manoeuvre: Manoeuvre) -> Outcome:
     model = load_vehicle(VEHICLE)
-    config = load_monitor_config(MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors])
+    config = load_monitor_config(MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors],
+                                 actuators=model.actuators.names)
     faults = () if case is None or onset_s is None else (
         FaultSpec(case.target, case.mode, onset_s, None, case.channel, None, None),)
     scenario = Scenario(name="jsbsim-mc", duration_s=duration_s, seed=seed, manoeuvre=manoeuvre,
@@ -151,7 +154,7 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
         for name, group in by_case.items():
             case = group[0].case
             assert case is not None
-            det = ident = before = other = pdet = 0
+            det = ident = before = other = pdet = as_floating = 0
             delays, pdelays = [], []
             for o in group:
                 assert o.onset_s is not None
@@ -159,8 +162,9 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
                 before += any(d[0] < o.onset_s for d in o.imm)
                 hit = [d for d in after if d[1] == case.target]
                 det += bool(hit)
-                want = "floating" if case.mode == "stuck" and case.target.startswith("actuator:") else case.label
-                good = [d for d in hit if d[2] == want]
+                good = [d for d in hit if d[2] == case.label]
+                stuck_actuator = case.mode == "stuck" and case.target.startswith("actuator:")
+                as_floating += stuck_actuator and not good and any(d[2] == "floating" for d in hit)
                 if good:
                     ident += 1
                     delays.append(good[0][0] - o.onset_s)
@@ -171,7 +175,7 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
                 if phit:
                     pdelays.append(phit[0][0] - o.onset_s)
             n = len(group)
-            shown = name + (" (ident as floating)" if case.mode == "stuck" else "")
+            shown = name + (f" ({as_floating} of {n} as floating)" if as_floating else "")
             lines.append(f"| {shown} | {det / n:.2f} | {ident / n:.2f} | {_pct(delays, 50)} / {_pct(delays, 90)} | "
                          f"{before} / {other} of {n} | {pdet / n:.2f} | {_pct(pdelays, 50)} |")
         lines.append("")
