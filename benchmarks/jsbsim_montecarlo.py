@@ -48,6 +48,8 @@ from sim_bridge.plants import make_simulation
 ROOT = Path(__file__).resolve().parent.parent
 VEHICLE = ROOT / "config" / "vehicles" / "c172x.toml"
 MONITOR = ROOT / "config" / "vehicles" / "c172x-monitor.toml"
+#: the states whose estimation error during failures is scored (as benchmarks/results/fdi_montecarlo.md)
+ERROR_STATES = ("h", "phi", "theta", "psi")
 
 
 @dataclass(frozen=True)
@@ -90,6 +92,9 @@ class Outcome:
     imm: tuple[tuple[float, str, str], ...]        # (t, target, mode) declarations
     baseline: tuple[tuple[float, str, str], ...]
     wall_s: float
+    #: the IMM estimate's squared error of h, phi, theta, psi summed over the ticks from onset, and their count
+    err_sq: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    err_ticks: int = 0
 
 
 def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, duration_s: float,
@@ -107,19 +112,26 @@ def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, du
     drive = PipelineDriver(pipe, record=False)  # the drive step every run uses
     base = ChiSquareGatedKf(model, config.fdi)
     base_events = []
+    ix = [model.state_index(s) for s in ERROR_STATES]
+    err_sq = np.zeros(len(ix))
+    err_ticks = 0
     while not sim.finished:
         samples = sim.sense()
         for sample in samples:
             drive.feed(sample)
         base_events += base.on_samples(samples)
         out = sim.actuate(None, samples)
+        if onset_s is not None and out.t_s >= onset_s:  # the estimate at t_k beside the truth at t_k
+            err_sq += np.square(pipe.estimate()[ix] - out.x_true[ix])
+            err_ticks += 1
         command = ActuatorCommand(out.t_s, out.command_rad)
         drive.feed(command)
         base.on_command(command)
     def declared(events):  # type: ignore[no-untyped-def]
         return tuple((e.t_s, e.target, e.mode) for e in events if e.action == "declared" and e.mode != "stale")
     return Outcome(case, turbulence, seed, onset_s, duration_s, declared(pipe.events), declared(base_events),
-                   time.perf_counter() - started)
+                   time.perf_counter() - started, (float(err_sq[0]), float(err_sq[1]), float(err_sq[2]),
+                                                   float(err_sq[3])), err_ticks)
 
 
 def _job(args: tuple) -> Outcome:  # type: ignore[type-arg]
@@ -179,6 +191,22 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
             lines.append(f"| {shown} | {det / n:.2f} | {ident / n:.2f} | {_pct(delays, 50)} / {_pct(delays, 90)} | "
                          f"{before} / {other} of {n} | {pdet / n:.2f} | {_pct(pdelays, 50)} |")
         lines.append("")
+    lines += ["## RMS estimation error during the failure windows (onset to end of run)", "",
+              "IMM combined estimate minus JSBSim's true state (the vehicle model's perturbation states), over "
+              "every tick from onset; runs pooled per failed target.", "",
+              "| failed | turbulence | runs | h (m) | phi (deg) | theta (deg) | psi (deg) |",
+              "|---|---|---|---|---|---|---|"]
+    for turb in ("light", "moderate"):
+        pooled: dict[str, list[Outcome]] = defaultdict(list)
+        for o in outcomes:
+            if o.turbulence == turb and o.case is not None and o.err_ticks:
+                pooled[o.case.target].append(o)
+        for target, group in sorted(pooled.items()):
+            ticks = sum(o.err_ticks for o in group)
+            rms = [float(np.sqrt(sum(o.err_sq[i] for o in group) / ticks)) for i in range(4)]
+            lines.append(f"| {target} | {turb} | {len(group)} | {rms[0]:.3f} | {np.degrees(rms[1]):.3f} | "
+                         f"{np.degrees(rms[2]):.3f} | {np.degrees(rms[3]):.3f} |")
+    lines.append("")
     nominal = [o for o in outcomes if o.case is None]
     if nominal:
         lines += ["## Nominal flight (false declarations)", "",
