@@ -68,7 +68,9 @@ def test_the_c172x_floating_hypotheses_carry_zero_absolute_command() -> None:
     assert act.floating_rad is not None and act.floating_effect is not None
     np.testing.assert_array_equal(act.floating_rad, 0.0)
     assert 0.2 < act.floating_effect[0] < 0.6    # the throttle's measured secant over tangent
-    np.testing.assert_array_equal(act.floating_effect[1:], 1.0)
+    # the surfaces' measured position change: the elevator's hysteresis stops it short of zero
+    assert 0.7 < act.floating_effect[2] < 0.95
+    assert all(0.0 < e <= 1.0 for e in act.floating_effect[1:])
     np.testing.assert_allclose(act.floating_delta, act.floating_effect * (0.0 - act.trim_rad))
     bank = build_banks(model, FdiConfig())[-1]
     assert bank.actuator_offset is not None
@@ -78,9 +80,9 @@ def test_the_c172x_floating_hypotheses_carry_zero_absolute_command() -> None:
             j = act.names.index(h.target.removeprefix("actuator:"))
             expected[j] = act.floating_delta[j]
         np.testing.assert_array_equal(bank.actuator_offset[i], expected, err_msg=h.column)
-    # the elevator trims at 0.22 of travel: its floating hypothesis is fed -0.22, not 0
+    # the elevator trims at 0.22 of travel: its floating hypothesis is fed ~-0.18 (0.84 of -0.22), not 0
     e = act.names.index("elevator")
-    assert act.floating_delta[e] == pytest.approx(-act.trim_rad[e]) and act.trim_rad[e] > 0.1
+    assert act.trim_rad[e] > 0.1 and act.floating_delta[e] < -0.7 * act.trim_rad[e]
 
 
 def _c172x_config(model: VehicleModel) -> FdiConfig:

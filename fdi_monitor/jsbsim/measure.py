@@ -55,6 +55,8 @@ def actuator_time_constants(aircraft: str, speed_kt: float, altitude_ft: float) 
 #: How long the engine is left to stop, and the window at the end of it over which the thrust is averaged.
 _ENGINE_OUT_S: Final = 6.0
 _ENGINE_OUT_AVERAGE_S: Final = 1.0
+#: How long a surface is left to reach a new command.
+_SURFACE_SETTLE_S: Final = 1.0
 
 
 def floating_effects(aircraft: str, speed_kt: float, altitude_ft: float) -> list[float]:
@@ -64,8 +66,11 @@ def floating_effects(aircraft: str, speed_kt: float, altitude_ft: float) -> list
     of the stopped engine's windmilling propeller, averaged over the last second of 6 s of engine out
     (the aircraft otherwise at its trim commands; its airspeed falls ~5 %). JSBSim's thrust is far from
     linear in the throttle: the tangent at the c172x's cruise trim is ~2.7x the secant, so the linear
-    model alone would predict 2.7x the deceleration of an engine out. The surfaces: 1 (their forces
-    are taken linear over their trim deflection; not measured)."""
+    model alone would predict 2.7x the deceleration of an engine out. A surface: how far its position
+    moves when its command goes from the trim to 0 (1 s, the aircraft otherwise at its trim commands)
+    over the ``(0 - trim) x`` its travel per command unit on the trim's side (JSBSim scales each half of
+    the command linearly onto the travel): the c172x elevator's 0.05 rad hysteresis stops it 0.025 rad
+    short of zero, 0.79 of the way. Its forces are taken linear in its position (not measured)."""
     thrust = RESPONSE_PROPERTIES[0]
     fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
     dt = fdm.get_delta_t()
@@ -86,4 +91,22 @@ def floating_effects(aircraft: str, speed_kt: float, altitude_ft: float) -> list
     secant = (float(np.mean(tail)) - t_trim) / (0.0 - u_trim)
     if not tangent > 0.0 or not math.isfinite(secant):
         raise TrimError(f"the throttle's thrust does not respond at the trim (dT/dthrottle = {tangent:.3g})")
-    return [secant / tangent, 1.0, 1.0, 1.0]
+    effects = [secant / tangent]
+    for j in range(1, len(COMMANDS)):
+        command, position = COMMANDS[j], RESPONSE_PROPERTIES[j]
+        ends = []
+        for value in (-1.0, 1.0):
+            fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
+            fdm[command] = value
+            for _ in range(round(_SURFACE_SETTLE_S / dt)):
+                fdm.run()
+            ends.append(fdm[position])
+        fdm = trimmed_fdm(aircraft, speed_kt, altitude_ft)
+        trim_command, trim_position = fdm[command], fdm[position]
+        fdm[command] = 0.0
+        for _ in range(round(_SURFACE_SETTLE_S / dt)):
+            fdm.run()
+        linear = (0.0 - trim_command) * (ends[1] if trim_command >= 0.0 else -ends[0])
+        # a surface trimmed at (almost) zero: floating changes nothing either way, its effect is moot
+        effects.append(1.0 if abs(linear) < 1e-9 else max(0.0, (fdm[position] - trim_position) / linear))
+    return effects
