@@ -60,6 +60,7 @@ def test_every_shipped_scenario_is_tested() -> None:
         "all-modes.toml",
         "c172x-cruise.toml",      # the c172x-* scenarios: tests/test_jsbsim_plant.py
         "c172x-elevator.toml",
+        "c172x-engine-out.toml",  # tests/test_floating_position.py
         "c172x-nominal.toml",
         "nominal.toml",
         "paper-combined.toml",
