@@ -18,9 +18,11 @@ Each run feeds the same samples and commands to :class:`~fdi_monitor.fdi.pipelin
 ``config/vehicles/c172x-monitor.toml``) and to :class:`benchmarks.baselines.ChiSquareGatedKf`.
 
 Scores (declarations only): detected = a declaration on the failed target at or after onset;
-identified = a declaration on the failed target with the right mode (a stuck surface: the IMM bank has
-no stuck hypothesis, so ``floating`` is the nearest and is counted, and the table says so); delays to
-the first such declaration; false declarations = declarations before onset or on other targets.
+identified = a declaration on the failed target with the right mode (a stuck surface: ``stuck``; the
+pipeline names a surface stuck within ``decision.stuck_near_trim_fraction`` of its floating position
+``floating``, as the two then explain the data alike, so such a declaration is counted apart, in
+"(as floating)"); delays to the first such declaration; false declarations = declarations before onset
+or on other targets.
 Results: stdout (Markdown) and ``benchmarks/results/jsbsim.md``.
 """
 
@@ -46,6 +48,8 @@ from sim_bridge.plants import make_simulation
 ROOT = Path(__file__).resolve().parent.parent
 VEHICLE = ROOT / "config" / "vehicles" / "c172x.toml"
 MONITOR = ROOT / "config" / "vehicles" / "c172x-monitor.toml"
+#: the states whose estimation error during failures is scored (as benchmarks/results/fdi_montecarlo.md)
+ERROR_STATES = ("h", "phi", "theta", "psi")
 
 
 @dataclass(frozen=True)
@@ -88,12 +92,16 @@ class Outcome:
     imm: tuple[tuple[float, str, str], ...]        # (t, target, mode) declarations
     baseline: tuple[tuple[float, str, str], ...]
     wall_s: float
+    #: the IMM estimate's squared error of h, phi, theta, psi summed over the ticks from onset, and their count
+    err_sq: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
+    err_ticks: int = 0
 
 
 def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, duration_s: float,
         manoeuvre: Manoeuvre) -> Outcome:
     model = load_vehicle(VEHICLE)
-    config = load_monitor_config(MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors])
+    config = load_monitor_config(MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors],
+                                 actuators=model.actuators.names)
     faults = () if case is None or onset_s is None else (
         FaultSpec(case.target, case.mode, onset_s, None, case.channel, None, None),)
     scenario = Scenario(name="jsbsim-mc", duration_s=duration_s, seed=seed, manoeuvre=manoeuvre,
@@ -104,19 +112,26 @@ def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, du
     drive = PipelineDriver(pipe, record=False)  # the drive step every run uses
     base = ChiSquareGatedKf(model, config.fdi)
     base_events = []
+    ix = [model.state_index(s) for s in ERROR_STATES]
+    err_sq = np.zeros(len(ix))
+    err_ticks = 0
     while not sim.finished:
         samples = sim.sense()
         for sample in samples:
             drive.feed(sample)
         base_events += base.on_samples(samples)
         out = sim.actuate(None, samples)
+        if onset_s is not None and out.t_s >= onset_s:  # the estimate at t_k beside the truth at t_k
+            err_sq += np.square(pipe.estimate()[ix] - out.x_true[ix])
+            err_ticks += 1
         command = ActuatorCommand(out.t_s, out.command_rad)
         drive.feed(command)
         base.on_command(command)
     def declared(events):  # type: ignore[no-untyped-def]
         return tuple((e.t_s, e.target, e.mode) for e in events if e.action == "declared" and e.mode != "stale")
     return Outcome(case, turbulence, seed, onset_s, duration_s, declared(pipe.events), declared(base_events),
-                   time.perf_counter() - started)
+                   time.perf_counter() - started, (float(err_sq[0]), float(err_sq[1]), float(err_sq[2]),
+                                                   float(err_sq[3])), err_ticks)
 
 
 def _job(args: tuple) -> Outcome:  # type: ignore[type-arg]
@@ -151,7 +166,7 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
         for name, group in by_case.items():
             case = group[0].case
             assert case is not None
-            det = ident = before = other = pdet = 0
+            det = ident = before = other = pdet = as_floating = 0
             delays, pdelays = [], []
             for o in group:
                 assert o.onset_s is not None
@@ -159,8 +174,9 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
                 before += any(d[0] < o.onset_s for d in o.imm)
                 hit = [d for d in after if d[1] == case.target]
                 det += bool(hit)
-                want = "floating" if case.mode == "stuck" and case.target.startswith("actuator:") else case.label
-                good = [d for d in hit if d[2] == want]
+                good = [d for d in hit if d[2] == case.label]
+                stuck_actuator = case.mode == "stuck" and case.target.startswith("actuator:")
+                as_floating += stuck_actuator and not good and any(d[2] == "floating" for d in hit)
                 if good:
                     ident += 1
                     delays.append(good[0][0] - o.onset_s)
@@ -171,10 +187,26 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
                 if phit:
                     pdelays.append(phit[0][0] - o.onset_s)
             n = len(group)
-            shown = name + (" (ident as floating)" if case.mode == "stuck" else "")
+            shown = name + (f" ({as_floating} of {n} as floating)" if as_floating else "")
             lines.append(f"| {shown} | {det / n:.2f} | {ident / n:.2f} | {_pct(delays, 50)} / {_pct(delays, 90)} | "
                          f"{before} / {other} of {n} | {pdet / n:.2f} | {_pct(pdelays, 50)} |")
         lines.append("")
+    lines += ["## RMS estimation error during the failure windows (onset to end of run)", "",
+              "IMM combined estimate minus JSBSim's true state (the vehicle model's perturbation states), over "
+              "every tick from onset; runs pooled per failed target.", "",
+              "| failed | turbulence | runs | h (m) | phi (deg) | theta (deg) | psi (deg) |",
+              "|---|---|---|---|---|---|---|"]
+    for turb in ("light", "moderate"):
+        pooled: dict[str, list[Outcome]] = defaultdict(list)
+        for o in outcomes:
+            if o.turbulence == turb and o.case is not None and o.err_ticks:
+                pooled[o.case.target].append(o)
+        for target, group in sorted(pooled.items()):
+            ticks = sum(o.err_ticks for o in group)
+            rms = [float(np.sqrt(sum(o.err_sq[i] for o in group) / ticks)) for i in range(4)]
+            lines.append(f"| {target} | {turb} | {len(group)} | {rms[0]:.3f} | {np.degrees(rms[1]):.3f} | "
+                         f"{np.degrees(rms[2]):.3f} | {np.degrees(rms[3]):.3f} |")
+    lines.append("")
     nominal = [o for o in outcomes if o.case is None]
     if nominal:
         lines += ["## Nominal flight (false declarations)", "",
