@@ -208,12 +208,7 @@ def record_fleet(n: int, scenario: Path) -> list[list[bytes]]:
         encoder = MessageEncoder(model, codec)
         i = 0
         while not sim.finished:
-            out = sim.tick()
-            encoder.advance_position(out.x_true, model.dt_s)
-            messages = [*encoder.sensor_messages(out.samples, out.x_true),
-                        encoder.actuator_status(out.t_s, out.command_rad)]
-            if i % rate == 0:
-                messages.insert(0, encoder.heartbeat())
+            messages = encoder.tick_messages(sim.tick(), heartbeat=i % rate == 0)
             if i == len(ticks):
                 ticks.append([])
             ticks[i].extend(pack_datagrams([bytes(m.pack(codec)) for m in messages], 1200))

@@ -71,13 +71,7 @@ def write_log(path: Path, duration_s: float) -> int:
     with TlogWriter(path) as writer:
         k = 0
         while not sim.finished:
-            out = sim.tick()
-            encoder.advance_position(out.x_true, model.dt_s)
-            messages = [*encoder.sensor_messages(out.samples, out.x_true),
-                        encoder.actuator_status(out.t_s, out.command_rad)]
-            if k % rate == 0:
-                messages.append(encoder.heartbeat())
-            for m in messages:
+            for m in encoder.tick_messages(sim.tick(), heartbeat=k % rate == 0):
                 writer.write(m.pack(codec), T0_USEC + k * 10_000)
                 records += 1
             k += 1

@@ -314,11 +314,7 @@ class SitlServer:
             self._external = None
             self._status(mavlink2.MAV_SEVERITY_WARNING, "SITL: external control timed out, FCS flies")
         out = sim.tick(command)
-        self._encoder.advance_position(out.x_true, sim.model.dt_s)
-        messages = self._encoder.sensor_messages(out.samples, out.x_true)
-        messages.append(self._encoder.actuator_status(out.t_s, out.command_rad))
-        if out.k % round(rate_hz) == 0:
-            messages.append(self._encoder.heartbeat())
+        messages = self._encoder.tick_messages(out, heartbeat=out.k % round(rate_hz) == 0)
         messages.extend(self._pending)
         self._pending.clear()
         self._send(messages)

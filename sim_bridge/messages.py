@@ -20,12 +20,16 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.model.vehicle import FloatArray, VehicleModel
+
+if TYPE_CHECKING:
+    from sim_bridge.sim import TickOutput
 
 # HIGHRES_IMU fields_updated bits (common.xml HIGHRES_IMU_UPDATED_FLAGS)
 HIGHRES_YACC = 1 << 1
@@ -58,6 +62,17 @@ class MessageEncoder:
         vn, ve = gps.C @ x_true
         self._north_m += float(vn) * dt_s
         self._east_m += float(ve) * dt_s
+
+    def tick_messages(self, out: TickOutput, *, heartbeat: bool) -> list[mavlink2.MAVLink_message]:
+        """Everything the vehicle sends for one tick of its simulation, in the SITL's order: the sensor
+        messages, ACTUATOR_OUTPUT_STATUS, and a HEARTBEAT when ``heartbeat`` (once a second); advances
+        the dead-reckoned position first."""
+        self.advance_position(out.x_true, self.model.dt_s)
+        messages = self.sensor_messages(out.samples, out.x_true)
+        messages.append(self.actuator_status(out.t_s, out.command_rad))
+        if heartbeat:
+            messages.append(self.heartbeat())
+        return messages
 
     def sensor_messages(self, samples: Sequence[Sample], x_true: FloatArray) -> list[mavlink2.MAVLink_message]:
         """The carrier messages for the samples of one tick, in a fixed order (IMU first)."""
