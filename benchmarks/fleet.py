@@ -48,7 +48,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from benchmarks.live import process_cpu_s
 from fdi_monitor.mavlink.framing import frame_length
+from fdi_monitor.runs.demo import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = """
@@ -76,17 +78,6 @@ STOP = re.compile(r"fdi-monitor: vehicle (\d+) stopped .*?; \d+ events, (\d+) in
 _TIMED = {105: (0, "<Q", 1e6), 30: (0, "<I", 1e3), 33: (0, "<I", 1e3), 375: (0, "<Q", 1e6)}
 _STATUSTEXT = 253
 _MAPPED = frozenset((105, 30, 33, 74, 375))  # what the monitor's sensor map reads (its "messages read")
-
-
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
 def _udp_drops(port: int) -> int:
@@ -257,7 +248,7 @@ def measure(n: int, duration_s: float, work: Path, source: str = "sitl") -> dict
     d = duration_s
     scenario.write_text(SCENARIO.format(duration=d, ahrs_start=0.25 * d, ahrs_end=0.45 * d, gps_start=0.55 * d,
                                         gps_end=0.8 * d))
-    link_port, rec_port = _free_port(), _free_port()
+    link_port, rec_port = free_udp_port(), free_udp_port()
     recorded = record_fleet(n, scenario) if source == "recorded" else None
     recorder = Recorder(rec_port)
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
@@ -283,12 +274,12 @@ def measure(n: int, duration_s: float, work: Path, source: str = "sitl") -> dict
             player.start()
             while not recorder.first_at and player.running():
                 time.sleep(0.01)
-            t0, m0, s0 = time.monotonic(), _cpu_s(monitor.pid), time.process_time()
+            t0, m0, s0 = time.monotonic(), process_cpu_s(monitor.pid), time.process_time()
             while player.running():
                 time.sleep(0.05)
             s1 = time.process_time()
             wall = time.monotonic() - t0
-            m1 = _cpu_s(monitor.pid)
+            m1 = process_cpu_s(monitor.pid)
             sitl_out = f"'late_ticks': {player.late_ticks}"
         else:
             sitl = subprocess.Popen(
@@ -297,16 +288,16 @@ def measure(n: int, duration_s: float, work: Path, source: str = "sitl") -> dict
                 cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
             while not recorder.first_at and sitl.poll() is None:
                 time.sleep(0.01)
-            t0, m0, s0 = time.monotonic(), _cpu_s(monitor.pid), _cpu_s(sitl.pid)
+            t0, m0, s0 = time.monotonic(), process_cpu_s(monitor.pid), process_cpu_s(sitl.pid)
             s1 = s0
             while sitl.poll() is None:
                 try:
-                    s1 = _cpu_s(sitl.pid)
+                    s1 = process_cpu_s(sitl.pid)
                 except OSError:  # it just ended
                     break
                 time.sleep(0.05)
             wall = time.monotonic() - t0
-            m1 = _cpu_s(monitor.pid)
+            m1 = process_cpu_s(monitor.pid)
             sitl_out = sitl.communicate()[0]
         time.sleep(0.5)
         socket_drops = _udp_drops(link_port)

@@ -48,6 +48,7 @@ from fdi_monitor.mavlink.sensor_map import parse_sensor_map
 from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.vehicle import VehicleModel
+from fdi_monitor.runs.demo import free_udp_port
 from fdi_monitor.runs.trace import PipelineDriver
 
 #: a good sample of vehicles 1 and 3 after every EVERY hostile datagrams
@@ -132,16 +133,9 @@ class FuzzResult:
         return self.sent / self.wall_s
 
 
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        port: int = s.getsockname()[1]
-        return port
-
-
 async def flood(model: VehicleModel, config: MonitorConfig, n_inputs: int, seed: int) -> FuzzResult:
     smap = parse_sensor_map(None, source="<defaults>", model=model)
-    port = _port()
+    port = free_udp_port()
     fleet = FleetService(model, config, smap, ServiceOptions(link=f"udpin:127.0.0.1:{port}", queue_size=100_000),
                          (1, 2, 3))
     task = asyncio.create_task(fleet.run())

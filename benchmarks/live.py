@@ -33,20 +33,15 @@ from pathlib import Path
 
 from pymavlink import mavutil
 
+from fdi_monitor.runs.demo import free_udp_port
+
 ROOT = Path(__file__).resolve().parent.parent
 ONSET_S = 4.0
 REPLAYS = 3
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def _cpu_s(pid: int) -> float:
+def process_cpu_s(pid: int) -> float:
+    """User + system CPU seconds of process ``pid`` so far (``/proc/<pid>/stat``)."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
     ticks = os.sysconf("SC_CLK_TCK")
     return (int(fields[11]) + int(fields[12])) / ticks  # utime + stime
@@ -99,7 +94,7 @@ def _measure(work: Path, duration_s: float) -> tuple[list[tuple[str, str, str]],
         f'name = "live-bench"\nduration_s = {duration_s}\nseed = 4\n[manoeuvre]\nclimb_start_s = 2.0\n'
         f'climb_rate_mps = 2.5\n[[faults]]\ntarget = "sensor:ahrs"\nmode = "no_signal"\nstart_s = {ONSET_S}\n'
     )
-    p_mon, p_listen = _free_port(), _free_port()
+    p_mon, p_listen = free_udp_port(), free_udp_port()
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
     monitor = subprocess.Popen(
         [sys.executable, "-m", "fdi_monitor.cli", "run", "--link", f"udpin:127.0.0.1:{p_mon}", "--ftc",
@@ -109,7 +104,7 @@ def _measure(work: Path, duration_s: float) -> tuple[list[tuple[str, str, str]],
     started_wall = time.monotonic()
     _wait_ready(monitor, 60.0)
     time.sleep(0.3)  # the link opens inside asyncio.run, just after the line
-    ready_cpu, ready_wall = _cpu_s(monitor.pid), time.monotonic() - started_wall
+    ready_cpu, ready_wall = process_cpu_s(monitor.pid), time.monotonic() - started_wall
     sitl_tlog = work / "sitl.tlog"
     sitl = subprocess.Popen(
         [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--out", f"udpout:127.0.0.1:{p_mon}",
@@ -124,14 +119,14 @@ def _measure(work: Path, duration_s: float) -> tuple[list[tuple[str, str, str]],
         m = listener.recv_match(type=["STATUSTEXT", "NAMED_VALUE_FLOAT"], blocking=True, timeout=0.2)
         now = time.monotonic()
         if not cpu_trace or now - cpu_trace[-1][0] >= 0.25:
-            cpu_trace.append((now, _cpu_s(monitor.pid)))
+            cpu_trace.append((now, process_cpu_s(monitor.pid)))
         if m is None:
             continue
         if m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "gyro_fail" and flowing_at is None:
             flowing_at = now
         if m.get_type() == "STATUSTEXT" and arrival is None and m.text.startswith("FDI sensor:ahrs no_signal"):
             arrival = time.time()
-    cpu_trace.append((time.monotonic(), _cpu_s(monitor.pid)))
+    cpu_trace.append((time.monotonic(), process_cpu_s(monitor.pid)))
     monitor.send_signal(signal.SIGINT)
     mon_out, _ = monitor.communicate(timeout=10)
     sitl.communicate(timeout=10)

@@ -17,7 +17,6 @@ import argparse
 import re
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,6 +25,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pymavlink import mavutil
+
+from fdi_monitor.runs.demo import free_udp_port
 
 ROOT = Path(__file__).resolve().parent.parent
 SCENARIO = """
@@ -55,12 +56,6 @@ class HoverRun:
         return self.lon_l[0] - self.inject_s
 
 
-def _port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def _mavproxy() -> str:
     found = shutil.which("mavproxy.py") or str(Path(sys.executable).parent / "mavproxy.py")
     if not Path(found).exists():
@@ -82,7 +77,7 @@ def _stop(proc: subprocess.Popen[str], sig: int = signal.SIGINT) -> str:
 def fly(probe: str, seed: int, duration_s: float, work: Path) -> HoverRun:
     scenario = work / "hover.toml"
     scenario.write_text(SCENARIO.format(duration=duration_s))
-    p_master, p_mon, p_gcs = _port(), _port(), _port()
+    p_master, p_mon, p_gcs = free_udp_port(), free_udp_port(), free_udp_port()
     state = work / f"mavproxy-{probe}-{seed}"
     state.mkdir()
     run = HoverRun(probe, seed)

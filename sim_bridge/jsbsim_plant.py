@@ -47,7 +47,7 @@ from fdi_monitor.jsbsim.aircraft import (
 from fdi_monitor.model.scenario import FaultSpec, Scenario
 from fdi_monitor.model.vehicle import FloatArray, VehicleModel
 from sim_bridge.sensors import SensorSuite
-from sim_bridge.sim import Simulation, TickOutput
+from sim_bridge.sim import Simulation, TickOutput, apply_actuator_faults
 
 #: JSBSim integration steps per base tick.
 SUBSTEPS = 2
@@ -169,26 +169,11 @@ class JsbsimSimulation(Simulation):
         return out
 
     def _apply_actuator_faults(self, absolute: FloatArray, active: Sequence[FaultSpec]) -> FloatArray:
-        out = absolute.copy()
-        names = self.model.actuators.names
-        stuck_now: dict[str, float] = {}
-        engine_out = False
-        for f in active:
-            if f.kind != "actuator":
-                continue
-            j = names.index(f.name)
-            if f.mode == "floating":
-                out[j] = 0.0            # zero deflection; throttle: engine out
-                engine_out = engine_out or f.name == "throttle"
-            elif f.mode == "stuck":
-                held = self._stuck.get(f.target, float(self._applied[j]))
-                stuck_now[f.target] = held
-                out[j] = held
-            elif f.mode == "loss" and f.scale is not None:
-                out[j] = f.scale * absolute[j]  # the surface (engine) gives that fraction of its effect
-            else:
-                raise ConfigError(f"{self.scenario.source}: {f.target}: actuator mode {f.mode!r} is not simulated")
-        self._stuck = stuck_now
+        # absolute positions: a floating actuator at zero deflection; the throttle's: engine out
+        out, self._stuck = apply_actuator_faults(absolute, active, self.model.actuators.names,
+                                                 np.zeros_like(absolute), self._applied, self._stuck,
+                                                 self.scenario.source)
+        engine_out = any(f.kind == "actuator" and f.mode == "floating" and f.name == "throttle" for f in active)
         if engine_out != self._engine_out:
             self._fdm["propulsion/engine/set-running"] = 0 if engine_out else 1
             self._engine_out = engine_out

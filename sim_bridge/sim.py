@@ -180,26 +180,40 @@ class Simulation:
         return out
 
     def _apply_actuator_faults(self, command: FloatArray, active: Sequence[FaultSpec]) -> FloatArray:
-        effective = command.copy()
-        names = self.model.actuators.names
-        stuck_now: dict[str, float] = {}
-        for f in active:
-            if f.kind != "actuator":
-                continue
-            j = names.index(f.name)
-            if f.mode == "floating":
-                # its floating position: trim (no perturbation) unless the vehicle file gives floating_rad
-                effective[j] = self.model.actuators.floating_delta[j]
-            elif f.mode == "stuck":
-                held = self._stuck_actuators.get(f.target, float(self._u_prev[j]))
-                stuck_now[f.target] = held
-                effective[j] = held
-            elif f.mode == "loss" and f.scale is not None:
-                effective[j] = f.scale * command[j]
-            else:
-                raise ConfigError(f"{self.scenario.source}: {f.target}: actuator mode {f.mode!r} is not simulated")
-        self._stuck_actuators = stuck_now
+        # a floating actuator sits at its floating position: trim (no perturbation) unless the vehicle
+        # file gives floating_rad
+        effective, self._stuck_actuators = apply_actuator_faults(
+            command, active, self.model.actuators.names, self.model.actuators.floating_delta, self._u_prev,
+            self._stuck_actuators, self.scenario.source)
         return effective
+
+
+def apply_actuator_faults(
+    command: FloatArray, active: Sequence[FaultSpec], names: Sequence[str], floating: FloatArray,
+    previous: FloatArray, stuck: dict[str, float], source: str,
+) -> tuple[FloatArray, dict[str, float]]:
+    """The actuators' actual positions under the active faults (both plants, in their own units): a
+    floating actuator at ``floating``, a stuck one held where it was (``previous``) when it stuck (kept
+    in ``stuck``, by target), a ``loss`` at ``scale`` of its command. Returns the positions and the
+    stuck actuators' held positions for the next tick; a mode neither plant simulates is a ConfigError
+    naming ``source``."""
+    effective = command.copy()
+    stuck_now: dict[str, float] = {}
+    for f in active:
+        if f.kind != "actuator":
+            continue
+        j = names.index(f.name)
+        if f.mode == "floating":
+            effective[j] = floating[j]
+        elif f.mode == "stuck":
+            held = stuck.get(f.target, float(previous[j]))
+            stuck_now[f.target] = held
+            effective[j] = held
+        elif f.mode == "loss" and f.scale is not None:
+            effective[j] = f.scale * command[j]  # the surface (engine) gives that fraction of its effect
+        else:
+            raise ConfigError(f"{source}: {f.target}: actuator mode {f.mode!r} is not simulated")
+    return effective, stuck_now
 
 
 def _psd_sqrt(Q: FloatArray) -> FloatArray:
