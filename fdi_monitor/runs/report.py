@@ -49,11 +49,12 @@ def write_result(
 
 def write_indicators(out_dir: Path, trace: RunTrace) -> Path:
     path = out_dir / "indicators.csv"
+    # one %-format per row (what csv.writer wrote value by value, the same text: numbers need no quoting)
+    row_format = ",".join(["%.3f", *(["%.6g"] * len(trace.columns))]) + "\r\n"
     with path.open("w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["t_s", *trace.columns])
+        csv.writer(f).writerow(["t_s", *trace.columns])
         for t, row in zip(trace.t_s, trace.probabilities, strict=True):
-            w.writerow([f"{t:.3f}", *(f"{p:.6g}" for p in row)])
+            f.write(row_format % (t, *row.tolist()))
     return path
 
 
