@@ -44,6 +44,7 @@ import sys
 import threading
 import time
 from collections import defaultdict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -147,8 +148,9 @@ class Recorder:
         self._sock.close()
 
 
-def pipeline_cost_us_per_tick(work: Path) -> float:
-    """One vehicle's 10 s of items through a fresh pipeline (the one drive step), per base tick (µs)."""
+def pipeline_cost_us_per_tick(work: Path, clock: Callable[[], float] = time.perf_counter) -> float:
+    """One vehicle's 10 s of items through a fresh pipeline (the one drive step), per base tick (µs), on
+    ``clock`` (wall time by default)."""
     from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_scenario, load_vehicle
     from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
     from fdi_monitor.fdi.samples import ActuatorCommand
@@ -171,10 +173,10 @@ def pipeline_cost_us_per_tick(work: Path) -> float:
     best = float("inf")
     for _ in range(3):
         driver = PipelineDriver(FdiPipeline(model, config), record=False)
-        started = time.perf_counter()
+        started = clock()
         for item in items:
             driver.feed(item)
-        best = min(best, time.perf_counter() - started)
+        best = min(best, clock() - started)
     return best / ticks * 1e6
 
 

@@ -181,3 +181,18 @@ def test_quick_benchmark_produces_sane_tables(tmp_path: Path) -> None:
     assert len(compute_rows) == 4
     assert all(float(r[2]) > 0.0 for r in compute_rows)
     assert "filterpy" in compute_rows[3][0]
+
+
+def test_kernel_cost_benchmark_tables(tmp_path: Path) -> None:
+    """benchmarks/kernel_cost.py runs and writes both tables with a positive cost in every row."""
+    out = tmp_path / "kernel.md"
+    done = subprocess.run([sys.executable, "-m", "benchmarks.kernel_cost", "--vehicles", "1,2", "--repeats", "1",
+                           "--out", str(out)], cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    text = out.read_text()
+    assert "| whole pipeline, per base tick |" in text
+    for name in ("gyro", "accel", "ahrs", "gps", "air_data"):
+        assert f"CoupledImm.update, {name} " in text
+    stacked = [line.split("|") for line in text.splitlines() if line.startswith(("| 1 |", "| 2 |"))]
+    assert [int(r[1]) for r in stacked] == [1, 2]
+    assert all(float(r[2]) > 0.0 and float(r[3]) > 0.0 for r in stacked)

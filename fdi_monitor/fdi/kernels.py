@@ -48,18 +48,32 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A) -> None:
     n, n_models = x.shape
     ad_count, ad_col, ad_val = _row_nonzeros(Ad)
     bd_count, bd_col, bd_val = _row_nonzeros(Bd)
-    xn = np.zeros((n, n_models))
+    xn = np.empty((n, n_models))
     for i in range(n):
         row = xn[i]
-        for c in range(ad_count[i]):
+        if ad_count[i] == 0:
+            row[:] = 0.0
+        else:
+            a0, src = ad_val[i, 0], x[ad_col[i, 0]]
+            for m in range(n_models):
+                row[m] = a0 * src[m]
+        for c in range(1, ad_count[i]):
             _axpy(row, ad_val[i, c], x[ad_col[i, c]])
         for c in range(bd_count[i]):
             _axpy(row, bd_val[i, c], u_eff[bd_col[i, c]])
     x[:, :] = xn
-    # T = Ad P: row i of T combines the rows of P that row i of Ad picks
-    T = np.zeros((n, n, n_models))
+    # T = Ad P: row i of T combines the rows of P that row i of Ad picks (the first one assigned)
+    T = np.empty((n, n, n_models))
     for i in range(n):
-        for c in range(ad_count[i]):
+        if ad_count[i] == 0:
+            T[i] = 0.0
+            continue
+        a0, k0 = ad_val[i, 0], ad_col[i, 0]
+        for j in range(n):
+            dst, src = T[i, j], P[k0, j]
+            for m in range(n_models):
+                dst[m] = a0 * src[m]
+        for c in range(1, ad_count[i]):
             for j in range(n):
                 _axpy(T[i, j], ad_val[i, c], P[ad_col[i, c], j])
     # P = T Ad' + Q: element (i, j) is row i of T dotted with row j of Ad (upper triangle, mirrored)
@@ -180,7 +194,8 @@ def scalar_updates(
     c_count, c_col, c_val = _row_nonzeros(C)
     d_count, d_col, d_val = _row_nonzeros(D)
     pc = np.empty((n, nm))
-    nu, gain, inv_s, hv, tmp = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm)
+    nu, gain, inv_s, hv = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm)
+    cpc, sv, nisv = np.empty(nm), np.empty(nm), np.empty(nm)
     gate2 = gate * gate
     for ch in range(n_ch):
         for q in range(nm):
@@ -198,28 +213,40 @@ def scalar_updates(
         # P c from the rows of P that c picks (P is exactly symmetric), times h
         for i in range(n):
             dst = pc[i]
-            dst[:] = 0.0
-            for e in range(c_count[ch]):
+            if c_count[ch] == 0:
+                dst[:] = 0.0
+                continue
+            first_row = P[c_col[ch, 0], i, lo:hi]
+            c_first = c_val[ch, 0]
+            for q in range(nm):
+                dst[q] = c_first * first_row[q]
+            for e in range(1, c_count[ch]):
                 _axpy(dst, c_val[ch, e], P[c_col[ch, e], i, lo:hi])
             for q in range(nm):
                 dst[q] *= hv[q]
+        # c P c' (times h), the innovation variance, gain and 1 / s: straight sweeps over the models
+        cpc[:] = 0.0
+        for e in range(c_count[ch]):
+            _axpy(cpc, c_val[ch, e], pc[c_col[ch, e]])
+        if shared:
+            base = variance[0, ch] * r[ch] + extra[0, ch]
+            for q in range(nm):
+                sv[q] = base + hv[q] * cpc[q]
+        else:
+            for q in range(nm):
+                sv[q] = variance[q, ch] * r[ch] + extra[q, ch] + hv[q] * cpc[q]
         for q in range(nm):
-            row = 0 if shared else q
-            cpc = 0.0
-            for e in range(c_count[ch]):
-                cpc += c_val[ch, e] * pc[c_col[ch, e], q]
-            s = variance[row, ch] * r[ch] + extra[row, ch] + hv[q] * cpc
-            nis = nu[q] * nu[q] / s
+            nis = nu[q] * nu[q] / sv[q]
             gated = nis > gate2
-            if lo + q >= ll_from:
-                loglik[lo + q] += -0.5 * ((gate2 if gated else nis) + math.log(s) + LOG_2PI)
-            if gated:
-                gain[q] = 0.0
-                inv_s[q] = 0.0
-            else:
-                gain[q] = nu[q] / s
-                inv_s[q] = 1.0 / s
-                if update_bias and hv[q] != 0.0 and biased[row, ch] != 0.0:
+            gain[q] = 0.0 if gated else nu[q] / sv[q]
+            inv_s[q] = 0.0 if gated else 1.0 / sv[q]
+            nisv[q] = gate2 if gated else nis
+        for q in range(max(ll_from - lo, 0), nm):
+            loglik[lo + q] += -0.5 * (nisv[q] + math.log(sv[q]) + LOG_2PI)
+        if update_bias:
+            for q in range(nm):
+                row = 0 if shared else q
+                if inv_s[q] != 0.0 and hv[q] != 0.0 and biased[row, ch] != 0.0:
                     pb = bias_var[row, ch]
                     bias[row, ch] += pb * gain[q]
                     bias_var[row, ch] = pb - pb * pb * inv_s[q]
@@ -231,17 +258,17 @@ def scalar_updates(
         # P_ij and P_ji take the same product (upper triangle computed once: exactly symmetric)
         for i in range(n):
             pci = pc[i]
-            for j in range(i, n):
+            dii = P[i, i, lo:hi]
+            for q in range(nm):
+                dii[q] -= (pci[q] * pci[q]) * inv_s[q]
+            for j in range(i + 1, n):
                 pcj = pc[j]
+                dij = P[i, j, lo:hi]
+                dji = P[j, i, lo:hi]
                 for q in range(nm):
-                    tmp[q] = (pci[q] * pcj[q]) * inv_s[q]
-                dst = P[i, j, lo:hi]
-                for q in range(nm):
-                    dst[q] -= tmp[q]
-                if j != i:
-                    dst = P[j, i, lo:hi]
-                    for q in range(nm):
-                        dst[q] -= tmp[q]
+                    v = (pci[q] * pcj[q]) * inv_s[q]
+                    dij[q] -= v
+                    dji[q] -= v
 
 
 # ---------------------------------------------------------------------------- fused steps
