@@ -178,6 +178,8 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
             if rss_warm is None and first.pipeline.t_s >= opts.warmup_s:
                 rss_warm = rss[-1][1]
         sitl_wall = time.monotonic() - wall0
+        if task.done() and sitl.poll() is None:  # the monitor stopped (a signal, an error): so does the flight
+            sitl.terminate()
         sitl_rc = sitl.wait()
         drain0 = time.monotonic()
         while time.monotonic() - drain0 < opts.drain_timeout_s and not task.done():
