@@ -17,7 +17,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.fdi.hypotheses import Bank
-from fdi_monitor.model.monitor_config import DecisionConfig
+from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig
+from fdi_monitor.model.vehicle import VehicleModel
 
 Action = Literal["declared", "cleared"]
 _EPS = 1e-9  # times and probabilities within this of a threshold count as reaching it
@@ -55,6 +56,47 @@ class Event:
         verb = "" if self.action == "declared" else " cleared"
         eff = "" if self.effectiveness is None else f" eff={self.effectiveness:.2f}"
         return f"FDI {self.target} {self.mode}{verb} p={self.probability:.2f}{eff}"
+
+
+def offset_information(model: VehicleModel, fdi: FdiConfig) -> NDArray[np.float64]:
+    """Per actuator ``j``, the Fisher information per second, per rad^2, that the data carry about a
+    constant offset of its position: the offset ``delta`` adds the constant acceleration ``b_j delta``
+    against the turbulence of power spectral density ``Qc`` and the constant reading ``D_j delta`` to
+    every sensor's samples, so two models whose actuator sits ``delta`` apart separate at
+    ``0.5 delta^2 g_j`` nats per second (the Kullback-Leibler rate of a known mean shift), with
+    ``g_j = b_j' Qc^-1 b_j + sum_sensors rate D_j' R^-1 D_j`` (``Qc^-1`` on the states turbulence
+    drives; ``R`` the filter's measurement variance). Process-noise limited: an upper bound on what the
+    filter, which sees the states through noisy sensors, can gain."""
+    q = np.diag(model.Qc)
+    w = np.zeros_like(q)
+    w[q > 0] = 1.0 / q[q > 0]
+    g: NDArray[np.float64] = ((model.B ** 2) * w[:, None]).sum(axis=0)
+    for s in model.sensors:
+        r = np.square(s.sigma) * fdi.variance_scale(s.name)
+        g = g + ((s.D ** 2) / r[:, None]).sum(axis=0) / s.period_s
+    return g
+
+
+def stuck_fold_rad(model: VehicleModel, fdi: FdiConfig, config: DecisionConfig) -> NDArray[np.float64]:
+    """Per actuator, how far from its floating position a stuck actuator's held position may be and
+    still be named ``floating``: the two then predict the data alike, within what the decisions could
+    resolve while naming the mode. Within ``mode_wait_s`` (the longest the naming waits for a settled
+    mode) a held offset ``delta`` separates the two by ``0.5 mode_wait_s delta^2 g_j`` nats
+    (:func:`offset_information`); a mode is settled at ``mode_share`` of the mass, odds of
+    ``L = ln(mode_share / (1 - mode_share))``; so the two count as one while
+    ``delta <= sqrt(2 L / (mode_wait_s g_j))`` (Eagle-Eye: flaperons 4.4 deg, cyclics 0.7 deg,
+    collectives 0.2 deg). An actuator without an information measure (its effect reaches only states
+    without turbulence and no sensor directly) keeps ``stuck_near_trim_fraction`` of its half-travel."""
+    half = 0.5 * (np.asarray(model.actuators.high, dtype=float) - np.asarray(model.actuators.low, dtype=float))
+    out: NDArray[np.float64] = config.stuck_near_trim_fraction * half
+    share, window = config.mode_share, config.mode_wait_s
+    if window <= 0.0 or share <= 0.5:
+        return out
+    odds = math.inf if share >= 1.0 else math.log(share / (1.0 - share))
+    g = offset_information(model, fdi)
+    known = g > 0.0
+    out[known] = np.sqrt(2.0 * odds / (window * g[known]))
+    return out
 
 
 class BankDecision:

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.errors import InputError
-from fdi_monitor.fdi.decision import BankDecision, Event
+from fdi_monitor.fdi.decision import BankDecision, Event, stuck_fold_rad
 from fdi_monitor.fdi.imm import CoupledImm
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.model.monitor_config import MonitorConfig
@@ -82,8 +82,7 @@ class FdiPipeline:
         self._stuck_rows = np.array([columns.index(f"actuator:{a}:stuck") for a in names])
         self._floating_rows = np.array([columns.index(f"actuator:{a}:floating") for a in names])
         self._stuck_actuator = np.arange(len(names))
-        half_range = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
-        self._stuck_near_rad = config.decision.stuck_near_trim_fraction * half_range
+        self._stuck_near_rad = stuck_fold_rad(model, config.fdi, config.decision)
         self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
         self._t0: float | None = None
         self.k = 0
@@ -201,8 +200,8 @@ class FdiPipeline:
         if bank_index == len(self.decisions) - 1:
             mu = np.exp(self.imm.log_mu[bank_index])
             # a stuck actuator held near its floating position (its trim, unless the vehicle file gives
-            # floating_rad) acts as a floating one: its mass is the floating hypothesis's (the two cannot
-            # be told apart, and split the belief)
+            # floating_rad), closer than the data could resolve while the mode is named
+            # (decision.stuck_fold_rad), acts as a floating one: its mass is the floating hypothesis's
             held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator] - self._floating_delta)
             near = held <= self._stuck_near_rad
             mu[self._floating_rows[near]] += mu[self._stuck_rows[near]]

@@ -1,0 +1,90 @@
+"""Naming rules of the decisions (issue 13): a stuck actuator held closer to its floating position than the
+data can resolve while the mode is named counts as floating (fdi_monitor.fdi.decision.stuck_fold_rad)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from fdi_monitor.config import load_monitor_config, load_vehicle
+from fdi_monitor.fdi.decision import offset_information, stuck_fold_rad
+from fdi_monitor.fdi.pipeline import FdiPipeline
+from fdi_monitor.model.monitor_config import MonitorConfig
+from fdi_monitor.model.vehicle import VehicleModel
+
+
+@pytest.fixture(scope="module")
+def model() -> VehicleModel:
+    return load_vehicle()
+
+
+@pytest.fixture(scope="module")
+def config() -> MonitorConfig:
+    return load_monitor_config()
+
+
+def test_offset_information_by_hand_for_a_flaperon(model: VehicleModel, config: MonitorConfig) -> None:
+    j = model.actuators.names.index("flap_R")
+    q = np.diag(model.Qc)
+    by_hand = sum(model.B[i, j] ** 2 / q[i] for i in range(model.n_states) if q[i] > 0)
+    for s in model.sensors:
+        r = np.square(s.sigma) * config.fdi.variance_scale(s.name)
+        by_hand += sum(s.D[c, j] ** 2 / r[c] for c in range(s.size)) / s.period_s
+    assert offset_information(model, config.fdi)[j] == pytest.approx(by_hand, rel=1e-12)
+    assert by_hand > 0.0
+
+
+def test_the_fold_is_where_the_naming_window_separates_the_two_by_the_settled_odds(
+        model: VehicleModel, config: MonitorConfig) -> None:
+    d = config.decision
+    fold = stuck_fold_rad(model, config.fdi, d)
+    g = offset_information(model, config.fdi)
+    # at the fold, the expected log-likelihood ratio over mode_wait_s is the odds of a settled mode
+    kl = 0.5 * d.mode_wait_s * fold ** 2 * g
+    np.testing.assert_allclose(kl, math.log(d.mode_share / (1.0 - d.mode_share)), rtol=1e-12)
+    half = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
+    names = model.actuators.names
+    frac = dict(zip(names, fold / half, strict=True))
+    # the collectives' effect is resolved far inside 5 % of their travel, the flaperons' and elevator's not
+    assert frac["coll_L"] < 0.05 and frac["coll_R"] < 0.05
+    assert frac["flap_L"] > 0.1 and frac["flap_R"] > 0.1 and frac["elev"] > 0.1
+    # a longer naming window resolves smaller offsets
+    from dataclasses import replace
+    longer = stuck_fold_rad(model, config.fdi, replace(d, mode_wait_s=4 * d.mode_wait_s))
+    np.testing.assert_allclose(longer, fold / 2.0, rtol=1e-12)
+
+
+def test_an_actuator_without_an_information_measure_keeps_the_fraction_of_travel(config: MonitorConfig) -> None:
+    model = load_vehicle("config/vehicles/j3cub.toml")
+    g = offset_information(model, config.fdi)
+    half = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
+    fold = stuck_fold_rad(model, config.fdi, config.decision)
+    none = g == 0.0
+    assert none.any()
+    np.testing.assert_allclose(fold[none], config.decision.stuck_near_trim_fraction * half[none], rtol=1e-12)
+
+
+@pytest.mark.parametrize("inside", [True, False])
+def test_the_decision_view_folds_a_stuck_flaperon_only_inside_the_fold(
+        model: VehicleModel, config: MonitorConfig, inside: bool) -> None:
+    pipe = FdiPipeline(model, config)
+    ab = pipe.imm.actuator_bank
+    cols = [h.column for h in ab.hypotheses]
+    j = model.actuators.names.index("flap_R")
+    stuck, floating = cols.index("actuator:flap_R:stuck"), cols.index("actuator:flap_R:floating")
+    fold = stuck_fold_rad(model, config.fdi, config.decision)[j]
+    pipe.imm.u_held[stuck, j] = (0.9 if inside else 1.1) * fold
+    mu = np.full(ab.size, 1e-6)
+    mu[stuck], mu[floating], mu[0] = 0.6, 0.3, 0.1
+    mu /= mu.sum()
+    pipe.imm.log_mu[-1][:] = np.log(mu)
+    view = pipe._decision_view(len(pipe.decisions) - 1)
+    assert view is not None
+    if inside:
+        assert view[stuck] == 0.0
+        assert view[floating] == pytest.approx(mu[stuck] + mu[floating], rel=1e-9)
+    else:
+        assert view[stuck] == pytest.approx(mu[stuck], rel=1e-9)
+        assert view[floating] == pytest.approx(mu[floating], rel=1e-9)
