@@ -88,3 +88,94 @@ def test_the_decision_view_folds_a_stuck_flaperon_only_inside_the_fold(
     else:
         assert view[stuck] == pytest.approx(mu[stuck], rel=1e-9)
         assert view[floating] == pytest.approx(mu[floating], rel=1e-9)
+
+
+# --------------------------------------------------------------------------- one sensor's bias, one sensor's failure
+
+
+def _declare(pipe: FdiPipeline, sensor: str, label: str) -> int:
+    bank = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == f"sensor:{sensor}")
+    d = pipe.decisions[bank]
+    d.declared = [h.label for h in d.bank.hypotheses].index(label)
+    d.mode = label
+    return bank
+
+
+def test_another_sensors_declared_bias_holds_the_drift_modes_only(model: VehicleModel, config: MonitorConfig) -> None:
+    pipe = FdiPipeline(model, config)
+    _declare(pipe, "gyro", "bias")
+    ahrs = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:ahrs")
+    gyro = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:gyro")
+    assert pipe._explained(ahrs)
+    assert not pipe._explained(gyro)  # not by its own declaration
+    labels = [h.label for h in pipe.imm.sensor_banks[ahrs].hypotheses]
+    mu = np.full(len(labels), 0.01)
+    for lab in ("bias:theta", "channel:phi", "noisy", "stuck:psi", "no_signal"):
+        mu[labels.index(lab)] = 0.1
+    mu /= mu.sum()
+    pipe.imm.log_mu[ahrs][:] = np.log(mu)
+    pipe._hold_drift_modes(ahrs)
+    after = np.exp(pipe.imm.log_mu[ahrs])
+    floor = config.fdi.probability_floor
+    drift = [lab.startswith(("bias", "channel:")) or lab == "noisy" for lab in labels]
+    free = ~np.array(drift)
+    assert after.sum() == pytest.approx(1.0, rel=1e-12)
+    for i, lab in enumerate(labels):
+        if drift[i]:
+            assert after[i] == pytest.approx(floor, rel=1e-9), lab
+    # the others keep their proportions (stuck and no_signal: no drift explains them)
+    np.testing.assert_allclose(after[free] / after[free].sum(), mu[free] / mu[free].sum(), rtol=1e-9)
+    assert after[labels.index("stuck:psi")] > 0.1
+
+
+def test_a_sample_of_an_explained_sensor_updates_with_its_drift_modes_held(
+        model: VehicleModel, config: MonitorConfig) -> None:
+    from fdi_monitor.fdi.samples import Sample
+
+    pipe = FdiPipeline(model, config)
+    ahrs = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:ahrs")
+    labels = [h.label for h in pipe.imm.sensor_banks[ahrs].hypotheses]
+    mu = np.full(len(labels), 0.05)
+    mu[0] = 0.3
+    mu /= mu.sum()
+    pipe.imm.log_mu[ahrs][:] = np.log(mu)
+    _declare(pipe, "gyro", "bias")
+    pipe.on_sample(Sample(0.0, "ahrs", model.sensors[ahrs].c0.copy()))
+    after = np.exp(pipe.imm.log_mu[ahrs])
+    assert after[labels.index("channel:phi")] == pytest.approx(config.fdi.probability_floor, rel=1e-9)
+    assert after[labels.index("noisy")] == pytest.approx(config.fdi.probability_floor, rel=1e-9)
+    assert after[labels.index("no_signal")] > 1e-3
+    assert not pipe.imm.bias_allowed
+
+
+def test_the_hold_lasts_the_grace_after_the_bias_is_cleared(model: VehicleModel, config: MonitorConfig) -> None:
+    pipe = FdiPipeline(model, config)
+    gyro = _declare(pipe, "gyro", "bias")
+    ahrs = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:ahrs")
+    pipe.k = 1000  # 10 s
+    d = pipe.decisions[gyro]
+    d.declared, d.mode = None, None
+    grace = config.decision.bias_recovery_grace_s
+    pipe._bias_cleared_s[gyro] = pipe.t_s - 0.5 * grace
+    assert pipe._explained(ahrs)
+    pipe._bias_cleared_s[gyro] = pipe.t_s - 1.01 * grace
+    assert not pipe._explained(ahrs)
+    # a declared failure that is not a bias (a dead gyro) explains no drift
+    _declare(pipe, "gyro", "no_signal")
+    assert not pipe._explained(ahrs)
+
+
+def test_a_whole_gyro_bias_is_not_blamed_on_the_ahrs() -> None:
+    """The cascade of benchmarks/results/partial_failures.md (seed 1 of the gyro-bias runs: before this rule
+    the AHRS was declared ``bias`` 4.8 s after the gyro's bias was)."""
+    from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+    from fdi_monitor.runs.simulate import run_simulation
+
+    model, config = load_vehicle(), load_monitor_config()
+    sc = Scenario(name="gyro-bias", duration_s=14.0, seed=1, manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5),
+                  plant=PlantOptions(derivative_scatter=0.05),
+                  faults=(FaultSpec("sensor:gyro", "bias", 5.0, value=0.03),), source="test")
+    trace = run_simulation(model, config, sc, seed=1, controller="fcs", probe="off")
+    declared = [(e.target, e.mode) for e in trace.events if e.action == "declared"]
+    assert ("sensor:gyro", "bias") in declared
+    assert [t for t, _ in declared if t != "sensor:gyro"] == []

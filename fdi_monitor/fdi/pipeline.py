@@ -74,6 +74,7 @@ class FdiPipeline:
         }
         self._dt = model.dt_s
         self._log_bias_nominal = math.log(config.decision.bias_nominal_probability)
+        self._log_floor = math.log(config.fdi.probability_floor)
         ab = self.imm.actuator_bank
         self._tolerated_loss = np.array([h.grid is not None and h.grid > config.decision.loss_max_effectiveness
                                          for h in ab.hypotheses])
@@ -84,6 +85,11 @@ class FdiPipeline:
         self._stuck_actuator = np.arange(len(names))
         self._stuck_near_rad = stuck_fold_rad(model, config.fdi, config.decision)
         self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
+        # per sensor bank: the modes a residual drift of the shared states explains (bias, bias:<c>,
+        # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
+        self._drift_modes = [np.array([h.label.startswith(("bias", "channel:")) or h.label == "noisy"
+                                       for h in b.hypotheses]) for b in self.imm.sensor_banks]
+        self._bias_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -182,15 +188,37 @@ class FdiPipeline:
         log_mu = self.imm.log_mu[bank_index]
         decision = self.decisions[bank_index]
         # (the views only move mass to nominal or within a target, so the quiet shortcut stays exact)
+        events: list[Event] | None = None
         if not (decision.declared is None and log_mu[0] > decision.quiet):
             mu = self._decision_view(bank_index)
             if mu is not None:
                 events = decision.evaluate(self.t_s, mu, hold=hold)
-                self.events.extend(events)
-                return events
-        events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
+        if events is None:
+            events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
+        if bank_index < len(self._bias_cleared_s):
+            for e in events:
+                if e.action == "cleared" and e.mode.startswith("bias"):
+                    self._bias_cleared_s[bank_index] = e.t_s
         self.events.extend(events)
         return events
+
+    def _explained(self, sensor: int) -> bool:
+        """Whether another sensor's declared bias explains drifts in ``sensor``'s readings: while a sensor
+        is declared biased, and for ``decision.bias_recovery_grace_s`` after, its bias estimate (learnt
+        against the other sensors, so never exact) leaves a residual that the shared states integrate
+        (a gyro's rate residual drifts the attitude the AHRS is compared with), and that drift is its
+        sensor's failure, not this one's: this sensor's bias, dead-channel and noisy hypotheses (the
+        ones a drift mimics; a frozen or silent sensor still shows) are held at the probability floor
+        (:meth:`_hold_drift_modes`)."""
+        grace = self.config.decision.bias_recovery_grace_s
+        for other, d in enumerate(self.decisions[:-1]):
+            if other == sensor:
+                continue
+            if d.declared is not None and (d.mode or "").startswith("bias"):
+                return True
+            if self.t_s - self._bias_cleared_s[other] < grace - _TICK_EPS:
+                return True
+        return False
 
     def _decision_view(self, bank_index: int) -> FloatArray | None:
         """The bank's posteriors as the decisions see them, or None when that is the posteriors
@@ -270,14 +298,32 @@ class FdiPipeline:
         log_act = self.imm.log_mu[-1]
         self.imm.bias_allowed = (
             act.declared is None
+            and not self._explained(track.index)
             and self.t_s - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
             and (float(log_act[0]) >= self._log_bias_nominal
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
                  >= self.config.decision.bias_nominal_probability)
         )
+        explained = self._explained(track.index)
+        if explained:
+            self._hold_drift_modes(track.index)
         self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
+        if explained:
+            self._hold_drift_modes(track.index)
         events.extend(self._evaluate(track.index))
         return events
+
+    def _hold_drift_modes(self, sensor: int) -> None:
+        """Put ``sensor``'s drift modes (:meth:`_explained`) on the probability floor, the rest of its
+        bank renormalised. Before its update, so that they do not shape the expected model the other
+        banks see (a dead AHRS roll channel took the gyro bias model's roll reference, and the gyro's
+        bias was lost); after it, so that the decisions see the held bank."""
+        log_mu = self.imm.log_mu[sensor]
+        held = self._drift_modes[sensor]
+        free = ~held
+        free_mass = float(np.exp(log_mu[free]).sum())
+        log_mu[free] += math.log((1.0 - held.sum() * self.config.fdi.probability_floor) / free_mass)
+        log_mu[held] = self._log_floor
 
     def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
         out: list[Event] = []
