@@ -101,7 +101,8 @@ def _declare(pipe: FdiPipeline, sensor: str, label: str) -> int:
     return bank
 
 
-def test_another_sensors_declared_bias_holds_the_drift_modes_only(model: VehicleModel, config: MonitorConfig) -> None:
+def test_another_sensors_declared_bias_explains_the_drift_modes_only(
+        model: VehicleModel, config: MonitorConfig) -> None:
     pipe = FdiPipeline(model, config)
     _declare(pipe, "gyro", "bias")
     ahrs = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:ahrs")
@@ -114,38 +115,32 @@ def test_another_sensors_declared_bias_holds_the_drift_modes_only(model: Vehicle
         mu[labels.index(lab)] = 0.1
     mu /= mu.sum()
     pipe.imm.log_mu[ahrs][:] = np.log(mu)
-    pipe._hold_drift_modes(ahrs)
-    after = np.exp(pipe.imm.log_mu[ahrs])
-    floor = config.fdi.probability_floor
-    drift = [lab.startswith(("bias", "channel:")) or lab == "noisy" for lab in labels]
-    free = ~np.array(drift)
-    assert after.sum() == pytest.approx(1.0, rel=1e-12)
-    for i, lab in enumerate(labels):
-        if drift[i]:
-            assert after[i] == pytest.approx(floor, rel=1e-9), lab
-    # the others keep their proportions (stuck and no_signal: no drift explains them)
-    np.testing.assert_allclose(after[free] / after[free].sum(), mu[free] / mu[free].sum(), rtol=1e-9)
-    assert after[labels.index("stuck:psi")] > 0.1
+    pipe.imm.bias[ahrs][labels.index("bias:theta")] = 1.0  # a large learnt bias: not one the view folds anyway
+    view = pipe._decision_view(ahrs)
+    assert view is not None
+    drift = np.array([lab.startswith(("bias", "channel:")) or lab == "noisy" for lab in labels])
+    assert np.all(view[drift] == 0.0)
+    kept = ~drift
+    kept[0] = False
+    np.testing.assert_allclose(view[kept], mu[kept], rtol=1e-12)  # stuck and no_signal: no drift explains them
+    assert view[0] == pytest.approx(mu[0] + mu[drift].sum(), rel=1e-12)
+    # the bank's own belief is untouched (only the decisions are held)
+    np.testing.assert_allclose(np.exp(pipe.imm.log_mu[ahrs]), mu, rtol=1e-12)
 
 
-def test_a_sample_of_an_explained_sensor_updates_with_its_drift_modes_held(
-        model: VehicleModel, config: MonitorConfig) -> None:
+def test_an_explained_sensors_bias_hypotheses_do_not_learn(model: VehicleModel, config: MonitorConfig) -> None:
     from fdi_monitor.fdi.samples import Sample
 
     pipe = FdiPipeline(model, config)
     ahrs = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:ahrs")
-    labels = [h.label for h in pipe.imm.sensor_banks[ahrs].hypotheses]
-    mu = np.full(len(labels), 0.05)
-    mu[0] = 0.3
-    mu /= mu.sum()
-    pipe.imm.log_mu[ahrs][:] = np.log(mu)
-    _declare(pipe, "gyro", "bias")
+    gyro = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:gyro")
     pipe.on_sample(Sample(0.0, "ahrs", model.sensors[ahrs].c0.copy()))
-    after = np.exp(pipe.imm.log_mu[ahrs])
-    assert after[labels.index("channel:phi")] == pytest.approx(config.fdi.probability_floor, rel=1e-9)
-    assert after[labels.index("noisy")] == pytest.approx(config.fdi.probability_floor, rel=1e-9)
-    assert after[labels.index("no_signal")] > 1e-3
+    assert pipe.imm.bias_allowed
+    _declare(pipe, "gyro", "bias")
+    pipe.on_sample(Sample(0.04, "ahrs", model.sensors[ahrs].c0.copy()))
     assert not pipe.imm.bias_allowed
+    pipe.on_sample(Sample(0.05, "gyro", model.sensors[gyro].c0.copy()))
+    assert pipe.imm.bias_allowed  # the gyro's own bias hypotheses go on learning
 
 
 def test_the_hold_lasts_the_grace_after_the_bias_is_cleared(model: VehicleModel, config: MonitorConfig) -> None:

@@ -74,7 +74,6 @@ class FdiPipeline:
         }
         self._dt = model.dt_s
         self._log_bias_nominal = math.log(config.decision.bias_nominal_probability)
-        self._log_floor = math.log(config.fdi.probability_floor)
         ab = self.imm.actuator_bank
         self._tolerated_loss = np.array([h.grid is not None and h.grid > config.decision.loss_max_effectiveness
                                          for h in ab.hypotheses])
@@ -208,8 +207,11 @@ class FdiPipeline:
         against the other sensors, so never exact) leaves a residual that the shared states integrate
         (a gyro's rate residual drifts the attitude the AHRS is compared with), and that drift is its
         sensor's failure, not this one's: this sensor's bias, dead-channel and noisy hypotheses (the
-        ones a drift mimics; a frozen or silent sensor still shows) are held at the probability floor
-        (:meth:`_hold_drift_modes`)."""
+        ones a drift mimics; a frozen or silent sensor still shows) count as its nominal for the
+        decisions (:meth:`_decision_view`), and its bias hypotheses do not learn (``bias_allowed``).
+        Only the decisions are held, not the bank's belief: flooring the AHRS bank's drift modes made
+        its nominal trust the AHRS against the drifting rates, which then ruled out the gyro's own
+        (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade")."""
         grace = self.config.decision.bias_recovery_grace_s
         for other, d in enumerate(self.decisions[:-1]):
             if other == sensor:
@@ -238,6 +240,10 @@ class FdiPipeline:
             mu[self._tolerated_loss] = 0.0
             return mu
         tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
+        if self._explained(bank_index):
+            # another sensor's declared bias explains this sensor's drift (a frozen or silent sensor
+            # still shows: no drift explains those)
+            tolerated = tolerated | self._drift_modes[bank_index]
         if not tolerated.any():
             return None
         mu = np.exp(self.imm.log_mu[bank_index])
@@ -304,26 +310,9 @@ class FdiPipeline:
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
                  >= self.config.decision.bias_nominal_probability)
         )
-        explained = self._explained(track.index)
-        if explained:
-            self._hold_drift_modes(track.index)
         self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
-        if explained:
-            self._hold_drift_modes(track.index)
         events.extend(self._evaluate(track.index))
         return events
-
-    def _hold_drift_modes(self, sensor: int) -> None:
-        """Put ``sensor``'s drift modes (:meth:`_explained`) on the probability floor, the rest of its
-        bank renormalised. Before its update, so that they do not shape the expected model the other
-        banks see (a dead AHRS roll channel took the gyro bias model's roll reference, and the gyro's
-        bias was lost); after it, so that the decisions see the held bank."""
-        log_mu = self.imm.log_mu[sensor]
-        held = self._drift_modes[sensor]
-        free = ~held
-        free_mass = float(np.exp(log_mu[free]).sum())
-        log_mu[free] += math.log((1.0 - held.sum() * self.config.fdi.probability_floor) / free_mass)
-        log_mu[held] = self._log_floor
 
     def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
         out: list[Event] = []
