@@ -82,12 +82,54 @@ def test_the_decision_view_folds_a_stuck_flaperon_only_inside_the_fold(
     pipe.imm.log_mu[-1][:] = np.log(mu)
     view = pipe._decision_view(len(pipe.decisions) - 1)
     assert view is not None
+    # (flap_R's loss points, on no evidence yet, count as floating too: the next tests)
+    unresolved = [cols.index(f"actuator:flap_R:loss:{e:g}") for e in config.fdi.loss_effectiveness_grid
+                  if e <= config.decision.loss_max_effectiveness]
+    loss = float(mu[unresolved].sum())
     if inside:
         assert view[stuck] == 0.0
-        assert view[floating] == pytest.approx(mu[stuck] + mu[floating], rel=1e-9)
+        assert view[floating] == pytest.approx(mu[stuck] + mu[floating] + loss, rel=1e-9)
     else:
         assert view[stuck] == pytest.approx(mu[stuck], rel=1e-9)
-        assert view[floating] == pytest.approx(mu[floating], rel=1e-9)
+        assert view[floating] == pytest.approx(mu[floating] + loss, rel=1e-9)
+
+
+def test_a_loss_counts_as_floating_until_the_data_have_told_them_apart(
+        model: VehicleModel, config: MonitorConfig) -> None:
+    pipe = FdiPipeline(model, config)
+    ab = pipe.imm.actuator_bank
+    cols = [h.column for h in ab.hypotheses]
+    j = model.actuators.names.index("flap_L")
+    floating = cols.index("actuator:flap_L:floating")
+    quarter, half = cols.index("actuator:flap_L:loss:0.25"), cols.index("actuator:flap_L:loss:0.5")
+    mu = np.full(ab.size, 1e-6)
+    mu[quarter], mu[half], mu[floating], mu[0] = 0.4, 0.2, 0.3, 0.1
+    mu /= mu.sum()
+    pipe.imm.log_mu[-1][:] = np.log(mu)  # nominal 0.1: below clear_probability, the information gathers
+    amplitude = np.radians(16.0)
+    g = offset_information(model, config.fdi)[j]
+    odds = math.log(config.decision.mode_share / (1.0 - config.decision.mode_share))
+    by_hand = {0.25: 0.0, 0.5: 0.0}
+    view = None
+    for k in range(200):
+        pipe._u = np.zeros(model.n_actuators)
+        pipe._u[j] = amplitude * math.sin(2 * math.pi * 3.0 * k * model.dt_s)
+        pipe._gather_loss_information()
+        for e in by_hand:
+            by_hand[e] += 0.5 * g * (e * pipe._u[j]) ** 2 * model.dt_s
+        view = pipe._decision_view(len(pipe.decisions) - 1)
+        assert view is not None
+        for e, row in ((0.25, quarter), (0.5, half)):
+            if by_hand[e] <= odds * (1 - 1e-9):
+                assert view[row] == 0.0, (k, e)
+            elif by_hand[e] > odds * (1 + 1e-9):
+                assert view[row] == pytest.approx(mu[row], rel=1e-9), (k, e)
+    # after 2 s of a 16 deg sine both are told apart (0.5 loses its fold 4x sooner than 0.25)
+    assert by_hand[0.25] > odds and view is not None and view[quarter] > 0.0
+    # the nominal back above clear_probability: the information starts afresh
+    pipe.imm.log_mu[-1][:] = np.log(np.r_[0.99, np.full(ab.size - 1, 0.01 / (ab.size - 1))])
+    pipe._gather_loss_information()
+    assert not pipe._loss_kl.any()
 
 
 # --------------------------------------------------------------------------- one sensor's bias, one sensor's failure

@@ -89,14 +89,22 @@ def stuck_fold_rad(model: VehicleModel, fdi: FdiConfig, config: DecisionConfig) 
     without turbulence and no sensor directly) keeps ``stuck_near_trim_fraction`` of its half-travel."""
     half = 0.5 * (np.asarray(model.actuators.high, dtype=float) - np.asarray(model.actuators.low, dtype=float))
     out: NDArray[np.float64] = config.stuck_near_trim_fraction * half
-    share, window = config.mode_share, config.mode_wait_s
-    if window <= 0.0 or share <= 0.5:
+    odds, window = settled_odds(config), config.mode_wait_s
+    if window <= 0.0 or odds <= 0.0:
         return out
-    odds = math.inf if share >= 1.0 else math.log(share / (1.0 - share))
     g = offset_information(model, fdi)
     known = g > 0.0
     out[known] = np.sqrt(2.0 * odds / (window * g[known]))
     return out
+
+
+def settled_odds(config: DecisionConfig) -> float:
+    """``ln(mode_share / (1 - mode_share))``: the log-odds at which a mode is settled (0 when a mode
+    never needs to lead, ``inf`` when it must hold all the mass)."""
+    share = config.mode_share
+    if share <= 0.5:
+        return 0.0
+    return math.inf if share >= 1.0 else math.log(share / (1.0 - share))
 
 
 class BankDecision:

@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.errors import InputError
-from fdi_monitor.fdi.decision import BankDecision, Event, stuck_fold_rad
+from fdi_monitor.fdi.decision import BankDecision, Event, offset_information, settled_odds, stuck_fold_rad
 from fdi_monitor.fdi.imm import CoupledImm
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.model.monitor_config import MonitorConfig
@@ -83,6 +83,23 @@ class FdiPipeline:
         self._floating_rows = np.array([columns.index(f"actuator:{a}:floating") for a in names])
         self._stuck_actuator = np.arange(len(names))
         self._stuck_near_rad = stuck_fold_rad(model, config.fdi, config.decision)
+        # a loss of effectiveness the data have not yet told from floating counts as floating: its grid
+        # points (not tolerated as nominal), their actuator and effectiveness, and the information
+        # gathered against floating while the actuator bank's nominal is below clear_probability
+        self._offset_info = offset_information(model, config.fdi)
+        loss_rows = [i for i, h in enumerate(ab.hypotheses)
+                     if h.grid is not None and not self._tolerated_loss[i]]
+        self._loss_rows = np.array(loss_rows, dtype=np.intp)
+        self._loss_act = np.array([names.index(ab.hypotheses[i].target.removeprefix("actuator:"))
+                                   for i in loss_rows], dtype=np.intp)
+        self._loss_e = np.array([ab.hypotheses[i].grid or 0.0 for i in loss_rows])
+        self._loss_rate = 0.5 * self._offset_info[self._loss_act]   # nats per second per rad^2
+        self._loss_offset = model.actuators.floating_delta[self._loss_act]
+        self._loss_kl = np.zeros(len(loss_rows))
+        self._loss_kl_on = False
+        self._settled_odds = settled_odds(config.decision)
+        clear = config.decision.clear_probability
+        self._log_clear = math.log(clear) if clear > 0.0 else -math.inf
         self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
         # per sensor bank: the modes a residual drift of the shared states explains (bias, bias:<c>,
         # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
@@ -138,11 +155,28 @@ class FdiPipeline:
             while self._pending and self._pending[0].t_s <= t_k + _TICK_EPS:
                 self._u_held = self._pending.popleft().delta_rad
             self._u = self._u_held
+            self._gather_loss_information()
             self.imm.predict(self._u)
             self.k += 1
             out.extend(self._check_stale())
             out.extend(self._evaluate(len(self.imm.banks) - 1))
         return out
+
+    def _gather_loss_information(self) -> None:
+        """While the actuator bank's nominal is below ``clear_probability`` (a failure is being found or
+        is there), add this tick's expected log-likelihood ratio between each loss point and floating:
+        ``0.5 g_j (e u_j - floating_j)^2 dt`` (:func:`fdi_monitor.fdi.decision.offset_information`);
+        start afresh once the nominal is back."""
+        if self._loss_rows.size == 0:
+            return
+        if float(self.imm.log_mu[-1][0]) >= self._log_clear:
+            if self._loss_kl_on:
+                self._loss_kl[:] = 0.0
+                self._loss_kl_on = False
+            return
+        self._loss_kl_on = True
+        d = self._loss_e * self._u[self._loss_act] - self._loss_offset
+        self._loss_kl += self._loss_rate * d * d * self._dt
 
     def _check_stale(self) -> list[Event]:
         t = self.t_s
@@ -238,6 +272,12 @@ class FdiPipeline:
             mu[self._stuck_rows[near]] = 0.0
             mu[0] += mu[self._tolerated_loss].sum()
             mu[self._tolerated_loss] = 0.0
+            # ... and so does a loss whose remaining effect the data have not yet told from none (a
+            # flaperon's loss:0.25 against its probe: 2.7 nats per second)
+            fold = (self._loss_rate > 0.0) & (self._loss_kl <= self._settled_odds)
+            if fold.any():
+                np.add.at(mu, self._floating_rows[self._loss_act[fold]], mu[self._loss_rows[fold]])
+                mu[self._loss_rows[fold]] = 0.0
             return mu
         tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
         if self._explained(bank_index):
