@@ -98,8 +98,16 @@ class FdiPipeline:
         self._loss_kl = np.zeros(len(loss_rows))
         self._loss_kl_on = False
         self._settled_odds = settled_odds(config.decision)
-        clear = config.decision.clear_probability
-        self._log_clear = math.log(clear) if clear > 0.0 else -math.inf
+        # each actuator's failure modes, and the mass they hold a priori (the bank's stationary
+        # distribution): the information is gathered while an actuator's failure mass is an order of
+        # magnitude above that, i.e. from when the data start to show its failure
+        self._act_groups = np.array([[float(h.target == f"actuator:{a}") for a in names] for h in ab.hypotheses])
+        self._act_groups[0] = 0.0
+        G = ab.generator
+        stationary = np.linalg.lstsq(np.vstack([G.T, np.ones(ab.size)]), np.r_[np.zeros(ab.size), 1.0],
+                                     rcond=None)[0]
+        self._loss_watch = np.minimum(10.0 * np.clip(stationary, 0.0, None) @ self._act_groups, 0.5)
+        self._log_quiet_loss = math.log(max(1.0 - float(self._loss_watch.min()), 1e-300))
         self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
         # per sensor bank: the modes a residual drift of the shared states explains (bias, bias:<c>,
         # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
@@ -163,20 +171,24 @@ class FdiPipeline:
         return out
 
     def _gather_loss_information(self) -> None:
-        """While the actuator bank's nominal is below ``clear_probability`` (a failure is being found or
-        is there), add this tick's expected log-likelihood ratio between each loss point and floating:
-        ``0.5 g_j (e u_j - floating_j)^2 dt`` (:func:`fdi_monitor.fdi.decision.offset_information`);
-        start afresh once the nominal is back."""
+        """Add this tick's expected log-likelihood ratio between each loss point and floating,
+        ``0.5 g_j (e u_j - floating_j)^2 dt`` (:func:`fdi_monitor.fdi.decision.offset_information`),
+        for every actuator whose failure mass is an order of magnitude above its prior (the data are
+        showing its failure); start afresh for the others. Before that the loss and floating models
+        both sit near their prior, re-seeded from nominal every tick, so nothing told them apart yet."""
         if self._loss_rows.size == 0:
             return
-        if float(self.imm.log_mu[-1][0]) >= self._log_clear:
+        log_mu = self.imm.log_mu[-1]
+        if float(log_mu[0]) > self._log_quiet_loss:
             if self._loss_kl_on:
                 self._loss_kl[:] = 0.0
                 self._loss_kl_on = False
             return
         self._loss_kl_on = True
+        watched = (np.exp(log_mu) @ self._act_groups >= self._loss_watch)[self._loss_act]
         d = self._loss_e * self._u[self._loss_act] - self._loss_offset
         self._loss_kl += self._loss_rate * d * d * self._dt
+        self._loss_kl[~watched] = 0.0
 
     def _check_stale(self) -> list[Event]:
         t = self.t_s
