@@ -98,6 +98,7 @@ class FdiPipeline:
         self._loss_kl = np.zeros(len(loss_rows))
         self._loss_kl_on = False
         self._settled_odds = settled_odds(config.decision)
+        self._settled_share = math.exp(min(self._settled_odds, 700.0))  # exp(L) = mode_share / (1 - mode_share)
         # each actuator's failure modes, and the mass they hold a priori (the bank's stationary
         # distribution): the information is gathered while an actuator's failure mass is an order of
         # magnitude above that, i.e. from when the data start to show its failure
@@ -277,16 +278,21 @@ class FdiPipeline:
             mu = np.exp(self.imm.log_mu[bank_index])
             # a stuck actuator held near its floating position (its trim, unless the vehicle file gives
             # floating_rad), closer than the data could resolve while the mode is named
-            # (decision.stuck_fold_rad), acts as a floating one: its mass is the floating hypothesis's
+            # (decision.stuck_fold_rad), acts as a floating one: its mass is the floating hypothesis's,
+            # unless the data have told them apart anyway (stuck leads floating by the settled odds: the
+            # actuator is held further out than the stuck model's position, a stuck elevator jammed where
+            # the probe left it)
             held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator] - self._floating_delta)
-            near = held <= self._stuck_near_rad
+            floating_mass = mu[self._floating_rows]
+            near = (held <= self._stuck_near_rad) & (mu[self._stuck_rows] <= self._settled_share * floating_mass)
             mu[self._floating_rows[near]] += mu[self._stuck_rows[near]]
             mu[self._stuck_rows[near]] = 0.0
             mu[0] += mu[self._tolerated_loss].sum()
             mu[self._tolerated_loss] = 0.0
             # ... and so does a loss whose remaining effect the data have not yet told from none (a
-            # flaperon's loss:0.25 against its probe: 2.7 nats per second)
-            fold = (self._loss_rate > 0.0) & (self._loss_kl <= self._settled_odds)
+            # flaperon's loss:0.25 against its probe: 2.7 nats per second), the same proviso
+            fold = ((self._loss_rate > 0.0) & (self._loss_kl <= self._settled_odds)
+                    & (mu[self._loss_rows] <= self._settled_share * floating_mass[self._loss_act]))
             if fold.any():
                 np.add.at(mu, self._floating_rows[self._loss_act[fold]], mu[self._loss_rows[fold]])
                 mu[self._loss_rows[fold]] = 0.0
