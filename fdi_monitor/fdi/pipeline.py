@@ -115,6 +115,7 @@ class FdiPipeline:
         self._drift_modes = [np.array([h.label.startswith(("bias", "channel:")) or h.label == "noisy"
                                        for h in b.hypotheses]) for b in self.imm.sensor_banks]
         self._bias_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
+        self._explain_until_s = -math.inf  # no sensor explains another's drift from this time on
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -241,10 +242,11 @@ class FdiPipeline:
                 events = decision.evaluate(self.t_s, mu, hold=hold)
         if events is None:
             events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
-        if bank_index < len(self._bias_cleared_s):
+        if bank_index < len(self._bias_cleared_s) and events:
             for e in events:
                 if e.action == "cleared" and e.mode.startswith("bias"):
                     self._bias_cleared_s[bank_index] = e.t_s
+            self._refresh_explanations()
         self.events.extend(events)
         return events
 
@@ -259,6 +261,8 @@ class FdiPipeline:
         Only the decisions are held, not the bank's belief: flooring the AHRS bank's drift modes made
         its nominal trust the AHRS against the drifting rates, which then ruled out the gyro's own
         (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade")."""
+        if self.t_s >= self._explain_until_s - _TICK_EPS:
+            return False  # the common case: no sensor is, or lately was, declared biased
         grace = self.config.decision.bias_recovery_grace_s
         for other, d in enumerate(self.decisions[:-1]):
             if other == sensor:
@@ -268,6 +272,15 @@ class FdiPipeline:
             if self.t_s - self._bias_cleared_s[other] < grace - _TICK_EPS:
                 return True
         return False
+
+    def _refresh_explanations(self) -> None:
+        """:meth:`_explained`'s shortcut, after a sensor's events: until when some sensor is declared
+        biased (for ever while one is) or within ``bias_recovery_grace_s`` of one's clearing."""
+        grace = self.config.decision.bias_recovery_grace_s
+        until = max(self._bias_cleared_s) + grace
+        if any(d.declared is not None and (d.mode or "").startswith("bias") for d in self.decisions[:-1]):
+            until = math.inf
+        self._explain_until_s = until
 
     def _decision_view(self, bank_index: int) -> FloatArray | None:
         """The bank's posteriors as the decisions see them, or None when that is the posteriors
