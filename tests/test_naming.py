@@ -219,3 +219,24 @@ def test_a_whole_gyro_bias_is_not_blamed_on_the_ahrs() -> None:
     declared = [(e.target, e.mode) for e in trace.events if e.action == "declared"]
     assert ("sensor:gyro", "bias") in declared
     assert [t for t, _ in declared if t != "sensor:gyro"] == []
+
+
+def test_no_fold_once_the_bank_has_told_stuck_from_floating(model: VehicleModel, config: MonitorConfig) -> None:
+    """Inside the fold, but stuck leads floating by more than the settled odds (4:1): the data have
+    resolved them (the actuator is jammed further out than the stuck model's averaged position)."""
+    pipe = FdiPipeline(model, config)
+    ab = pipe.imm.actuator_bank
+    cols = [h.column for h in ab.hypotheses]
+    j = model.actuators.names.index("elev")
+    stuck, floating = cols.index("actuator:elev:stuck"), cols.index("actuator:elev:floating")
+    pipe.imm.u_held[stuck, j] = 0.5 * stuck_fold_rad(model, config.fdi, config.decision)[j]
+    odds = config.decision.mode_share / (1.0 - config.decision.mode_share)
+    for ratio, folded in ((0.9 * odds, True), (1.1 * odds, False)):
+        mu = np.full(ab.size, 1e-6)
+        mu[floating], mu[0] = 0.15, 0.05
+        mu[stuck] = ratio * mu[floating]
+        mu /= mu.sum()
+        pipe.imm.log_mu[-1][:] = np.log(mu)
+        view = pipe._decision_view(len(pipe.decisions) - 1)
+        assert view is not None
+        assert (view[stuck] == 0.0) is folded, ratio
