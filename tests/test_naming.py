@@ -239,4 +239,4 @@ def test_no_fold_once_the_bank_has_told_stuck_from_floating(model: VehicleModel,
         pipe.imm.log_mu[-1][:] = np.log(mu)
         view = pipe._decision_view(len(pipe.decisions) - 1)
         assert view is not None
-        assert (view[stuck] == 0.0) is folded, ratio
+        assert bool(view[stuck] == 0.0) is folded, ratio
