@@ -27,7 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.errors import InputError
-from fdi_monitor.fdi.decision import BankDecision, Event
+from fdi_monitor.fdi.decision import BankDecision, Event, offset_information, settled_odds, stuck_fold_rad
 from fdi_monitor.fdi.imm import CoupledImm
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.model.monitor_config import MonitorConfig
@@ -82,9 +82,40 @@ class FdiPipeline:
         self._stuck_rows = np.array([columns.index(f"actuator:{a}:stuck") for a in names])
         self._floating_rows = np.array([columns.index(f"actuator:{a}:floating") for a in names])
         self._stuck_actuator = np.arange(len(names))
-        half_range = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
-        self._stuck_near_rad = config.decision.stuck_near_trim_fraction * half_range
+        self._stuck_near_rad = stuck_fold_rad(model, config.fdi, config.decision)
+        # a loss of effectiveness the data have not yet told from floating counts as floating: its grid
+        # points (not tolerated as nominal), their actuator and effectiveness, and the information
+        # gathered against floating while the actuator bank's nominal is below clear_probability
+        self._offset_info = offset_information(model, config.fdi)
+        loss_rows = [i for i, h in enumerate(ab.hypotheses)
+                     if h.grid is not None and not self._tolerated_loss[i]]
+        self._loss_rows = np.array(loss_rows, dtype=np.intp)
+        self._loss_act = np.array([names.index(ab.hypotheses[i].target.removeprefix("actuator:"))
+                                   for i in loss_rows], dtype=np.intp)
+        self._loss_e = np.array([ab.hypotheses[i].grid or 0.0 for i in loss_rows])
+        self._loss_rate = 0.5 * self._offset_info[self._loss_act]   # nats per second per rad^2
+        self._loss_offset = model.actuators.floating_delta[self._loss_act]
+        self._loss_kl = np.zeros(len(loss_rows))
+        self._loss_kl_on = False
+        self._settled_odds = settled_odds(config.decision)
+        self._settled_share = math.exp(min(self._settled_odds, 700.0))  # exp(L) = mode_share / (1 - mode_share)
+        # each actuator's failure modes, and the mass they hold a priori (the bank's stationary
+        # distribution): the information is gathered while an actuator's failure mass is an order of
+        # magnitude above that, i.e. from when the data start to show its failure
+        self._act_groups = np.array([[float(h.target == f"actuator:{a}") for a in names] for h in ab.hypotheses])
+        self._act_groups[0] = 0.0
+        G = ab.generator
+        stationary = np.linalg.lstsq(np.vstack([G.T, np.ones(ab.size)]), np.r_[np.zeros(ab.size), 1.0],
+                                     rcond=None)[0]
+        self._loss_watch = np.minimum(10.0 * np.clip(stationary, 0.0, None) @ self._act_groups, 0.5)
+        self._log_quiet_loss = math.log(max(1.0 - float(self._loss_watch.min()), 1e-300))
         self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
+        # per sensor bank: the modes a residual drift of the shared states explains (bias, bias:<c>,
+        # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
+        self._drift_modes = [np.array([h.label.startswith(("bias", "channel:")) or h.label == "noisy"
+                                       for h in b.hypotheses]) for b in self.imm.sensor_banks]
+        self._bias_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
+        self._explain_until_s = -math.inf  # no sensor explains another's drift from this time on
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -134,11 +165,32 @@ class FdiPipeline:
             while self._pending and self._pending[0].t_s <= t_k + _TICK_EPS:
                 self._u_held = self._pending.popleft().delta_rad
             self._u = self._u_held
+            self._gather_loss_information()
             self.imm.predict(self._u)
             self.k += 1
             out.extend(self._check_stale())
             out.extend(self._evaluate(len(self.imm.banks) - 1))
         return out
+
+    def _gather_loss_information(self) -> None:
+        """Add this tick's expected log-likelihood ratio between each loss point and floating,
+        ``0.5 g_j (e u_j - floating_j)^2 dt`` (:func:`fdi_monitor.fdi.decision.offset_information`),
+        for every actuator whose failure mass is an order of magnitude above its prior (the data are
+        showing its failure); start afresh for the others. Before that the loss and floating models
+        both sit near their prior, re-seeded from nominal every tick, so nothing told them apart yet."""
+        if self._loss_rows.size == 0:
+            return
+        log_mu = self.imm.log_mu[-1]
+        if float(log_mu[0]) > self._log_quiet_loss:
+            if self._loss_kl_on:
+                self._loss_kl[:] = 0.0
+                self._loss_kl_on = False
+            return
+        self._loss_kl_on = True
+        watched = (np.exp(log_mu) @ self._act_groups >= self._loss_watch)[self._loss_act]
+        d = self._loss_e * self._u[self._loss_act] - self._loss_offset
+        self._loss_kl += self._loss_rate * d * d * self._dt
+        self._loss_kl[~watched] = 0.0
 
     def _check_stale(self) -> list[Event]:
         t = self.t_s
@@ -183,15 +235,52 @@ class FdiPipeline:
         log_mu = self.imm.log_mu[bank_index]
         decision = self.decisions[bank_index]
         # (the views only move mass to nominal or within a target, so the quiet shortcut stays exact)
+        events: list[Event] | None = None
         if not (decision.declared is None and log_mu[0] > decision.quiet):
             mu = self._decision_view(bank_index)
             if mu is not None:
                 events = decision.evaluate(self.t_s, mu, hold=hold)
-                self.events.extend(events)
-                return events
-        events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
+        if events is None:
+            events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
+        if bank_index < len(self._bias_cleared_s) and events:
+            for e in events:
+                if e.action == "cleared" and e.mode.startswith("bias"):
+                    self._bias_cleared_s[bank_index] = e.t_s
+            self._refresh_explanations()
         self.events.extend(events)
         return events
+
+    def _explained(self, sensor: int) -> bool:
+        """Whether another sensor's declared bias explains drifts in ``sensor``'s readings: while a sensor
+        is declared biased, and for ``decision.bias_recovery_grace_s`` after, its bias estimate (learnt
+        against the other sensors, so never exact) leaves a residual that the shared states integrate
+        (a gyro's rate residual drifts the attitude the AHRS is compared with), and that drift is its
+        sensor's failure, not this one's: this sensor's bias, dead-channel and noisy hypotheses (the
+        ones a drift mimics; a frozen or silent sensor still shows) count as its nominal for the
+        decisions (:meth:`_decision_view`), and its bias hypotheses do not learn (``bias_allowed``).
+        Only the decisions are held, not the bank's belief: flooring the AHRS bank's drift modes made
+        its nominal trust the AHRS against the drifting rates, which then ruled out the gyro's own
+        (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade")."""
+        if self.t_s >= self._explain_until_s - _TICK_EPS:
+            return False  # the common case: no sensor is, or lately was, declared biased
+        grace = self.config.decision.bias_recovery_grace_s
+        for other, d in enumerate(self.decisions[:-1]):
+            if other == sensor:
+                continue
+            if d.declared is not None and (d.mode or "").startswith("bias"):
+                return True
+            if self.t_s - self._bias_cleared_s[other] < grace - _TICK_EPS:
+                return True
+        return False
+
+    def _refresh_explanations(self) -> None:
+        """:meth:`_explained`'s shortcut, after a sensor's events: until when some sensor is declared
+        biased (for ever while one is) or within ``bias_recovery_grace_s`` of one's clearing."""
+        grace = self.config.decision.bias_recovery_grace_s
+        until = max(self._bias_cleared_s) + grace
+        if any(d.declared is not None and (d.mode or "").startswith("bias") for d in self.decisions[:-1]):
+            until = math.inf
+        self._explain_until_s = until
 
     def _decision_view(self, bank_index: int) -> FloatArray | None:
         """The bank's posteriors as the decisions see them, or None when that is the posteriors
@@ -201,16 +290,31 @@ class FdiPipeline:
         if bank_index == len(self.decisions) - 1:
             mu = np.exp(self.imm.log_mu[bank_index])
             # a stuck actuator held near its floating position (its trim, unless the vehicle file gives
-            # floating_rad) acts as a floating one: its mass is the floating hypothesis's (the two cannot
-            # be told apart, and split the belief)
+            # floating_rad), closer than the data could resolve while the mode is named
+            # (decision.stuck_fold_rad), acts as a floating one: its mass is the floating hypothesis's,
+            # unless the data have told them apart anyway (stuck leads floating by the settled odds: the
+            # actuator is held further out than the stuck model's position, a stuck elevator jammed where
+            # the probe left it)
             held = np.abs(self.imm.u_held[self._stuck_rows, self._stuck_actuator] - self._floating_delta)
-            near = held <= self._stuck_near_rad
+            floating_mass = mu[self._floating_rows]
+            near = (held <= self._stuck_near_rad) & (mu[self._stuck_rows] <= self._settled_share * floating_mass)
             mu[self._floating_rows[near]] += mu[self._stuck_rows[near]]
             mu[self._stuck_rows[near]] = 0.0
             mu[0] += mu[self._tolerated_loss].sum()
             mu[self._tolerated_loss] = 0.0
+            # ... and so does a loss whose remaining effect the data have not yet told from none (a
+            # flaperon's loss:0.25 against its probe: 2.7 nats per second), the same proviso
+            fold = ((self._loss_rate > 0.0) & (self._loss_kl <= self._settled_odds)
+                    & (mu[self._loss_rows] <= self._settled_share * floating_mass[self._loss_act]))
+            if fold.any():
+                np.add.at(mu, self._floating_rows[self._loss_act[fold]], mu[self._loss_rows[fold]])
+                mu[self._loss_rows[fold]] = 0.0
             return mu
         tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
+        if self._explained(bank_index):
+            # another sensor's declared bias explains this sensor's drift (a frozen or silent sensor
+            # still shows: no drift explains those)
+            tolerated = tolerated | self._drift_modes[bank_index]
         if not tolerated.any():
             return None
         mu = np.exp(self.imm.log_mu[bank_index])
@@ -271,6 +375,7 @@ class FdiPipeline:
         log_act = self.imm.log_mu[-1]
         self.imm.bias_allowed = (
             act.declared is None
+            and not self._explained(track.index)
             and self.t_s - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
             and (float(log_act[0]) >= self._log_bias_nominal
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
