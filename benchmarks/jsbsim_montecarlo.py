@@ -100,7 +100,7 @@ class Outcome:
 def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, duration_s: float,
         manoeuvre: Manoeuvre) -> Outcome:
     model = load_vehicle(VEHICLE)
-    config = load_monitor_config(MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors],
+    config = load_monitor_config(MONITOR, n_states=model.n_states, sensors=model.sensor_channels(),
                                  actuators=model.actuators.names)
     faults = () if case is None or onset_s is None else (
         FaultSpec(case.target, case.mode, onset_s, None, case.channel, None, None),)
@@ -234,13 +234,21 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--nominal-run-s", type=float, default=120.0)
     p.add_argument("--turbulence", nargs="+", default=["light", "moderate"])
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--only", nargs="+", default=None, metavar="TEXT",
+                   help="fly only the failures whose name contains one of these (e.g. 'engine out' 'rudder')")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "jsbsim.md")
     args = p.parse_args(argv)
     model = load_vehicle(VEHICLE)
     jobs = []
     failure_manoeuvre = Manoeuvre(climb_start_s=3.0, climb_rate_mps=2.0)
+    # the seeds of run 4 (before the accelerometer's ax): a failure's index counts the cases without ax;
+    # the ax channel's own cases get index 99
+    old_index = [c for c in cases(model) if c.channel != "ax"]
     for turb in args.turbulence:
-        for ci, case in enumerate(cases(model)):
+        for case in cases(model):
+            ci = 99 if case.channel == "ax" else old_index.index(case)
+            if args.only and not any(text in case.name for text in args.only):
+                continue
             for s in range(args.seeds):
                 seed = 1000 * ci + s + (0 if turb == "light" else 500)
                 onset = float(np.random.default_rng(seed).uniform(4.0, 8.0))

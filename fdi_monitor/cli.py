@@ -133,7 +133,7 @@ def _load_configuration(
     if config_path is None:
         config_path = monitor_config_for(vehicle_path)
     model = load_vehicle(vehicle_path)
-    config = load_monitor_config(config_path, n_states=model.n_states, sensors=[s.name for s in model.sensors],
+    config = load_monitor_config(config_path, n_states=model.n_states, sensors=model.sensor_channels(),
                                  actuators=model.actuators.names)
     sensor_map = load_sensor_map(config_path, model)
     scenario = None

@@ -210,13 +210,14 @@ def load_monitor_config(
     path: str | os.PathLike[str] = DEFAULT_MONITOR,
     *,
     n_states: int = 10,
-    sensors: Sequence[str] | None = None,
+    sensors: Sequence[str] | Mapping[str, Sequence[str]] | None = None,
     actuators: Sequence[str] | None = None,
 ) -> MonitorConfig:
     """Read ``config/monitor.toml`` (FDI tuning, decisions, staleness).
 
     ``sensors`` are the vehicle's sensor names that per-sensor keys (``fdi.measurement_variance_scale``)
-    are checked against (default: the bundled model's, which every valid vehicle file has); ``actuators``
+    are checked against (or each sensor's channels, ``VehicleModel.sensor_channels()``, which also checks a
+    per-channel list's length) (default: the bundled model's, which every valid vehicle file has); ``actuators``
     the names ``fdi.actuator_recovery_rates_per_h`` is checked against (default: when the banks are built).
 
     Raises

@@ -6,7 +6,8 @@ integration steps per base tick). One :meth:`JsbsimSimulation.tick`, as the line
 
 1. emit the samples due in ``(t_{k-1}, t_k]``: each sensor's noise-free reading is computed from
    JSBSim's true state (:func:`fdi_monitor.jsbsim.aircraft.readings`: body rates, specific force at the
-   centre of gravity, Euler angles, NED ground velocity, altitude, climb rate, true airspeed) and
+   centre of gravity (``ax`` when the vehicle file has it), Euler angles, NED ground velocity, altitude,
+   climb rate, true airspeed) and
    interpolated linearly between the two ticks around a sample time; noise (the vehicle file's sigma)
    and sensor faults come from :class:`sim_bridge.sensors.SensorSuite`, as on the linear plant;
 2. take the actuator command (an external controller's, or the built-in FCS's: the LQR of the vehicle
@@ -107,7 +108,8 @@ class JsbsimSimulation(Simulation):
         self._act = np.zeros(len(ACTUATOR_NAMES))
         self._x = state_of(self._fdm, self.trim, self._act)
         self._fcs_mask = np.array([0.0 if s in WIND_STATES else 1.0 for s in model.states])
-        self._y = readings(self._fdm, self.trim)
+        self._accel = model.sensor("accel").channels   # ay, az or ax, ay, az (the vehicle file's)
+        self._y = readings(self._fdm, self.trim, self._accel)
         self._y_prev = self._y
         self._xi = 0.0
         self._applied = self._trim_u.copy()          # absolute commands applied over the last tick
@@ -164,7 +166,7 @@ class JsbsimSimulation(Simulation):
         self._applied = absolute
         self._act = self._act_Ad @ self._act + self._act_Bd @ (absolute - self._trim_u)
         self._x = state_of(fdm, self.trim, self._act)
-        self._y_prev, self._y = self._y, readings(fdm, self.trim)
+        self._y_prev, self._y = self._y, readings(fdm, self.trim, self._accel)
         self.k += 1
         return out
 

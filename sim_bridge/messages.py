@@ -4,11 +4,14 @@
 sensor     message                    fields
 =========  =========================  ==================================================
 gyro       HIGHRES_IMU (100 Hz)       xgyro, ygyro, zgyro  (fields_updated bits 3, 4, 5)
-accel      HIGHRES_IMU (every other)  yacc, zacc           (fields_updated bits 1, 2)
+accel      HIGHRES_IMU (every other)  [xacc,] yacc, zacc   (fields_updated bits [0,] 1, 2)
 ahrs       ATTITUDE (25 Hz)           roll, pitch, yaw (yaw wrapped to [-pi, pi])
 gps        GLOBAL_POSITION_INT        vx, vy (cm/s, int16: 1 cm/s resolution)
 air_data   VFR_HUD (3 Hz)             alt, climb, airspeed
 =========  =========================  ==================================================
+
+``xacc`` (bit 0) carries the accelerometer's ``ax`` when the vehicle file declares it (channels
+``[ax, ay, az]``: the generated JSBSim aircraft); without it (the Eagle-Eye) ``xacc`` is 0 and bit 0 clear.
 
 Time fields carry the exact sample time (HIGHRES_IMU ``time_usec``; ATTITUDE and GLOBAL_POSITION_INT
 ``time_boot_ms``). VFR_HUD has no time field: it is sent in the same tick as the HIGHRES_IMU that ends
@@ -32,6 +35,7 @@ if TYPE_CHECKING:
     from sim_bridge.sim import TickOutput
 
 # HIGHRES_IMU fields_updated bits (common.xml HIGHRES_IMU_UPDATED_FLAGS)
+HIGHRES_XACC = 1 << 0
 HIGHRES_YACC = 1 << 1
 HIGHRES_ZACC = 1 << 2
 HIGHRES_GYRO = (1 << 3) | (1 << 4) | (1 << 5)
@@ -55,6 +59,12 @@ class MessageEncoder:
         self._last_gyro = np.zeros(3)
         self._last_ahrs = np.array(model.sensor("ahrs").c0)
         self._last_gps = np.zeros(2)
+        # where each accelerometer channel goes in (xacc, yacc, zacc), and its fields_updated bits
+        axes = {"ax": 0, "ay": 1, "az": 2}   # the vehicle file allows [ay, az] or [ax, ay, az]
+        self._acc_slots = [axes[c] for c in model.sensor("accel").channels]
+        self._acc_bits = 0
+        for slot in self._acc_slots:
+            self._acc_bits |= 1 << slot
 
     def advance_position(self, x_true: FloatArray, dt_s: float) -> None:
         """Dead-reckon the (unmodelled) horizontal position from the true ground speed, for maps."""
@@ -86,17 +96,18 @@ class MessageEncoder:
             t_s = gyro[-1].t_s if gyro else accel[-1].t_s
             bits = 0
             g = np.zeros(3)
-            a = np.zeros(2)
+            a = [0.0, 0.0, 0.0]
             if gyro:
                 g = gyro[-1].z
                 self._last_gyro = g
                 bits |= HIGHRES_GYRO
             if accel:
-                a = accel[-1].z
-                bits |= HIGHRES_YACC | HIGHRES_ZACC
+                for slot, value in zip(self._acc_slots, accel[-1].z, strict=True):
+                    a[slot] = float(value)
+                bits |= self._acc_bits
             out.append(
                 self.mav.highres_imu_encode(
-                    round(t_s * 1e6), 0.0, float(a[0]), float(a[1]), float(g[0]), float(g[1]), float(g[2]),
+                    round(t_s * 1e6), a[0], a[1], a[2], float(g[0]), float(g[1]), float(g[2]),
                     0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, bits,
                 )
             )

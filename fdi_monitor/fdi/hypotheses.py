@@ -190,7 +190,7 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
         # a quantised reading repeats by chance: a frozen channel's variance is at least the
         # resolution's q^2 / (2 pi) (an exact repeat then scores log(sqrt(2 pi S) / q) over nominal)
-        r = np.square(sensor.sigma) * config.variance_scale(sensor.name)
+        r = np.square(sensor.sigma) * config.channel_variance_scale(sensor.name, sensor.size)
         q = config.resolution(sensor.name)
         ff = np.maximum(config.frozen_variance_factor, q * q / (2.0 * np.pi) / r)
         rows.append(("stuck", *_sensor_row(m, config, frozen=every, frozen_factor=ff)))

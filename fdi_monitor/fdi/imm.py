@@ -151,7 +151,7 @@ class CoupledImm:
         self._c0 = [s.c0 for s in model.sensors]
         self._C = [s.C for s in model.sensors]
         self._D = [s.D for s in model.sensors]
-        self._r = [np.square(s.sigma) * config.variance_scale(s.name) for s in model.sensors]
+        self._r = [np.square(s.sigma) * config.channel_variance_scale(s.name, s.size) for s in model.sensors]
         # False: mode probabilities frozen (warm-up) and no validation gate, so the states converge to the
         # measurements however far from trim the vehicle is when the filter (re)starts
         self.learning = True

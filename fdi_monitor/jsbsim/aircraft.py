@@ -198,14 +198,20 @@ def wind_ned(fdm: Any) -> FloatArray:
     return out
 
 
-def readings(fdm: Any, trim: TrimPoint) -> dict[str, FloatArray]:
+#: The accelerometer channels :func:`readings` can give, in its order (body x, y, z specific force).
+ACCEL_CHANNELS: Final = ("ax", "ay", "az")
+
+
+def readings(fdm: Any, trim: TrimPoint, accel_channels: tuple[str, ...] = ACCEL_CHANNELS) -> dict[str, FloatArray]:
     """The true (noise-free) reading of each sensor, from JSBSim's state (SI). The accelerometer reads
-    the specific force at the centre of gravity (non-gravitational force over mass); the AHRS heading is
+    the specific force at the centre of gravity (non-gravitational force over mass) on ``accel_channels``
+    (of ``ax, ay, az``: a vehicle file without ``ax`` gets ``ay, az``); the AHRS heading is
     kept continuous about the trim heading; air data reads JSBSim's true airspeed (gusts included)."""
     mass = fdm["inertia/mass-slugs"]
+    force = {"ax": fdm["forces/fbx-total-lbs"], "ay": fdm["forces/fby-total-lbs"], "az": fdm["forces/fbz-total-lbs"]}
     return {
         "gyro": np.array([fdm["velocities/p-rad_sec"], fdm["velocities/q-rad_sec"], fdm["velocities/r-rad_sec"]]),
-        "accel": np.array([fdm["forces/fby-total-lbs"], fdm["forces/fbz-total-lbs"]]) / mass * FT,
+        "accel": np.array([force[c] for c in accel_channels]) / mass * FT,
         "ahrs": np.array([
             fdm["attitude/phi-rad"], fdm["attitude/theta-rad"],
             trim.psi_rad + wrap_pi(fdm["attitude/psi-rad"] - trim.psi_rad),

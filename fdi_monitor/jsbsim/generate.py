@@ -13,7 +13,8 @@ Steps (each failure is reported as one line naming the aircraft, the condition a
    the vehicle model's (module docstring of :mod:`fdi_monitor.jsbsim.aircraft`), by the Jacobian of the
    exact kinematic map between the two.
 3. The affine sensor model: ``c0`` = the trim outputs JSBSim reports; ``C``, ``D`` by kinematics (the
-   accelerometer's specific force as the derivative of the velocity, rotated into the body, minus gravity).
+   accelerometer's specific force as the derivative of the velocity, rotated into the body, minus gravity;
+   all three body axes, ``ax`` included: the x axis carries the thrust and drag, so an engine out).
 4. Write the matrix form of the vehicle file to a temporary file next to ``--out``, read it back through
    the same loader every vehicle file goes through (stabilisable, also with any actuator floating; LQR
    bank designable) and only then rename it into place.
@@ -64,7 +65,7 @@ HOLD_LIMITS: Final = {"altitude_m": 15.0, "airspeed_mps": 3.0, "attitude_rad": m
 SENSORS: Final = (
     ("gyro", 100.0, ("p", "q", "r"), (0.003, 0.003, 0.003),
      "MEMS gyro ~0.01 deg/s/sqrt(Hz), x3 for engine vibration"),
-    ("accel", 50.0, ("ay", "az"), (0.05, 0.05),
+    ("accel", 50.0, ("ax", "ay", "az"), (0.05, 0.05, 0.05),
      "MEMS accelerometer 100-200 ug/sqrt(Hz) is 0.01 m/s^2 at 25 Hz; x5 for engine vibration"),
     ("ahrs", 25.0, ("phi", "theta", "psi"), (0.0035, 0.0035, 0.0087),
      "small AHRS: ~0.2 deg roll/pitch, ~0.5 deg heading (1 sigma)"),
@@ -315,7 +316,7 @@ def sensor_rows(
     jxd = _jacobian(lambda xd: specific_force(np.zeros(n), xd), x0, np.full(n, 1e-3))
     c_f, d_f = jx + jxd @ A, jxd @ B
     out["gyro"] = (c0["gyro"], eye[[3, 4, 5]], np.zeros((3, m)))
-    out["accel"] = (c0["accel"], c_f[[1, 2]], d_f[[1, 2]])
+    out["accel"] = (c0["accel"], c_f, d_f)   # ax, ay, az: the specific force along body x, y, z
     out["ahrs"] = (c0["ahrs"], eye[[6, 7, 8]], np.zeros((3, m)))
     gps_c = np.zeros((2, n))
     gps_c[:, :2] = rz[:2, :2]

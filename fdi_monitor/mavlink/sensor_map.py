@@ -8,11 +8,15 @@ table, i.e. what the Eagle-Eye SITL sends (:mod:`sim_bridge.messages`):
 sensor     message              fields (``value_in_message = scale * z``)   freshness
 =========  ===================  ==========================================  ===========================
 gyro       HIGHRES_IMU          p, q, r = xgyro, ygyro, zgyro               fields_updated bits 3, 4, 5
-accel      HIGHRES_IMU          ay, az = yacc, zacc                         fields_updated bits 1, 2
+accel      HIGHRES_IMU          [ax,] ay, az = [xacc,] yacc, zacc           fields_updated bits [0,] 1, 2
 ahrs       ATTITUDE             phi, theta, psi = roll, pitch, yaw (wrap)
 gps        GLOBAL_POSITION_INT  vn, ve = vx, vy (cm/s: scale 100)
 air_data   VFR_HUD              h, hdot, tas = alt, climb, airspeed
 =========  ===================  ==========================================  ===========================
+
+The accelerometer's ``ax`` (specific force along body x) is optional: a vehicle file whose accelerometer
+declares channels ``[ax, ay, az]`` is read from ``xacc, yacc, zacc`` with bits 0, 1, 2; the Eagle-Eye's
+``[ay, az]`` from ``yacc, zacc`` with bits 1, 2 as before.
 
 Time comes from a per-message field (``time_field = time_per_s * t_s``): HIGHRES_IMU ``time_usec``
 (1e6 per s), ATTITUDE and GLOBAL_POSITION_INT ``time_boot_ms`` (1e3 per s). VFR_HUD has no time field:
@@ -58,9 +62,16 @@ __all__ = [
 
 
 
-def default_sensor_map_table() -> dict[str, Any]:
+#: HIGHRES_IMU accelerometer fields and their ``fields_updated`` bits, by channel (the optional ``ax``).
+_ACCEL_FIELDS = {"ax": ("xacc", 0), "ay": ("yacc", 1), "az": ("zacc", 2)}
+
+
+def default_sensor_map_table(accel_channels: tuple[str, ...] = ("ay", "az")) -> dict[str, Any]:
     """The built-in ``[sensor_map]`` section (the docs/mavlink.md sensor table), as the TOML would decode;
-    a fresh copy."""
+    a fresh copy. ``accel_channels``: the vehicle's accelerometer channels, ``(ay, az)`` (the Eagle-Eye's)
+    or ``(ax, ay, az)``: with ``ax`` the default also reads ``xacc`` and requires ``fields_updated`` bit 0.
+    Channels other than these three are left to the default's "not mapped" error."""
+    accel = [c for c in accel_channels if c in _ACCEL_FIELDS] or ["ay", "az"]
     return {
         "messages": {
             "HIGHRES_IMU": {"time_field": "time_usec", "time_per_s": 1e6},
@@ -79,8 +90,8 @@ def default_sensor_map_table() -> dict[str, Any]:
             "accel": {
                 "message": "HIGHRES_IMU",
                 "fresh_field": "fields_updated",
-                "fresh_bits": [1, 2],
-                "channels": {"ay": "yacc", "az": "zacc"},
+                "fresh_bits": [_ACCEL_FIELDS[c][1] for c in accel],
+                "channels": {c: _ACCEL_FIELDS[c][0] for c in accel},
             },
             "ahrs": {
                 "message": "ATTITUDE",
@@ -442,7 +453,8 @@ def parse_sensor_map(mapping: Mapping[str, object] | None, *, source: str, model
         scale, a message without a time entry, an actuator array too short.
     """
     p = _Parser(source)
-    defaults = default_sensor_map_table()
+    channels = model.sensor_channels()
+    defaults = default_sensor_map_table(tuple(channels.get("accel", ("ay", "az"))))
     user: Mapping[str, object] = {}
     if mapping is not None:
         checked = p.table(mapping, "sensor_map")

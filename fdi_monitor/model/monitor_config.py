@@ -7,6 +7,10 @@ import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 
+import numpy as np
+from numpy.typing import NDArray
+
+from fdi_monitor.errors import ConfigError
 from fdi_monitor.model.schema import Problems, is_number
 from fdi_monitor.model.vehicle import SENSOR_NAMES
 
@@ -26,8 +30,9 @@ class FdiConfig:
     #: (a state its silent sensors stopped observing grows with the unstable open-loop dynamics until
     #: the covariance overflows: 1e124 after 800 s of attitude-only data)
     max_sigma_factor: float = 1e4
-    #: sensor name -> factor on its R in the filter (model-error allowance; the SITL's noise is unchanged)
-    measurement_variance_scale: tuple[tuple[str, float], ...] = ()
+    #: sensor name -> factor on its R in the filter (model-error allowance; the SITL's noise is unchanged):
+    #: one factor for every channel, or one per channel (a tuple as long as the sensor's channels)
+    measurement_variance_scale: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     #: seconds after the first sample during which mode probabilities are not updated and nothing is
     #: declared: the state estimates converge first (a wide initial covariance favours "dead sensor"
     #: hypotheses while the prediction is still vague)
@@ -47,8 +52,18 @@ class FdiConfig:
     #: ``actuator_recovery_rate_per_h`` (the prior on how long that actuator's failures last)
     actuator_recovery_rates_per_h: tuple[tuple[str, float], ...] = ()
 
-    def variance_scale(self, sensor: str) -> float:
+    def variance_scale(self, sensor: str) -> float | tuple[float, ...]:
+        """The factor on ``sensor``'s R: one number, or one per channel."""
         return dict(self.measurement_variance_scale).get(sensor, 1.0)
+
+    def channel_variance_scale(self, sensor: str, channels: int) -> NDArray[np.float64]:
+        """The factor on each of ``sensor``'s ``channels`` R entries. Raises :class:`ConfigError` when a
+        per-channel list has another length (the file was checked against another vehicle)."""
+        scale = self.variance_scale(sensor)
+        if isinstance(scale, tuple) and len(scale) != channels:
+            raise ConfigError(f"fdi.measurement_variance_scale.{sensor}: expected one number or {channels} "
+                              f"(one per channel of the vehicle's {sensor}), got {len(scale)}")
+        return np.broadcast_to(np.asarray(scale, dtype=float), (channels,)).copy()
 
     def resolution(self, sensor: str) -> float:
         """The resolution of ``sensor``'s readings (0: unquantised)."""
@@ -243,6 +258,33 @@ def _numbers(
     return out
 
 
+def _channel_scales(
+    raw: object, source: str, sensors: Sequence[str] | Mapping[str, Sequence[str]], problems: Problems,
+) -> tuple[tuple[str, float | tuple[float, ...]], ...]:
+    """``fdi.measurement_variance_scale``: ``<sensor> = number > 0`` or a list of them, one per channel
+    (its length checked when ``sensors`` maps each sensor to its channels)."""
+    path = f"{source}: fdi.measurement_variance_scale"
+    if not isinstance(raw, Mapping):
+        problems.lines.append(f"{path}: expected a table of sensor = positive number, got {raw!r}")
+        return ()
+    lists = {k: v for k, v in raw.items() if isinstance(v, list)}
+    out: list[tuple[str, float | tuple[float, ...]]] = list(_variance_scales(
+        {k: v for k, v in raw.items() if k not in lists}, source, tuple(sensors), problems))
+    for name, value in lists.items():
+        channels = sensors.get(name) if isinstance(sensors, Mapping) else None
+        n = len(channels) if channels is not None else len(value)
+        each = f"one per channel: {', '.join(channels)}" if channels is not None else "one per channel"
+        if name not in sensors:
+            _variance_scales({name: 1.0}, source, tuple(sensors), problems)   # the unknown-sensor message
+        elif not (len(value) == n and value and all(
+                is_number(v) and not isinstance(v, bool) and float(v) > 0 for v in value)):
+            problems.lines.append(f"{path}.{name}: expected a number > 0 or a list of {n} numbers > 0 ({each}), "
+                                  f"got {value!r}")
+        else:
+            out.append((str(name), tuple(float(v) for v in value)))
+    return tuple(out)
+
+
 def _variance_scales(
     raw: object, source: str, sensors: Sequence[str], problems: Problems, key: str = "measurement_variance_scale",
     what: str = "factor on the sensor's R",
@@ -312,12 +354,13 @@ def _number_list(
 
 
 def parse_monitor_config(
-    data: Mapping[str, object], *, source: str, n_states: int = 10, sensors: Sequence[str] = SENSOR_NAMES,
-    actuators: Sequence[str] | None = None,
+    data: Mapping[str, object], *, source: str, n_states: int = 10,
+    sensors: Sequence[str] | Mapping[str, Sequence[str]] = SENSOR_NAMES, actuators: Sequence[str] | None = None,
 ) -> MonitorConfig:
     """Validate a ``monitor.toml`` mapping; unknown keys, wrong types and out-of-range values are
     reported together, each naming the file and key. Missing keys keep their defaults. ``sensors`` are
-    the names per-sensor keys are checked against (``[sensor_map]`` is checked by
+    the names per-sensor keys are checked against (a mapping to each sensor's channels also checks the
+    length of a per-channel ``measurement_variance_scale`` list) (``[sensor_map]`` is checked by
     :func:`fdi_monitor.mavlink.sensor_map.parse_sensor_map`, which needs the whole vehicle model)."""
     problems = Problems(source)
     for key in data:
@@ -357,9 +400,9 @@ def parse_monitor_config(
     rates: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "actuator_recovery_rates_per_h" in raw_fdi:
         rates = _actuator_rates(raw_fdi["actuator_recovery_rates_per_h"], source, actuators, problems)
-    scales: tuple[tuple[str, float], ...] = ()
+    scales: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
-        scales = _variance_scales(raw_fdi["measurement_variance_scale"], source, tuple(sensors), problems)
+        scales = _channel_scales(raw_fdi["measurement_variance_scale"], source, sensors, problems)
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)

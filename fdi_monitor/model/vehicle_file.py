@@ -296,6 +296,17 @@ def _parse_mixing(
     return mixing
 
 
+#: The accelerometer's channel sets a vehicle file may declare (HIGHRES_IMU carries them as xacc, yacc,
+#: zacc): the Eagle-Eye's two, or with the optional specific force along body x.
+ACCEL_CHANNEL_SETS: Final = (("ay", "az"), ("ax", "ay", "az"))
+
+
+def _check_accel_channels(sensor: str, channels: tuple[str, ...], prefix: str, p: Problems) -> None:
+    if sensor == "accel" and channels and channels not in ACCEL_CHANNEL_SETS:
+        p.add(f"{prefix}.channels", "expected " + " or ".join(str(list(c)) for c in ACCEL_CHANNEL_SETS)
+              + f" (HIGHRES_IMU xacc, yacc, zacc), got {list(channels)}")
+
+
 def _parse_sensors(table: Mapping[str, object], base_rate_hz: float, p: Problems) -> tuple[SensorSpec, ...]:
     p.unknown_keys(table, "sensors", SENSOR_NAMES)
     out: list[SensorSpec] = []
@@ -317,6 +328,7 @@ def _parse_sensors(table: Mapping[str, object], base_rate_hz: float, p: Problems
                 f"sample per base tick), got {rate:g}",
             )
         channels = _names(entry, prefix, "channels", p)
+        _check_accel_channels(name, channels, prefix, p)
         quantities = _names(entry, prefix, "quantities", p)
         if len(quantities) != len(channels):
             p.add(f"{prefix}.quantities", f"expected {len(channels)} entries (one per channel), got {len(quantities)}")
@@ -450,6 +462,7 @@ def _parse_matrix_sensors(
         if math.isfinite(rate) and math.isfinite(base_rate_hz) and rate > base_rate_hz:
             p.add(f"{prefix}.rate_hz", f"expected a rate <= the base rate {base_rate_hz:g} Hz, got {rate:g}")
         channels = _names(entry, prefix, "channels", p)
+        _check_accel_channels(name, channels, prefix, p)
         k = len(channels)
         sigma = _vector(entry, prefix, "sigma", k, "noise sigma per channel", p, positive=True)
         c0 = _vector(entry, prefix, "c0", k, "trim reading per channel", p)

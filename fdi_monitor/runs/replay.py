@@ -380,7 +380,7 @@ def run_replay_cli(args: Any) -> int:
         vehicle_path = getattr(args, "vehicle", None) or DEFAULT_VEHICLE
         config_path = getattr(args, "config", None) or monitor_config_for(vehicle_path)
         model = load_vehicle(vehicle_path, check_controllers=False)  # replay flies nothing
-        config = load_monitor_config(config_path, n_states=model.n_states)
+        config = load_monitor_config(config_path, n_states=model.n_states, sensors=model.sensor_channels())
         section = load_toml(config_path).get("sensor_map")
         sensor_map = parse_sensor_map(section, source=str(config_path), model=model)
         tlog = Path(args.tlog)
