@@ -299,6 +299,36 @@ def test_variance_scale_checks_the_vehicles_sensor_names(tmp_path: Path) -> None
     _assert_names(info.value, path, "fdi.measurement_variance_scale.gps", "unknown sensor 'gps'")
 
 
+def test_variance_scale_per_channel_lists(tmp_path: Path) -> None:
+    """``accel = [..]``: one factor per channel, checked against the vehicle's channels when known, and again
+    where the filter is built (a file checked against names only)."""
+    import numpy as np
+
+
+    path = _broken(tmp_path, MONITOR_FILE, [("{ accel = 16.0 }", "{ accel = [25.0, 1000.0, 1000.0], gps = 2.0 }")])
+    three = {"gyro": ("p", "q", "r"), "accel": ("ax", "ay", "az"), "ahrs": ("phi", "theta", "psi"),
+             "gps": ("vn", "ve"), "air_data": ("h", "hdot", "tas")}
+    fdi = load_monitor_config(path, sensors=three).fdi
+    assert fdi.variance_scale("accel") == (25.0, 1000.0, 1000.0)
+    np.testing.assert_array_equal(fdi.channel_variance_scale("accel", 3), [25.0, 1000.0, 1000.0])
+    np.testing.assert_array_equal(fdi.channel_variance_scale("gps", 2), [2.0, 2.0])
+    with pytest.raises(ConfigError) as info:
+        load_monitor_config(path, sensors={**three, "accel": ("ay", "az")})
+    _assert_names(info.value, path, "fdi.measurement_variance_scale.accel",
+                  "expected a number > 0 or a list of 2 numbers > 0 (one per channel: ay, az)")
+    with pytest.raises(ConfigError, match=r"fdi\.measurement_variance_scale\.accel: expected one number or 2"):
+        fdi.channel_variance_scale("accel", 2)
+    # the Eagle-Eye (ay, az) with the names-only check: refused where its filter is built
+    from fdi_monitor.fdi.pipeline import FdiPipeline
+    model: VehicleModel = load_vehicle(VEHICLE_FILE)
+    with pytest.raises(ConfigError, match=r"measurement_variance_scale\.accel"):
+        FdiPipeline(model, load_monitor_config(path))
+    bad = _broken(tmp_path, MONITOR_FILE, [("{ accel = 16.0 }", "{ accel = [25.0, -1.0] }")])
+    with pytest.raises(ConfigError) as info:
+        load_monitor_config(bad, sensors=three)
+    _assert_names(info.value, bad, "fdi.measurement_variance_scale.accel", "a list of 3 numbers > 0")
+
+
 def test_zero_rates_are_valid(tmp_path: Path) -> None:
     path = _broken(tmp_path, MONITOR_FILE, [("sensor_failure_rate_per_h = 3.6", "sensor_failure_rate_per_h = 0"),
                                             ("sensor_recovery_rate_per_h = 360.0", "sensor_recovery_rate_per_h = 0")])

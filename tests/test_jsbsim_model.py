@@ -125,3 +125,31 @@ def test_matrix_form_shape_errors_name_the_key(tmp_path: Path) -> None:
     message = str(info.value)
     assert f"{bad}: actuators.trim_rad: expected a list of 3 numbers" in message
     assert f"{bad}: model.B[0]: expected 20 rows of 3 finite numbers" in message
+
+
+def test_the_generated_accelerometer_has_the_x_channel() -> None:
+    """The generator's accelerometer is [ax, ay, az]: ax reads g sin(theta) at the trim, and its row carries
+    the throttle (through the engine lag state: thrust along body x) and the drag (airspeed), the
+    channel an engine out shows on at once."""
+    model = load_vehicle(C172X)
+    acc = model.sensor("accel")
+    assert acc.channels == ("ax", "ay", "az")
+    theta = load_toml(C172X)["origin"]["trim_theta_rad"]
+    assert acc.c0[0] == pytest.approx(model.spec.g_mps2 * np.sin(theta), abs=0.02)
+    ax = acc.C[0]
+    # throttle: +4.5 m/s^2 per unit of throttle position (1103 lbf per unit at cruise over the mass)
+    assert 2.0 < ax[model.state_index("d_throttle")] < 8.0
+    assert ax[model.state_index("u")] < 0.0                      # more speed, more drag
+    assert ax[model.state_index("ug")] == -ax[model.state_index("u")]   # the drag sees the airspeed
+    # the y and z rows are the ones before the x channel was added (az: -g at trim)
+    assert acc.c0[2] == pytest.approx(-9.78, abs=0.05)
+
+
+def test_accelerometer_channels_other_than_ay_az_or_ax_ay_az_are_refused(tmp_path: Path) -> None:
+    text = C172X.read_text().replace('channels = ["ax", "ay", "az"]', 'channels = ["ay", "ax", "az"]')
+    bad = tmp_path / "bad.toml"
+    bad.write_text(text)
+    with pytest.raises(ConfigError) as info:
+        load_vehicle(bad)
+    assert (f"{bad}: sensors.accel.channels: expected ['ay', 'az'] or ['ax', 'ay', 'az'] (HIGHRES_IMU xacc, "
+            "yacc, zacc), got ['ay', 'ax', 'az']") in str(info.value)

@@ -275,3 +275,45 @@ def test_paper_combined_with_the_default_probe(tmp_path) -> None:  # type: ignor
     assert 3.0 < lon < 5.0  # onset 3 s; 1.86 s after onset without the probe
     cleared = [e for e in result["events"] if e["action"] == "cleared" and e["target"] == "actuator:lon_L"]
     assert cleared and cleared[0]["t_s"] - 10.0 < 1.0  # the probe shows the recovery: 1.96 s without it
+
+
+def test_effective_inputs_fold_actuator_lags_into_the_airframe(model: VehicleModel) -> None:
+    """The Eagle-Eye has no actuator-lag states: its B is kept exactly (its probe is unchanged). The
+    generated c172x's commands reach the airframe only through first-order lags: each lag state's column
+    of A (its static gain is 1) becomes the actuator's effective column, so the rudder and the throttle,
+    whose lags carry no process noise, get an information measure at all."""
+    from fdi_monitor.config import load_vehicle
+    from fdi_monitor.control.probe import effective_inputs
+    from tests.conftest import ROOT
+
+    np.testing.assert_array_equal(effective_inputs(model), model.B)
+    c172x = load_vehicle(ROOT / "config" / "vehicles" / "c172x.toml")
+    eff = effective_inputs(c172x)
+    lags = [c172x.state_index(f"d_{a}") for a in c172x.actuators.names]
+    assert np.all(eff[lags] == 0.0)
+    for j, i in enumerate(lags):
+        np.testing.assert_allclose(eff[:, j], np.where(np.arange(c172x.n_states) == i, 0.0, c172x.A[:, i]),
+                                   rtol=1e-12, atol=0)
+    assert eff[c172x.state_index("r"), 3] != 0.0 and eff[c172x.state_index("u"), 0] > 0.0
+
+
+def test_the_c172x_probe_is_on_the_rudder_alone() -> None:
+    """Under the c172x's nominal LQR in cruise the aileron and elevator are moved plenty (hundreds per
+    second of information), the throttle enough; the rudder (trimmed at zero deflection, barely moved in
+    wings-level flight) is starved: with its monitor file's [probe] it is the only target."""
+    from fdi_monitor.config import load_vehicle
+    from tests.conftest import ROOT
+
+    c172x = load_vehicle(ROOT / "config" / "vehicles" / "c172x.toml")
+    config = load_monitor_config(ROOT / "config" / "vehicles" / "c172x-monitor.toml", n_states=c172x.n_states,
+                                 sensors=c172x.sensor_channels())
+    gain = design_lqr(c172x, c172x.spec.controller)
+    d = design_probe(c172x, gain, config.probe)
+    names = c172x.actuators.names
+    info = dict(zip(names, d.natural_information_per_s, strict=True))
+    assert info["rudder"] < config.probe.starved_information_per_s < min(info["aileron"], info["elevator"],
+                                                                         info["throttle"])
+    assert [names[j] for j in d.targets] == ["rudder"]
+    rudder = d.directions[:, 0]
+    assert abs(rudder[names.index("rudder")]) == pytest.approx(d.amplitudes_rad[0]) and d.amplitudes_rad[0] > 0.01
+    assert d.amplitudes_rad[0] <= config.probe.max_travel_fraction   # within the travel (half-travel 1)

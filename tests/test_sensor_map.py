@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 import tomllib
 from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -14,13 +15,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink2
 
-from fdi_monitor.config import load_scenario
+from fdi_monitor.config import load_scenario, load_vehicle
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.mavlink.sensor_map import SensorMap, parse_sensor_map
 from fdi_monitor.mavlink.telemetry import TelemetryReader
 from fdi_monitor.model.vehicle import VehicleModel
-from sim_bridge.messages import HIGHRES_GYRO, HIGHRES_YACC, HIGHRES_ZACC, MessageEncoder
+from sim_bridge.messages import HIGHRES_GYRO, HIGHRES_XACC, HIGHRES_YACC, HIGHRES_ZACC, MessageEncoder
+from sim_bridge.plants import make_simulation
 from sim_bridge.sim import Simulation
 from tests.conftest import SCENARIOS
 
@@ -453,3 +455,49 @@ def test_decoded_commands_equal_the_array_denormalisation_bit_for_bit(
     expected = model.actuators.denormalise(np.clip(np.array(command, dtype=np.float64), -1.0, 1.0))
     assert cmd.delta_rad.dtype == np.float64 and cmd.delta_rad.shape == (7,)
     assert np.array_equal(cmd.delta_rad, expected)
+
+
+# =========================================================== the optional accelerometer x channel (ax)
+
+C172X = Path(__file__).resolve().parent.parent / "config" / "vehicles" / "c172x.toml"
+
+
+def test_eagle_eye_leaves_xacc_zero_and_bit_0_clear(model: VehicleModel) -> None:
+    codec = vehicle_codec()
+    accel = Sample(0.02, "accel", np.array([0.25, -9.7]))
+    (msg,) = wire(codec, *MessageEncoder(model, codec).sensor_messages([accel], np.zeros(model.n_states)))
+    assert (msg.xacc, msg.yacc, msg.zacc) == (0.0, pytest.approx(0.25), pytest.approx(-9.7))
+    assert msg.fields_updated & HIGHRES_XACC == 0
+    assert msg.fields_updated & (HIGHRES_YACC | HIGHRES_ZACC) == HIGHRES_YACC | HIGHRES_ZACC
+
+
+def test_ax_goes_sitl_to_mavlink_to_the_sensor_map() -> None:
+    """A vehicle whose accelerometer declares [ax, ay, az] (the generated c172x): the JSBSim SITL's
+    accelerometer samples go out with xacc and fields_updated bit 0, the default map reads all three
+    channels, and the decoded samples equal the SITL's; without bit 0 the message carries no sample."""
+    c172x = load_vehicle(C172X)
+    assert c172x.sensor("accel").channels == ("ax", "ay", "az")
+    smap = parse_sensor_map(None, source="<defaults>", model=c172x)
+    b = smap.binding("accel")
+    assert [c.field for c in b.channels] == ["xacc", "yacc", "zacc"] and b.fresh_bits == 0b111
+    scenario = load_scenario(Path(C172X).parent.parent / "scenarios" / "c172x-cruise.toml", c172x.sensor_channels(),
+                             c172x.actuators.names)
+    sim = make_simulation(c172x, replace(scenario, duration_s=1.0), seed=3)
+    codec = vehicle_codec()
+    encoder = MessageEncoder(c172x, codec)
+    decoder = TelemetryReader(c172x, smap)
+    ax = []
+    while not sim.finished:
+        out = sim.tick()
+        items = decode_all(decoder, wire(codec, *encoder.sensor_messages(out.samples, out.x_true)))
+        for original in (s for s in out.samples if s.sensor == "accel"):
+            (got,) = [s for s in items if isinstance(s, Sample) and s.sensor == "accel"]
+            assert got.z.shape == (3,) and got.t_s == original.t_s
+            np.testing.assert_allclose(got.z, original.z, rtol=0, atol=2e-6)
+            ax.append(got.z[0])
+    assert len(ax) == 51 and not decoder.counters, decoder.counters
+    # ax reads about g sin(theta) in level cruise (+0.14 m/s^2; noise 0.05 a sample), not xacc's former 0
+    assert abs(np.mean(ax) - c172x.sensor("accel").c0[0]) < 0.06 and np.mean(ax) > 0.07
+    no_x = codec.highres_imu_encode(1_020_000, 0.1, 0.0, -9.8, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                                    HIGHRES_GYRO | HIGHRES_YACC | HIGHRES_ZACC)
+    assert [s.sensor for s in decode_all(decoder, wire(codec, no_x)) if isinstance(s, Sample)] == ["gyro"]

@@ -58,7 +58,7 @@ from fdi_monitor.model.monitor_config import ProbeConfig
 from fdi_monitor.model.vehicle import VehicleModel
 
 __all__ = ["DEFAULT_PROBE", "PROBE_MODES", "ProbeDesign", "ProbeGenerator", "ProbeMode", "check_probe_mode",
-           "design_probe", "make_probe", "natural_information"]
+           "design_probe", "effective_inputs", "make_probe", "natural_information"]
 
 FloatArray = NDArray[np.float64]
 ProbeMode = Literal["off", "auto", "always"]
@@ -95,6 +95,25 @@ def _noise_weight(model: VehicleModel) -> FloatArray:
     return w
 
 
+def effective_inputs(model: VehicleModel) -> FloatArray:
+    """``B`` as the states turbulence drives see it: a pure actuator-lag state (one that only its own
+    command drives, ``x_i' = (u_j - x_i) / tau``: row ``i`` of ``A`` zero but for ``A_ii < 0``, row ``i`` of
+    ``B`` zero but for ``B_ij``) is replaced by its static effect (a lag passes its command at the low
+    frequencies that matter here): column ``j`` gains ``A[:, i] (-B_ij / A_ii)`` and loses row ``i``. A
+    model without such states (the Eagle-Eye) keeps its ``B``; a generated JSBSim model, whose commands
+    reach the airframe only through lags, gets the airframe's own control derivatives (without this
+    every throttle and rudder information measure is zero: their lags have no process noise)."""
+    A = np.asarray(model.A, dtype=np.float64)
+    out: FloatArray = np.array(model.B, dtype=np.float64)
+    for i in range(A.shape[0]):
+        drivers = np.flatnonzero(model.B[i])
+        if len(drivers) == 1 and A[i, i] < 0.0 and np.count_nonzero(A[i]) == 1:
+            j = int(drivers[0])
+            out[:, j] += A[:, i] * (-float(model.B[i, j]) / float(A[i, i]))
+            out[i, j] = 0.0
+    return out
+
+
 def natural_information(model: VehicleModel, nominal: LqrGain) -> FloatArray:
     """Per actuator, the Fisher information per second its own motion under the nominal LQR closed loop
     in hover gives about its effectiveness: ``E[u_j^2] b_j' Qc^-1 b_j`` (module docstring)."""
@@ -110,7 +129,7 @@ def natural_information(model: VehicleModel, nominal: LqrGain) -> FloatArray:
     P = scipy.linalg.solve_discrete_lyapunov(closed, qz)
     var_u = np.diag(nominal.K @ P @ nominal.K.T)
     w = _noise_weight(model)
-    out: FloatArray = var_u * ((model.B ** 2) * w[:, None]).sum(axis=0)
+    out: FloatArray = var_u * ((effective_inputs(model) ** 2) * w[:, None]).sum(axis=0)
     return out
 
 
@@ -130,7 +149,7 @@ class ProbeDesign:
     def residual(self, model: VehicleModel) -> FloatArray:
         """The probe's effect through the healthy model: ``B @ directions`` (states x targets, state
         derivative per unit sine)."""
-        out: FloatArray = model.B @ self.directions
+        out: FloatArray = effective_inputs(model) @ self.directions
         return out
 
 
@@ -140,11 +159,11 @@ def design_probe(model: VehicleModel, nominal: LqrGain, settings: ProbeConfig) -
     natural = natural_information(model, nominal)
     m = model.n_actuators
     w = _noise_weight(model)
-    B = model.B
+    B = effective_inputs(model)
     half = 0.5 * (np.asarray(model.actuators.high) - np.asarray(model.actuators.low))
     G = B.T @ (w[:, None] * B)                 # b_i' Qc^-1 b_k
     # an actuator acting only on states the model drives with no turbulence has no such information
-    # measure (G_jj = 0: a JSBSim model's throttle and rudder); it is not probed
+    # measure (G_jj = 0); it is not probed
     targets = [int(j) for j in np.flatnonzero((natural < settings.starved_information_per_s) & (np.diag(G) > 0))]
     authority = np.diag(G) * half ** 2       # weighted effect at full travel
     directions = np.zeros((m, len(targets)))
