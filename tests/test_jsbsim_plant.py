@@ -153,6 +153,27 @@ def test_elevator_floating_is_identified(c172x) -> None:  # type: ignore[no-unty
     assert m["faults"][0]["detected"] is True  # type: ignore[index]
 
 
+def test_rudder_floating_is_declared_with_the_probe_and_not_without(c172x) -> None:  # type: ignore[no-untyped-def]
+    """The rudder trims at zero deflection and wings-level cruise barely moves it: floating, it changes nothing
+    the FDI can see. The MM-FTC's probe (c172x-monitor.toml [probe]: the rudder alone, 0.25 of its travel
+    at 3 Hz) makes the difference: declared within 1.5 s with it, never without."""
+    model, config = c172x
+    scenario = replace(_scenario(model, "c172x-cruise.toml"), duration_s=10.0, seed=6,
+                       faults=(FaultSpec("actuator:rudder", "floating", 6.0),))
+    delays = {}
+    for probe in ("off", "always"):
+        trace = run_simulation(model, config, scenario, seed=6, controller="mm-ftc", probe=probe)
+        hit = [e for e in trace.events if e.action == "declared" and e.target == "actuator:rudder"]
+        delays[probe] = hit[0].t_s - 6.0 if hit else None
+        if probe == "always":
+            assert trace.commands is not None
+            rudder = model.actuators.names.index("rudder")
+            assert np.ptp(trace.commands[:, rudder]) > 0.4   # the probe really moves the rudder (+-0.25)
+            assert hit and hit[0].mode == "floating"
+    assert delays["off"] is None
+    assert delays["always"] is not None and 0.0 <= delays["always"] < 1.5
+
+
 def test_j3cub_from_the_same_command_flies_with_nothing_declared(tmp_path: Path) -> None:
     vehicle = tmp_path / "j3cub.toml"
     assert cli.main(["model", "jsbsim", "J3Cub", "--speed-kt", "65", "--altitude-ft", "2000",
