@@ -58,7 +58,7 @@ def test_bundled_c172x_loads_through_the_common_loader() -> None:
     h, w = model.state_index("h"), model.state_index("w")
     assert model.A[h, w] == -1.0 and np.count_nonzero(model.A[h]) == 1
     assert model.sensor("air_data").c0[2] == pytest.approx(100 * 0.5144, rel=0.1)   # TAS ~ 100 kt at 3000 ft
-    assert model.sensor("accel").c0[1] == pytest.approx(-9.78, abs=0.05)           # 1 g up, level flight
+    assert model.sensor("accel").c0[2] == pytest.approx(-9.78, abs=0.05)           # 1 g up, level flight (az)
     assert model.sensor("air_data").c0[0] == pytest.approx(914.4, abs=0.01)
     # the phugoid and short period are there and stable; the spiral / heading / altitude modes marginal
     ev = np.linalg.eigvals(model.A[:10, :10])

@@ -128,7 +128,7 @@ def test_sensor_faults_on_the_jsbsim_plant(c172x) -> None:  # type: ignore[no-un
     while not sim.finished:
         for s in sim.tick().samples:
             if s.sensor == "accel":
-                (az_after if s.t_s >= 1.0 else az_before).append(s.z[1])
+                (az_after if s.t_s >= 1.0 else az_before).append(s.z[model.sensor("accel").channels.index("az")])
     assert np.mean(az_before) == pytest.approx(-9.78, abs=0.3)     # 1 g from JSBSim's forces
     assert abs(np.mean(az_after)) < 0.05 and np.std(az_after) < 0.1   # noise about zero
 
