@@ -128,7 +128,7 @@ def test_sensor_faults_on_the_jsbsim_plant(c172x) -> None:  # type: ignore[no-un
     while not sim.finished:
         for s in sim.tick().samples:
             if s.sensor == "accel":
-                (az_after if s.t_s >= 1.0 else az_before).append(s.z[1])
+                (az_after if s.t_s >= 1.0 else az_before).append(s.z[model.sensor("accel").channels.index("az")])
     assert np.mean(az_before) == pytest.approx(-9.78, abs=0.3)     # 1 g from JSBSim's forces
     assert abs(np.mean(az_after)) < 0.05 and np.std(az_after) < 0.1   # noise about zero
 
@@ -151,6 +151,27 @@ def test_elevator_floating_is_identified(c172x) -> None:  # type: ignore[no-unty
     assert 5.0 <= first.t_s <= 5.5
     m = metrics(model, trace)
     assert m["faults"][0]["detected"] is True  # type: ignore[index]
+
+
+def test_rudder_floating_is_declared_with_the_probe_and_not_without(c172x) -> None:  # type: ignore[no-untyped-def]
+    """The rudder trims at zero deflection and wings-level cruise barely moves it: floating, it changes nothing
+    the FDI can see. The MM-FTC's probe (c172x-monitor.toml [probe]: the rudder alone, 0.25 of its travel
+    at 3 Hz) makes the difference: declared within 1.5 s with it, never without."""
+    model, config = c172x
+    scenario = replace(_scenario(model, "c172x-cruise.toml"), duration_s=10.0, seed=6,
+                       faults=(FaultSpec("actuator:rudder", "floating", 6.0),))
+    delays = {}
+    for probe in ("off", "always"):
+        trace = run_simulation(model, config, scenario, seed=6, controller="mm-ftc", probe=probe)
+        hit = [e for e in trace.events if e.action == "declared" and e.target == "actuator:rudder"]
+        delays[probe] = hit[0].t_s - 6.0 if hit else None
+        if probe == "always":
+            assert trace.commands is not None
+            rudder = model.actuators.names.index("rudder")
+            assert np.ptp(trace.commands[:, rudder]) > 0.4   # the probe really moves the rudder (+-0.25)
+            assert hit and hit[0].mode == "floating"
+    assert delays["off"] is None
+    assert delays["always"] is not None and 0.0 <= delays["always"] < 1.5
 
 
 def test_j3cub_from_the_same_command_flies_with_nothing_declared(tmp_path: Path) -> None:
