@@ -188,11 +188,17 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         if per_channel:
             rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i])) for i, c in enumerate(sensor.channels))
         rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
-        # a quantised reading repeats by chance: a frozen channel's variance is at least the
-        # resolution's q^2 / (2 pi) (an exact repeat then scores log(sqrt(2 pi S) / q) over nominal)
-        r = np.square(sensor.sigma) * config.channel_variance_scale(sensor.name, sensor.size)
+        # a frozen channel repeats its previous reading: its variance is frozen_variance_factor of the
+        # sensor's own noise sigma^2, not of the filter's R (measurement_variance_scale widens R for the
+        # model's error, which a repeated reading does not involve: against sigma^2 x 1000, the c172x
+        # accelerometer's, a healthy channel came within the frozen sigma of its last reading by chance in
+        # ~2 % of samples, and two such samples in a row declared it frozen); and a quantised reading
+        # repeats by chance: at least the resolution's q^2 / (2 pi) (an exact repeat then scores
+        # log(sqrt(2 pi S) / q) over nominal). As a factor on R, which the kernels scale:
+        sigma2 = np.square(sensor.sigma)
+        r = sigma2 * config.channel_variance_scale(sensor.name, sensor.size)
         q = config.resolution(sensor.name)
-        ff = np.maximum(config.frozen_variance_factor, q * q / (2.0 * np.pi) / r)
+        ff = np.maximum(config.frozen_variance_factor * sigma2, q * q / (2.0 * np.pi)) / r
         rows.append(("stuck", *_sensor_row(m, config, frozen=every, frozen_factor=ff)))
         if per_channel:
             rows.extend((f"stuck:{c}", *_sensor_row(m, config, frozen=one[i], frozen_factor=ff))
