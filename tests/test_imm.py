@@ -1011,3 +1011,23 @@ def test_a_quantised_sensor_s_frozen_variance_is_at_least_its_resolution(model: 
     assert ahrs.channel_variance is not None
     np.testing.assert_allclose(ahrs.channel_variance[[h.label for h in ahrs.hypotheses].index("stuck")],
                                config.frozen_variance_factor)
+
+
+def test_a_frozen_channel_s_variance_is_the_sensor_s_noise_not_the_widened_r(model: VehicleModel) -> None:
+    """measurement_variance_scale widens R for the model's error; a frozen channel repeats its previous
+    reading, which involves no model: its predictive variance is frozen_variance_factor x sigma^2 whatever
+    the scale (before, x1000 on an accelerometer made a healthy channel's chance near-repeats look frozen)."""
+    from fdi_monitor.fdi.hypotheses import build_banks
+
+    accel = model.sensor("accel")
+    for scale in (1.0, 16.0, 1000.0):
+        config = replace(FdiConfig(), measurement_variance_scale=(("accel", scale),))
+        bank = build_banks(model, config)[accel.index]
+        labels = [h.label for h in bank.hypotheses]
+        assert bank.channel_variance is not None
+        r = accel.sigma**2 * config.variance_scale("accel")
+        np.testing.assert_allclose(r, accel.sigma**2 * scale, rtol=1e-12)
+        frozen = bank.channel_variance[labels.index("stuck")] * r  # the kernels scale the factor by R
+        np.testing.assert_allclose(frozen, config.frozen_variance_factor * accel.sigma**2, rtol=1e-12)
+        one = bank.channel_variance[labels.index("stuck:ay")] * r
+        np.testing.assert_allclose(one, [config.frozen_variance_factor * accel.sigma[0] ** 2, r[1]], rtol=1e-12)
