@@ -79,7 +79,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -435,6 +435,41 @@ def _check_covariances(P: np.ndarray, probe: Probe) -> None:
         probe.cholesky_failures += 1
 
 
+async def wait_ready(ready: asyncio.Event, task: asyncio.Task[Any], timeout_s: float) -> None:
+    """Wait until the monitor has opened its link (``ready``); its task ending first raises its error,
+    the timeout a RuntimeError."""
+    waiter = asyncio.create_task(ready.wait())
+    await asyncio.wait({task, waiter}, timeout=timeout_s, return_when=asyncio.FIRST_COMPLETED)
+    if not ready.is_set():
+        waiter.cancel()
+        if task.done():
+            await task
+        raise RuntimeError(f"the monitor did not open its link within {timeout_s:g} s")
+
+
+async def stop_flight(stop: Callable[[], None], task: asyncio.Task[Any], sitl: subprocess.Popen[bytes] | None,
+                      timeout_s: float) -> None:
+    """End a soak's flight: stop the monitor and wait up to ``timeout_s`` for its task (then cancel it),
+    and end the SITL process (terminate, then kill after 5 s)."""
+    stop()
+    try:
+        await asyncio.wait_for(task, timeout_s)
+    except TimeoutError:
+        task.cancel()
+    if sitl is not None and sitl.poll() is None:
+        sitl.terminate()
+        try:
+            sitl.wait(5.0)
+        except subprocess.TimeoutExpired:
+            sitl.kill()
+            sitl.wait()
+
+
+def expected_samples(model: VehicleModel, vehicle_s: float) -> dict[str, int]:
+    """Samples each sensor sends in ``vehicle_s`` of flight (the first at t = 0)."""
+    return {s.name: math.floor(vehicle_s * s.rate_hz + 1e-6) + 1 for s in model.sensors}
+
+
 async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> RawRun:
     from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_sensor_map, load_vehicle
     from fdi_monitor.fdi.decision import Event
@@ -475,13 +510,7 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
     sitl_log = workdir / "sitl.log"
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     try:
-        ready = asyncio.create_task(service.ready.wait())
-        await asyncio.wait({task, ready}, timeout=10.0, return_when=asyncio.FIRST_COMPLETED)
-        if not service.ready.is_set():
-            ready.cancel()
-            if task.done():
-                await task
-            raise RuntimeError("the monitor did not open its link within 10 s")
+        await wait_ready(service.ready, task, 10.0)
         with sitl_log.open("wb") as log:
             sitl = subprocess.Popen(
                 [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--speedup", f"{opts.speedup:g}",
@@ -547,21 +576,10 @@ async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> 
         t_end = service.pipeline.t_s
         restarts = service.pipeline.restarts
     finally:
-        service.stop()
-        try:
-            await asyncio.wait_for(task, 10.0)
-        except TimeoutError:
-            task.cancel()
-        if sitl is not None and sitl.poll() is None:
-            sitl.terminate()
-            try:
-                sitl.wait(5.0)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
-                sitl.wait()
+        await stop_flight(service.stop, task, sitl, 10.0)
     children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     sitl_cpu = (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime)
-    expected = {s.name: math.floor(opts.vehicle_s * s.rate_hz + 1e-6) + 1 for s in model.sensors}
+    expected = expected_samples(model, opts.vehicle_s)
     # Events emitted after the last sample was processed are not the flight's: the service's wall-clock
     # watchdog reports every sensor stale once the SITL has exited (as it should for a silent vehicle).
     n_flight = sum(1 for w in emitted_wall if w <= last_sample_wall[0] + 0.1)

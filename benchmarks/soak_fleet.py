@@ -49,10 +49,13 @@ from benchmarks.soak import (
     _rss_kb,
     _Series,
     _udp_socket_stats,
+    expected_samples,
     fault_kinds,
     plan_faults,
     scenario_toml,
     score,
+    stop_flight,
+    wait_ready,
 )
 from fdi_monitor.runs.demo import free_udp_port
 
@@ -145,13 +148,7 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     first = fleet.vehicles[1]
     try:
-        ready = asyncio.create_task(fleet.ready.wait())
-        await asyncio.wait({task, ready}, timeout=10.0 + n, return_when=asyncio.FIRST_COMPLETED)
-        if not fleet.ready.is_set():
-            ready.cancel()
-            if task.done():
-                await task
-            raise RuntimeError("the fleet monitor did not open its link in time")
+        await wait_ready(fleet.ready, task, 10.0 + n)
         with sitl_log.open("wb") as log:
             sitl = subprocess.Popen(
                 [sys.executable, "-m", "sim_bridge.cli", "--scenario", str(scenario), "--vehicles", str(n),
@@ -202,22 +199,11 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
                                    v.pipeline.t_s, score(faults, flight, opts)))
         link_drops = fleet.total_drops() - sum(r.drops for r in runs)
     finally:
-        fleet.stop()
-        try:
-            await asyncio.wait_for(task, 10.0 + n)
-        except TimeoutError:
-            task.cancel()
-        if sitl is not None and sitl.poll() is None:
-            sitl.terminate()
-            try:
-                sitl.wait(5.0)
-            except subprocess.TimeoutExpired:
-                sitl.kill()
-                sitl.wait()
+        await stop_flight(fleet.stop, task, sitl, 10.0 + n)
     children1 = resource.getrusage(resource.RUSAGE_CHILDREN)
     sitl_out = sitl_log.read_text(errors="replace")
     late = re.search(r"'late_ticks': (\d+)", sitl_out)
-    expected = {s.name: math.floor(opts.vehicle_s * s.rate_hz + 1e-6) + 1 for s in model.sensors}
+    expected = expected_samples(model, opts.vehicle_s)
     return FleetSoakResult(
         opts, faults, runs, probe, expected, sitl_wall,
         (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime), monitor_cpu,
