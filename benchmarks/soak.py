@@ -86,6 +86,8 @@ from typing import Any
 
 import numpy as np
 
+from fdi_monitor.mavlink.sensor_map import SensorMap
+from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.campaign import Campaign
 
@@ -435,6 +437,19 @@ def _check_covariances(P: np.ndarray, probe: Probe) -> None:
         probe.cholesky_failures += 1
 
 
+def prepare_flight(opts: SoakOptions, faults: Sequence[PlannedFault],
+                   workdir: Path) -> tuple[VehicleModel, MonitorConfig, SensorMap, Path]:
+    """The bundled Eagle-Eye, its monitor configuration and sensor map, and the soak's scenario written to
+    ``workdir/soak.toml``."""
+    from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_sensor_map, load_vehicle
+
+    model = load_vehicle(DEFAULT_VEHICLE)
+    config = load_monitor_config(DEFAULT_MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors])
+    scenario = workdir / "soak.toml"
+    scenario.write_text(scenario_toml(opts, faults))
+    return model, config, load_sensor_map(DEFAULT_MONITOR, model), scenario
+
+
 async def wait_ready(ready: asyncio.Event, task: asyncio.Task[Any], timeout_s: float) -> None:
     """Wait until the monitor has opened its link (``ready``); its task ending first raises its error,
     the timeout a RuntimeError."""
@@ -471,17 +486,12 @@ def expected_samples(model: VehicleModel, vehicle_s: float) -> dict[str, int]:
 
 
 async def _fly(opts: SoakOptions, faults: list[PlannedFault], workdir: Path) -> RawRun:
-    from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_sensor_map, load_vehicle
     from fdi_monitor.fdi.decision import Event
     from fdi_monitor.fdi.samples import Sample
     from fdi_monitor.live.service import MonitorService, ServiceOptions
     from fdi_monitor.model.scenario import Manoeuvre
 
-    model = load_vehicle(DEFAULT_VEHICLE)
-    config = load_monitor_config(DEFAULT_MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors])
-    sensor_map = load_sensor_map(DEFAULT_MONITOR, model)
-    scenario = workdir / "soak.toml"
-    scenario.write_text(scenario_toml(opts, faults))
+    model, config, sensor_map, scenario = prepare_flight(opts, faults, workdir)
     port = _free_udp_port()
     events: list[Ev] = []
     emitted_wall: list[float] = []

@@ -33,7 +33,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from benchmarks.soak import (
@@ -52,7 +52,7 @@ from benchmarks.soak import (
     expected_samples,
     fault_kinds,
     plan_faults,
-    scenario_toml,
+    prepare_flight,
     score,
     stop_flight,
     wait_ready,
@@ -95,8 +95,6 @@ class FleetSoakResult:
     sitl_rc: int | None
     sitl_out: str
     wall_s: float = 0.0
-    rss_warm_kb: int | None = None
-    rss: list[tuple[float, int]] = field(default_factory=list)
 
     @property
     def vehicle_hours(self) -> float:
@@ -108,18 +106,13 @@ class FleetSoakResult:
 
 
 async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: Path) -> FleetSoakResult:
-    from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_sensor_map, load_vehicle
     from fdi_monitor.fdi.decision import Event
     from fdi_monitor.fdi.samples import Sample
     from fdi_monitor.live.fleet import FleetService
     from fdi_monitor.live.service import ServiceOptions
     from fdi_monitor.model.scenario import Manoeuvre
 
-    model = load_vehicle(DEFAULT_VEHICLE)
-    config = load_monitor_config(DEFAULT_MONITOR, n_states=model.n_states, sensors=[s.name for s in model.sensors])
-    sensor_map = load_sensor_map(DEFAULT_MONITOR, model)
-    scenario = workdir / "soak.toml"
-    scenario.write_text(scenario_toml(opts, faults))
+    model, config, sensor_map, scenario = prepare_flight(opts, faults, workdir)
     port = free_udp_port()
     sysids = tuple(range(1, n + 1))
     events: dict[int, list[tuple[Ev, float]]] = {k: [] for k in sysids}
@@ -140,9 +133,7 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
         service.on_sample = on_sample
     task = asyncio.create_task(fleet.run(), name="fleet-monitor")
     capacity = math.ceil(opts.vehicle_s / opts.sample_every_s) + 16
-    probe = Probe(rss=_Series(capacity), sitl_rss=_Series(capacity))
-    rss_warm: int | None = None
-    rss: list[tuple[float, int]] = []
+    probe = Probe(rss=_Series(capacity))  # this process's RSS over vehicle time (the SITL's is not sampled)
     sitl: subprocess.Popen[bytes] | None = None
     sitl_log = workdir / "sitl.log"
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
@@ -171,9 +162,10 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
             next_sample_t = first.pipeline.t_s + opts.sample_every_s
             for v in fleet.vehicles.values():
                 _check_covariances(v.pipeline.imm.P, probe)
-            rss.append((first.pipeline.t_s, _rss_kb()))
-            if rss_warm is None and first.pipeline.t_s >= opts.warmup_s:
-                rss_warm = rss[-1][1]
+            rss = _rss_kb()
+            probe.rss.append(first.pipeline.t_s, rss)
+            if probe.rss_warm_kb is None and first.pipeline.t_s >= opts.warmup_s:
+                probe.rss_warm_kb = rss
         sitl_wall = time.monotonic() - wall0
         if task.done() and sitl.poll() is None:  # the monitor stopped (a signal, an error): so does the flight
             sitl.terminate()
@@ -188,7 +180,7 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
         monitor_cpu = time.process_time() - cpu0
         for v in fleet.vehicles.values():
             _check_covariances(v.pipeline.imm.P, probe)
-        rss.append((first.pipeline.t_s, _rss_kb()))
+        probe.rss.append(first.pipeline.t_s, _rss_kb())
         runs = []
         for k, v in fleet.vehicles.items():
             # events emitted after the vehicle's last sample are the wall-clock watchdog's, once the SITL
@@ -207,7 +199,7 @@ async def _fly(opts: SoakOptions, n: int, faults: list[PlannedFault], workdir: P
     return FleetSoakResult(
         opts, faults, runs, probe, expected, sitl_wall,
         (children1.ru_utime + children1.ru_stime) - (children0.ru_utime + children0.ru_stime), monitor_cpu,
-        int(late[1]) if late else None, link_drops, sitl_rc, sitl_out, rss_warm_kb=rss_warm, rss=rss,
+        int(late[1]) if late else None, link_drops, sitl_rc, sitl_out,
     )
 
 
@@ -252,8 +244,8 @@ def report(res: FleetSoakResult, command: str) -> str:
     false = res.false_declarations
     between = sum(len(v.score.false_between) for v in res.vehicles)
     lost = sum(v.samples_lost(res.expected_samples) for v in res.vehicles)
-    warm = res.rss_warm_kb
-    growth = None if warm is None else (max(r for t, r in res.rss if t >= o.warmup_s) - warm) / 1024
+    warm = p.rss_warm_kb
+    growth = None if warm is None else (max(r for t, r in p.rss.items() if t >= o.warmup_s) - warm) / 1024
     when = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     by_kind: Counter[str] = Counter()
     for _, e in false:
