@@ -159,17 +159,22 @@ class FdiPipeline:
         t0 = self._t0 if self._t0 is not None else t_s
         target_k = math.ceil((t_s - t0) / self._dt - _TICK_EPS)
         out: list[Event] = []
+        if self.k >= target_k:
+            return out  # another sample of the current tick
+        actuators = len(self.imm.banks) - 1
         while self.k < target_k:
             # the command for [t_k, t_{k+1}) is the latest one stamped at or before t_k
             t_k = self.t_s
-            while self._pending and self._pending[0].t_s <= t_k + _TICK_EPS:
-                self._u_held = self._pending.popleft().delta_rad
+            pending = self._pending
+            while pending and pending[0].t_s <= t_k + _TICK_EPS:
+                self._u_held = pending.popleft().delta_rad
             self._u = self._u_held
             self._gather_loss_information()
             self.imm.predict(self._u)
             self.k += 1
-            out.extend(self._check_stale())
-            out.extend(self._evaluate(len(self.imm.banks) - 1))
+            t = self.t_s
+            out.extend(self._check_stale(t))
+            out.extend(self._evaluate(actuators, t))
         return out
 
     def _gather_loss_information(self) -> None:
@@ -192,8 +197,8 @@ class FdiPipeline:
         self._loss_kl += self._loss_rate * d * d * self._dt
         self._loss_kl[~watched] = 0.0
 
-    def _check_stale(self) -> list[Event]:
-        t = self.t_s
+    def _check_stale(self, t: float) -> list[Event]:
+        """Sensors gone stale at the current tick's time ``t``."""
         out = []
         for track in self._tracks.values():
             since = self._t0 if track.last_t is None else track.last_t
@@ -202,7 +207,8 @@ class FdiPipeline:
             if t - since > track.limit_s + _TICK_EPS:
                 track.stale = True
                 out.append(Event(t, "declared", f"sensor:{track.name}", "stale", 1.0))
-        self.events.extend(out)
+        if out:
+            self.events.extend(out)
         return out
 
     def mark_stale(self, sensor: str) -> list[Event]:
@@ -221,27 +227,28 @@ class FdiPipeline:
         """How long ``sensor`` may be silent before it is stale (s)."""
         return self._tracks[sensor].limit_s
 
-    def _evaluate(self, bank_index: int) -> list[Event]:
+    def _evaluate(self, bank_index: int, t: float) -> list[Event]:
+        """Bank ``bank_index``'s decision at the current tick's time ``t``; its events."""
         if not self.imm.learning:
-            if self._t0 is None or self.t_s - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
+            if self._t0 is None or t - self._t0 < self.config.fdi.warmup_s - _TICK_EPS:
                 return []
             self.imm.learning = True
             self.imm.restart_partial_estimates()
+        log_mu = self.imm.log_mu[bank_index]
+        decision = self.decisions[bank_index]
+        if decision.declared is None and log_mu[0] > decision.quiet:
+            # the common case: nothing declared and no target near the threshold (evaluate_log's own
+            # shortcut, which neither the hold nor the views below change)
+            return decision.evaluate_log(t, log_mu)
         # a sensor is not declared while the actuator bank confirms an actuator's recovery: the sensor
         # banks predicted with that actuator failed until a moment ago, so the recovered actuator's
         # effect shows in their innovations as a sensor fault (gyro, right after a floating collective
         # comes back)
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
-        log_mu = self.imm.log_mu[bank_index]
-        decision = self.decisions[bank_index]
         # (the views only move mass to nominal or within a target, so the quiet shortcut stays exact)
-        events: list[Event] | None = None
-        if not (decision.declared is None and log_mu[0] > decision.quiet):
-            mu = self._decision_view(bank_index)
-            if mu is not None:
-                events = decision.evaluate(self.t_s, mu, hold=hold)
-        if events is None:
-            events = decision.evaluate_log(self.t_s, log_mu, hold=hold)
+        mu = self._decision_view(bank_index, t)
+        events = (decision.evaluate(t, mu, hold=hold) if mu is not None
+                  else decision.evaluate_log(t, log_mu, hold=hold))
         if bank_index < len(self._bias_cleared_s) and events:
             for e in events:
                 if e.action == "cleared" and e.mode.startswith("bias"):
@@ -250,7 +257,7 @@ class FdiPipeline:
         self.events.extend(events)
         return events
 
-    def _explained(self, sensor: int) -> bool:
+    def _explained(self, sensor: int, t_s: float | None = None) -> bool:
         """Whether another sensor's declared bias explains drifts in ``sensor``'s readings: while a sensor
         is declared biased, and for ``decision.bias_recovery_grace_s`` after, its bias estimate (learnt
         against the other sensors, so never exact) leaves a residual that the shared states integrate
@@ -260,8 +267,10 @@ class FdiPipeline:
         decisions (:meth:`_decision_view`), and its bias hypotheses do not learn (``bias_allowed``).
         Only the decisions are held, not the bank's belief: flooring the AHRS bank's drift modes made
         its nominal trust the AHRS against the drifting rates, which then ruled out the gyro's own
-        (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade")."""
-        if self.t_s >= self._explain_until_s - _TICK_EPS:
+        (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade").
+        ``t_s``: the current tick's time, if the caller has it."""
+        t = self.t_s if t_s is None else t_s
+        if t >= self._explain_until_s - _TICK_EPS:
             return False  # the common case: no sensor is, or lately was, declared biased
         grace = self.config.decision.bias_recovery_grace_s
         for other, d in enumerate(self.decisions[:-1]):
@@ -269,7 +278,7 @@ class FdiPipeline:
                 continue
             if d.declared is not None and (d.mode or "").startswith("bias"):
                 return True
-            if self.t_s - self._bias_cleared_s[other] < grace - _TICK_EPS:
+            if t - self._bias_cleared_s[other] < grace - _TICK_EPS:
                 return True
         return False
 
@@ -282,11 +291,11 @@ class FdiPipeline:
             until = math.inf
         self._explain_until_s = until
 
-    def _decision_view(self, bank_index: int) -> FloatArray | None:
+    def _decision_view(self, bank_index: int, t_s: float | None = None) -> FloatArray | None:
         """The bank's posteriors as the decisions see them, or None when that is the posteriors
         themselves: a bias hypothesis whose bias is small (< ``bias_min_sigma``), or a loss whose
         grid effectiveness is above ``loss_max_effectiveness``, is within model error, not a failure,
-        and its mass counts as the nominal's."""
+        and its mass counts as the nominal's. ``t_s``: the current tick's time, if the caller has it."""
         if bank_index == len(self.decisions) - 1:
             mu = np.exp(self.imm.log_mu[bank_index])
             # a stuck actuator held near its floating position (its trim, unless the vehicle file gives
@@ -311,7 +320,7 @@ class FdiPipeline:
                 mu[self._loss_rows[fold]] = 0.0
             return mu
         tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
-        if self._explained(bank_index):
+        if self._explained(bank_index, t_s):
             # another sensor's declared bias explains this sensor's drift (a frozen or silent sensor
             # still shows: no drift explains those)
             tolerated = tolerated | self._drift_modes[bank_index]
@@ -364,9 +373,10 @@ class FdiPipeline:
         """Validate and apply one sample; returns the events it caused (stale, declared, cleared)."""
         track = self.validate(sample)
         events = self.advance_to(sample.t_s)
+        t = self.t_s
         if track.stale:
             track.stale = False
-            ev = Event(self.t_s, "cleared", f"sensor:{track.name}", "stale", 0.0)
+            ev = Event(t, "cleared", f"sensor:{track.name}", "stale", 0.0)
             self.events.append(ev)
             events.append(ev)
             self.imm.forget_sample_time(track.index)
@@ -375,14 +385,14 @@ class FdiPipeline:
         log_act = self.imm.log_mu[-1]
         self.imm.bias_allowed = (
             act.declared is None
-            and not self._explained(track.index)
-            and self.t_s - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
+            and not self._explained(track.index, t)
+            and t - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
             and (float(log_act[0]) >= self._log_bias_nominal
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
                  >= self.config.decision.bias_nominal_probability)
         )
-        self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
-        events.extend(self._evaluate(track.index))
+        self.imm.update(track.index, max(sample.t_s, t - self._dt), sample.z, self._u)
+        events.extend(self._evaluate(track.index, t))
         return events
 
     def on_samples(self, samples: Sequence[Sample]) -> list[Event]:

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Final
 
 import numpy as np
@@ -48,6 +48,12 @@ class _SensorRoute:
     min_interval_s: float               # untimed messages: samples closer than this (vehicle time) are refused
     fresh_field: str | None
     fresh_bits: int
+    #: per channel (field, offset, scale, wrap_c0, c0, limit): what the per-sample loop reads
+    channels: tuple[tuple[str, float, float, float | None, float, float], ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "channels", tuple(zip(self.fields, self.offset, self.scale, self.wrap_c0, self.c0,
+                                                       self.limit, strict=True)))
 
 
 @dataclass
@@ -114,6 +120,7 @@ class TelemetryReader:
         self._act_min = [float(v) for v in ranges.min_rad]
         self._act_span = [float(v) for v in ranges.max_rad - ranges.min_rad]
         self._act_trim = [float(v) for v in ranges.trim_rad]
+        self._act_ranges = tuple(zip(self._act_min, self._act_span, self._act_trim, strict=True))
 
     def _route(self, message: str) -> _Route:
         if message not in self._routes:
@@ -212,8 +219,7 @@ class TelemetryReader:
                     self.counters[f"partial_update:{s.name}"] += 1
                 return None  # no bits: this message simply carries no sample of the sensor
         values = []
-        for f, offset, scale, wrap_c0, c0, limit in zip(s.fields, s.offset, s.scale, s.wrap_c0, s.c0, s.limit,
-                                                        strict=True):
+        for f, offset, scale, wrap_c0, c0, limit in s.channels:
             v = getattr(msg, f)
             if not isinstance(v, (int, float)):
                 self.counters[f"non_finite:{s.name}"] += 1
@@ -254,13 +260,14 @@ class TelemetryReader:
         # ActuatorRanges.denormalise on arrays, without numpy's cost on seven numbers)
         offset, scale = a.offset, a.scale
         delta = []
-        for v, lo, span, trim in zip(raw, self._act_min, self._act_span, self._act_trim, strict=True):
+        for v, (lo, span, trim) in zip(raw, self._act_ranges, strict=True):
             if not isinstance(v, (int, float)):
                 break
             c = (float(v) - offset) / scale
             if not abs(c) <= _ACTUATOR_RANGE_TOLERANCE:  # also for NaN
                 break
-            delta.append((lo + (min(max(c, -1.0), 1.0) + 1.0) * 0.5 * span) - trim)  # clipped to the range
+            clipped = -1.0 if c < -1.0 else 1.0 if c > 1.0 else c  # min(max(c, -1), 1), without the calls
+            delta.append((lo + (clipped + 1.0) * 0.5 * span) - trim)
         else:
             if not self._accept_time("actuators", t_s, allow_equal=True):
                 return None

@@ -110,20 +110,20 @@ class PipelineDriver:
     def feed(self, item: Item) -> list[Event]:
         """Apply one item; returns the events it caused."""
         pipe = self.pipeline
-        if isinstance(item, TimelineRestart):
-            if self._started and self.record:
-                self.recorder.record()
-            events = pipe.restart()
-            self.recorder.restarted()
-            self.restarts.append(item.reason)
-            return events
-        if isinstance(item, Sample):
+        if isinstance(item, Sample):  # the most common item first
             if self.record and self._started and item.t_s > pipe.t_s + _TICK_EPS_S:
                 self.recorder.record()  # the pipeline is about to leave this tick: every sample of it is in
             events = pipe.on_sample(item)
             if self.record:
                 self.samples.append(item)
             self._started = True
+            return events
+        if isinstance(item, TimelineRestart):
+            if self._started and self.record:
+                self.recorder.record()
+            events = pipe.restart()
+            self.recorder.restarted()
+            self.restarts.append(item.reason)
             return events
         pipe.on_command(item)
         self._started = True
