@@ -192,6 +192,36 @@ def test_damaged_log_skips_and_counts_and_replays_the_rest(
     assert result.ticks >= 2000
 
 
+def test_batched_decoding_gives_the_record_by_record_trace(
+    sitl_log: Log, model: VehicleModel, config: MonitorConfig
+) -> None:
+    """replay() decodes a batch of records before feeding their items: the trace and the events are
+    exactly those of feeding each record's items as soon as it is read."""
+    from fdi_monitor.mavlink.fastframe import FrameDecoder
+    from fdi_monitor.mavlink.sensor_map import parse_sensor_map
+    from fdi_monitor.mavlink.telemetry import TelemetryReader
+    from fdi_monitor.mavlink.tlog import read_tlog
+    from fdi_monitor.runs.trace import PipelineDriver
+
+    smap = parse_sensor_map(None, source="<defaults>", model=model)
+    decoder = TelemetryReader(model, smap)
+    driver = PipelineDriver(FdiPipeline(model, config))
+    records = 0
+    for _, msg in read_tlog(sitl_log.path, fast=FrameDecoder(smap.messages, headers_only_for_others=True)):
+        records += 1
+        for item in decoder.decode(msg):
+            driver.feed(item)
+    driver.finish()
+    reference = driver.trace()
+    assert records > 3 * replay_module._BATCH_RECORDS and records % replay_module._BATCH_RECORDS != 0
+    trace = replay(sitl_log.path, model, config, progress=False).trace
+    assert np.array_equal(trace.t_s, reference.t_s)
+    assert np.array_equal(trace.x_est, reference.x_est)
+    assert np.array_equal(trace.probabilities, reference.probabilities)
+    assert trace.events == reference.events and len(trace.events) == 4
+    assert [s.t_s for s in trace.samples] == [s.t_s for s in reference.samples]
+
+
 def test_late_samples_the_pipeline_refuses_are_counted(
     tmp_path: Path, model: VehicleModel, config: MonitorConfig, short_scenario: Scenario
 ) -> None:
