@@ -96,9 +96,13 @@ def vehicle_axis_table(vehicles: list[int], repeats: int) -> list[tuple[int, flo
     @numba.njit
     def update_loop(x: Any, P: Any, C: Any, c0: Any, D: Any, r: Any, z: Any, u_eff: Any, h: Any, o: Any, f: Any,
                     e: Any, loglik: Any, n: int) -> None:
+        # the other models' update with the gyro's expected model, without the bias models' cross-covariance
+        # updates (a fifth of the models carry them): the sweep over the model axis alone
+        m = x.shape[1]
+        no_bias, no_cov, no_cross = np.zeros((1, m)), np.zeros((1, 1, m)), np.zeros((x.shape[0], 1, m))
         for _ in range(n):
-            kernels.scalar_updates(x, P, 0, x.shape[1], C, c0, D, r, z, u_eff, h, o, f, e, True, loglik, 1e9,
-                                   False, e, e, e, 0)
+            kernels.scalar_updates(x, P, 0, m, C, c0, D, r, z, u_eff, h, o, f, e, True, loglik, 1e9,
+                                   no_bias, no_cov, no_cross, no_bias, 0)
 
     imm, model, _ = _flown_imm()
     a = imm._update_args[0]

@@ -74,6 +74,12 @@ def scalar_updates_aos(x: Array, P: Array, lo: int, hi: int, C: Array, c0: Array
     _back(xs, Ps, x, P)
 
 
+def no_bias(n: int, n_models: int) -> tuple[Array, Array, Array, Array]:
+    """scalar_updates' bias arguments for models without bias states."""
+    return (np.zeros((1, n_models)), np.zeros((1, 1, n_models)), np.zeros((n, 1, n_models)),
+            np.zeros((1, n_models)))
+
+
 def mix_aos(x: Array, P: Array, *rest: object) -> None:
     xs, Ps = _soa(x, P)
     mixing.mix(xs, Ps, *rest)
@@ -224,7 +230,7 @@ def run_scalar_updates(
     zeros = np.zeros_like(health)
     scalar_updates_aos(
         x, P, lo, hi, ch.C, ch.c0, ch.D, ch.r, ch.z, act * ch.u[None, :], health, zeros, variance, zeros, shared,
-        loglik, gate, False, zeros, zeros.copy(), zeros.copy(),
+        loglik, gate, *no_bias(x.shape[1], x.shape[0]),
     )
 
 
@@ -624,11 +630,14 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     x, P = imm.x.copy(), imm.P.copy()
     mu = imm.probabilities(ahrs.index)
     u_eff = imm.u_eff.copy()
-    b, pb, z_prev = imm.bias[ahrs.index].copy(), imm.bias_var[ahrs.index].copy(), imm.z_prev[ahrs.index].copy()
+    z_prev = imm.z_prev[ahrs.index].copy()
+    sl_ = slice(bank.first, bank.stop)
+    b, Pb, K = imm._bias_s[:3, sl_].T.copy(), imm._bias_cov_s[:3, :3, sl_].copy(), imm._cross_s[:, :3, sl_].copy()
     assert bank.channel_held is not None and bank.channel_biased is not None
     held, beta = bank.channel_held, bank.channel_biased
 
-    # 1. mixing with Pi(0.04 s); a bias model keeps its bias with weight w_jj, the rest is a new N(0, prior)
+    # 1. mixing with Pi(0.04 s); a bias model keeps its bias (and its cross-covariance with the state)
+    #    with weight w_jj, the rest is a new N(0, prior) uncorrelated with the state
     pi = bank.transition(0.04)
     c = pi.T @ mu
     w = pi * mu[:, None] / c[None, :]
@@ -652,16 +661,25 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     x0, P0 = x0[twin], P0[twin]
     r = ahrs.sigma**2
     prior = config.bias_prior_sigma_factor**2 * r
-    wjj = np.diag(w)[:, None]
-    b0 = np.where(beta > 0, wjj * b, b)
-    pb0 = np.where(beta > 0, wjj * (pb + (b - b0) ** 2) + (1 - wjj) * (prior + b0**2), pb)
-    # 2. each hypothesis with its own model: a frozen channel predicts z_prev, a biased one adds b0 (and
-    #    its variance)
+    # 2. each hypothesis with its own model: a frozen channel predicts z_prev, a biased one is the
+    #    augmented filter of (x, b)
     ones = Channels(ahrs.C, ahrs.c0, ahrs.D, r, z, np.ones(7))
-    post_x, post_ll = [], []
+    post_x, post_ll, post_b = [], [], []
     for j in range(bank.size):
-        xj, _, llj = vector_update(x0[j], P0[j], ones, u_eff[bank.first + j], bank.channel_health[j],
-                                   bank.channel_variance[j], held[j] * z_prev + beta[j] * b0[j], beta[j] * pb0[j])
+        if beta[j].any():
+            wj = w[j, j]
+            b0 = wj * b[j]
+            Pb0 = wj * (Pb[:, :, j] + np.outer(b[j] - b0, b[j] - b0)) + (1 - wj) * (np.diag(prior * beta[j])
+                                                                                    + np.outer(b0, b0))
+            mm = bank.first + j
+            shifted = Channels(ahrs.C, ahrs.c0 + ahrs.D @ u_eff[mm], ahrs.D, r, z, np.zeros(7))
+            xj, _, bj, _, _, llj = augmented_update(x0[j], P0[j], b0, wj * K[:, :, j], Pb0, shifted, beta[j],
+                                                    bank.channel_variance[j])
+            post_b.append(bj)
+        else:
+            xj, _, llj = vector_update(x0[j], P0[j], ones, u_eff[bank.first + j], bank.channel_health[j],
+                                       bank.channel_variance[j], held[j] * z_prev)
+            post_b.append(np.zeros(3))
         post_x.append(xj)
         post_ll.append(llj)
     log_post = np.log(c) + np.array(post_ll)
@@ -676,6 +694,7 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     np.testing.assert_array_equal(imm.z_prev[ahrs.index], z)  # the next frozen prediction
     # 3. the posterior-expected model for everybody else (with the kernel's posterior bias estimates)
     b_post, pb_post = imm.bias[ahrs.index], imm.bias_var[ahrs.index]
+    np.testing.assert_allclose(b_post, np.array(post_b), rtol=1e-9, atol=1e-12)
     mu_k = imm.probabilities(ahrs.index)  # (equal to mu_post, checked above, to 1e-8)
     h_bar, f_bar = mu_k @ bank.channel_health, mu_k @ bank.channel_variance
     o_bar, e_bar = mu_k @ (held * z_prev + beta * b_post), mu_k @ (beta * pb_post)
@@ -721,7 +740,7 @@ def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> No
     zeros = np.zeros((1, 3))
     scalar_updates_aos(
         dragged_x, dragged_P, 0, 1, ahrs.C, ahrs.c0, ahrs.D, ahrs.sigma**2, z, np.zeros((1, 7)),
-        np.ones((1, 3)), zeros, np.ones((1, 3)), zeros, True, np.zeros(1), math.inf, False, zeros, zeros, zeros,
+        np.ones((1, 3)), zeros, np.ones((1, 3)), zeros, True, np.zeros(1), math.inf, *no_bias(dragged_x.shape[1], 1),
     )
     assert abs(dragged_x[0, ipsi] - before_x[ab.first, ipsi]) > math.radians(20.0)
 
@@ -837,6 +856,10 @@ def check_invariants(imm: CoupledImm) -> None:
         assert np.all(mu >= floor * (1.0 - 1e-9))
     for b, pb in zip(imm.bias, imm.bias_var, strict=True):
         assert np.all(np.isfinite(b)) and np.all(np.isfinite(pb)) and np.all(pb >= 0.0)
+    for m in imm._carriers:  # a bias model's covariance of (x, b): symmetric, positive semidefinite
+        Pa = imm.augmented_covariance(int(m))
+        np.testing.assert_allclose(Pa, Pa.T, rtol=0, atol=1e-15 * np.abs(Pa).max())
+        assert np.linalg.eigvalsh(Pa).min() >= -1e-9 * np.abs(Pa).max()
     assert np.all(np.isfinite(imm.u_held)) and np.all(np.isfinite(imm.u_eff))
     np.testing.assert_allclose(imm.controller_weights().sum(), 1.0, rtol=0, atol=1e-12)
 
@@ -887,7 +910,7 @@ def test_a_frozen_channel_scores_its_repeat_by_hand_and_leaves_the_state_alone()
     loglik = np.zeros(1)
     zeros = np.zeros((1, 3))
     scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, np.zeros((1, 7)), health, offset, variance,
-                           zeros, False, loglik, math.inf, False, zeros, zeros.copy(), zeros.copy())
+                           zeros, False, loglik, math.inf, *no_bias(10, 1))
     by_hand = sum(-0.5 * ((ch.z[c] - z_prev[c]) ** 2 / (f * ch.r[c]) + math.log(2 * math.pi * f * ch.r[c]))
                   for c in range(3))
     assert loglik[0] == pytest.approx(by_hand, rel=1e-12)
@@ -895,26 +918,121 @@ def test_a_frozen_channel_scores_its_repeat_by_hand_and_leaves_the_state_alone()
     np.testing.assert_array_equal(P, P0)
 
 
-def test_a_biased_channel_updates_its_bias_by_hand() -> None:
-    """One channel, bias b with variance pb: s = c P c' + r + pb, nu = z - (c0 + c x + b), the bias
-    gains pb / s, its variance pb - pb^2 / s, the state P c' / s; log N(nu; 0, s)."""
+def augmented_update(
+    x: Array, P: Array, b: Array, K: Array, Pb: Array, ch: Channels, beta: Array, f: Array,
+) -> tuple[Array, Array, Array, Array, Array, float]:
+    """Textbook vector Kalman update of the augmented state ``(x, b)``, ``b`` the biases of the channels
+    with ``beta = 1``: ``z = c0 + C x + D u + E b + v``, ``v ~ N(0, diag(f r))``."""
+    k = np.flatnonzero(beta)
+    E = np.eye(len(beta))[:, k]
+    xa = np.r_[x, b[k]]
+    Pa = np.block([[P, K[:, k]], [K[:, k].T, Pb[np.ix_(k, k)]]])
+    H = np.hstack([ch.C, E])
+    S = H @ Pa @ H.T + np.diag(f * ch.r)
+    nu = ch.z - (ch.c0 + ch.D @ ch.u) - H @ xa
+    G = np.linalg.solve(S, H @ Pa).T
+    xa_new = xa + G @ nu
+    Pa_new = (np.eye(len(xa)) - G @ H) @ Pa
+    n = len(x)
+    b_new, K_new, Pb_new = b.copy(), np.zeros_like(K), np.zeros_like(Pb)
+    b_new[k] = xa_new[n:]
+    K_new[:, k] = Pa_new[:n, n:]
+    Pb_new[np.ix_(k, k)] = Pa_new[n:, n:]
+    loglik = float(scipy.stats.multivariate_normal(mean=np.zeros(len(nu)), cov=S).logpdf(nu))
+    return xa_new[:n], Pa_new[:n, :n], b_new, K_new, Pb_new, loglik
+
+
+@pytest.mark.parametrize("beta", [[0.0, 1.0, 0.0], [1.0, 1.0, 1.0], [1.0, 0.0, 1.0]])
+def test_a_bias_model_is_the_augmented_kalman_filter_of_state_and_bias(beta: list[float]) -> None:
+    """A bias model (``bias:<c>`` or ``bias``) updated with its own sensor's sample: the sequential
+    scalar updates equal the textbook vector update of the augmented state ``(x, b)`` with a nonzero
+    state-bias cross-covariance and correlated biases, in the state, the biases, every block of the
+    augmented covariance and the log-likelihood."""
     rng = np.random.default_rng(12)
-    ch = channels(rng, n_ch=1)
-    x = rng.standard_normal((1, 10))
-    P = stack_spd(rng, 1, 10)
-    b, pb = np.array([[0.3]]), np.array([[2.0]])
-    c = ch.C[0]
-    s = c @ P[0] @ c + ch.r[0] + pb[0, 0]
-    nu = ch.z[0] - (ch.c0[0] + c @ x[0] + ch.D[0] @ ch.u + b[0, 0])
-    x_ref = x[0] + P[0] @ c * nu / s
-    b_ref, pb_ref = b[0, 0] + pb[0, 0] * nu / s, pb[0, 0] - pb[0, 0] ** 2 / s
+    ch = channels(rng)
+    n, nb = 10, 3
+    mask = np.array(beta)
+    k = np.flatnonzero(mask)
+    Pa = stack_spd(rng, 1, n + len(k))[0]
+    x = rng.standard_normal((1, n))
+    P = Pa[None, :n, :n].copy()
+    b, K, Pb = np.zeros(nb), np.zeros((n, nb)), np.zeros((nb, nb))
+    b[k] = rng.standard_normal(len(k))
+    K[:, k] = Pa[:n, n:]
+    Pb[np.ix_(k, k)] = Pa[n:, n:]
+    f = np.array([1.0, 2.0, 0.5])
+    x_ref, P_ref, b_ref, K_ref, Pb_ref, ll_ref = augmented_update(x[0], P[0], b, K, Pb, ch, mask, f)
+
+    bias, bias_cov, cross = b[:, None].copy(), Pb[:, :, None].copy(), K[:, :, None].copy()
     loglik = np.zeros(1)
-    scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 1)), b.copy(),
-                           np.ones((1, 1)), pb.copy(), False, loglik, math.inf, True, np.ones((1, 1)), b, pb)
-    assert b[0, 0] == pytest.approx(b_ref, rel=1e-12)
-    assert pb[0, 0] == pytest.approx(pb_ref, rel=1e-12)
-    np.testing.assert_allclose(x[0], x_ref, rtol=1e-12, atol=1e-14)
-    assert loglik[0] == pytest.approx(-0.5 * (nu**2 / s + math.log(2 * math.pi * s)), rel=1e-12)
+    zeros = np.zeros((1, 3))
+    scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 3)), zeros,
+                       f[None, :], zeros, False, loglik, math.inf, bias, bias_cov, cross, mask[:, None].copy())
+    np.testing.assert_allclose(x[0], x_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(P[0], P_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(bias[:, 0], b_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(cross[:, :, 0], K_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_allclose(bias_cov[:, :, 0], Pb_ref, rtol=1e-9, atol=1e-11)
+    np.testing.assert_array_equal(bias_cov[:, :, 0], bias_cov[:, :, 0].T)
+    assert loglik[0] == pytest.approx(ll_ref, rel=1e-10)
+
+
+def test_another_sensors_sample_corrects_a_bias_through_its_cross_covariance() -> None:
+    """A bias model updated with another sensor's sample (``shared``: the augmented row is ``(h C, 0)``)
+    moves its bias by ``K' c' nu / s`` and shrinks its variance by ``(K' c')^2 / s``; without the
+    cross-covariance (``K = 0``) the bias is untouched, as the state's other sensors do not read it."""
+    rng = np.random.default_rng(13)
+    ch = channels(rng, n_ch=1)
+    n = 10
+    Pa = stack_spd(rng, 1, n + 1)[0]
+    x = rng.standard_normal((1, n))
+    P = Pa[None, :n, :n].copy()
+    b0, pb0, K0 = 0.4, Pa[n, n], Pa[:n, n].copy()
+    c = ch.C[0]
+    s = c @ P[0] @ c + ch.r[0]
+    nu = ch.z[0] - (ch.c0[0] + c @ x[0] + ch.D[0] @ ch.u)
+    kc = K0 @ c
+    pc = Pa[:n, :n] @ c
+    bias, bias_cov, cross = np.array([[b0]]), np.array([[[pb0]]]), K0[:, None, None].copy()
+    one = np.ones((1, 1))
+    scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], one, np.zeros((1, 1)), one,
+                       np.zeros((1, 1)), True, np.zeros(1), math.inf, bias, bias_cov, cross, one.copy())
+    assert bias[0, 0] == pytest.approx(b0 + kc * nu / s, rel=1e-12)
+    assert bias_cov[0, 0, 0] == pytest.approx(pb0 - kc**2 / s, rel=1e-12)
+    np.testing.assert_allclose(cross[:, 0, 0], K0 - pc * kc / s, rtol=1e-10, atol=1e-12)
+    bias, bias_cov, cross = np.array([[b0]]), np.array([[[pb0]]]), np.zeros((n, 1, 1))
+    x, P = rng.standard_normal((1, n)), Pa[None, :n, :n].copy()
+    scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], one, np.zeros((1, 1)), one,
+                       np.zeros((1, 1)), True, np.zeros(1), math.inf, bias, bias_cov, cross, one.copy())
+    assert (bias[0, 0], bias_cov[0, 0, 0]) == (b0, pb0)
+
+
+def test_mix_fresh_bias_is_the_moment_matched_own_and_new_mixture() -> None:
+    """Own ``(b, P_b, K)`` with weight w, the rest a new bias ``N(0, prior)`` uncorrelated with the state:
+    on the diagonal :func:`mix_fresh` with a zero fresh value; off it ``w (P_b + d d') + (1 - w) b0 b0'``;
+    ``K`` scaled by w; an unmasked channel and a model without biases untouched."""
+    bias = np.array([[2.0, 0.0], [-1.0, 0.0], [0.0, 0.0]])          # (channels, models)
+    cov = np.zeros((3, 3, 2))
+    cov[:2, :2, 0] = [[0.5, 0.1], [0.1, 0.3]]
+    cross = np.ones((4, 3, 2))
+    mask = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
+    prior = np.array([4.0, 9.0, 16.0])
+    w = 0.8
+    mixing.mix_fresh_bias(bias, cov, cross, mask, 0, 2, np.array([w, 0.5]), prior)
+    b = np.array([2.0, -1.0])
+    b0 = w * b
+    d = b - b0
+    own = np.array([[0.5, 0.1], [0.1, 0.3]])
+    expected = w * (own + np.outer(d, d)) + (1 - w) * (np.diag(prior[:2]) + np.outer(b0, b0))
+    np.testing.assert_allclose(bias[:2, 0], b0)
+    np.testing.assert_allclose(cov[:2, :2, 0], expected, rtol=1e-14)
+    value, var = b.copy()[None, :], np.array([[0.5, 0.3]])
+    mixing.mix_fresh(value, var, np.ones((1, 2)), np.array([w]), np.zeros(2), prior[:2])
+    np.testing.assert_allclose(np.diag(cov[:2, :2, 0]), var[0], rtol=1e-14)
+    np.testing.assert_allclose(cross[:, :2, 0], w)
+    assert cov[2, 2, 0] == 0.0 and bias[2, 0] == 0.0
+    np.testing.assert_array_equal(cross[:, :, 1], 1.0)  # model 1 carries no bias
+    np.testing.assert_array_equal(cov[:, :, 1], 0.0)
 
 
 def test_mix_fresh_is_the_moment_matched_own_and_new_mixture() -> None:

@@ -336,15 +336,17 @@ def bank_posterior_by_hand(pipe: FdiPipeline, sensor: int, sample: Sample, u: Ar
         x0 = w[:, j] @ x
         P0 = sum(w[i, j] * (P[i] + np.outer(x[i] - x0, x[i] - x0)) for i in range(bank.size))
         h, f = bank.channel_health[j], bank.channel_variance[j]
-        # a bias model keeps its own estimate with weight w_jj; the rest is a new bias, N(0, prior)
-        b, pb = imm.bias[sensor][j], imm.bias_var[sensor][j]
-        b0 = w[j, j] * b
-        pb0 = w[j, j] * (pb + (b - b0) ** 2) + (1 - w[j, j]) * (prior + b0**2)
+        # a bias model keeps its own estimate (and its cross-covariance with the state) with weight w_jj;
+        # the rest is a new bias, N(0, prior), uncorrelated with the state: the augmented filter of (x, b)
+        m, wj = bank.first + j, w[j, j]
+        b, Pb, K = imm._bias_s[: s.size, m], imm._bias_cov_s[: s.size, : s.size, m], imm._cross_s[:, : s.size, m]
         beta = bank.channel_biased[j]
-        offset = bank.channel_held[j] * imm.z_prev[sensor] + beta * b0
-        H = h[:, None] * s.C
-        nu = sample.z - h * (s.c0 + s.D @ (a_eff * u)) - offset - H @ x0
-        S = H @ P0 @ H.T + np.diag(f * r + beta * pb0)
+        b0 = wj * b
+        Pb0 = wj * (Pb + np.outer(b - b0, b - b0)) + (1 - wj) * (np.diag(prior * beta) + np.outer(b0, b0))
+        Pa = np.block([[P0, wj * K], [wj * K.T, Pb0]])
+        H = np.hstack([h[:, None] * s.C, np.diag(beta)])
+        nu = sample.z - h * (s.c0 + s.D @ (a_eff * u)) - bank.channel_held[j] * imm.z_prev[sensor] - H @ np.r_[x0, b0]
+        S = H @ Pa @ H.T + np.diag(f * r)
         loglik.append(scipy.stats.multivariate_normal(np.zeros(s.size), S).logpdf(nu))
     post = np.exp(np.log(c) + loglik - scipy.special.logsumexp(np.log(c) + loglik))
     post = np.maximum(post, imm.config.probability_floor)

@@ -11,13 +11,13 @@ control using IMM approach", IEEE TAES 37(4)):
   so the hypothesis predicts ``z_k = z_{k-1}`` with a tiny variance (``frozen_variance_factor r``) and
   carries no information about the state (its model shares the state of the dead sensor's or dead
   channel's model: :func:`fdi_monitor.fdi.imm._aliases`); ``bias`` and ``bias:<c>``: an unknown
-  offset on ``c0`` (every channel, or one), estimated per hypothesis as a recursive innovation-mean
-  estimate ``b`` with variance ``p_b``: the channel's innovation is ``z - (c0 + C x + D u) - b`` with
-  ``p_b`` added to its variance ``S``, and ``b`` takes the gain ``p_b / S`` (the state its own
-  ``P c' / S``; the state-bias cross-covariance of a full augmented filter is neglected). A bias
-  hypothesis on the probability floor is "a bias appearing now": the nominal model's estimate and a new
-  bias from the prior ``N(0, (bias_prior_sigma_factor sigma)^2)``; above it its estimate mixes with that
-  prior by its own mixing weight (:func:`fdi_monitor.fdi.mixing.mix_fresh`).
+  constant offset on ``c0`` (every channel, or one), estimated per hypothesis: a bias model is an
+  augmented Kalman filter of the state and its biases ``b`` (their covariance and the state-bias
+  cross-covariance kept: :func:`fdi_monitor.fdi.kernels.scalar_updates`), so the other sensors'
+  samples correct ``b`` through its correlation with the state. A bias hypothesis on the probability
+  floor is "a bias appearing now": the nominal model's estimate and a new bias from the prior
+  ``N(0, (bias_prior_sigma_factor sigma)^2)``, uncorrelated with the state; above it its estimate
+  mixes with that prior by its own mixing weight (:func:`fdi_monitor.fdi.mixing.mix_fresh_bias`).
 * the actuator bank holds ``nominal``, then per actuator ``floating`` (its column of ``B`` and ``D``
   zeroed: no moment about the trim; with the vehicle file's ``[actuators] floating_rad``, the actuator
   at that absolute position instead: the column fed the fixed input ``floating_rad - trim_rad``, an

@@ -67,9 +67,6 @@ class _SensorArgs(NamedTuple):
     health: FloatArray
     variance: FloatArray
     held: FloatArray
-    biased: FloatArray
-    bias: FloatArray
-    bias_var: FloatArray
     prior_var: FloatArray
     z_prev: FloatArray
     offset: FloatArray
@@ -166,9 +163,16 @@ class CoupledImm:
         self._expected_rows = [(np.ones((1, s.size)), np.ones((1, s.size)), np.zeros((1, s.size)),
                                 np.zeros((1, s.size))) for s in model.sensors]
         self.expected = [ExpectedSensor(h[0], f[0], o[0], e[0]) for h, f, o, e in self._expected_rows]
-        #: per sensor: each bias model's bias estimates and their variances (bank size, channels)
+        # the bias models' augmented states (kernels.scalar_updates), model axis last: each model's bias
+        # estimates on its own sensor's channels, their covariance and their cross-covariance with the
+        # state; bias_mask[k, m] = 1 where model m estimates a bias on channel k
+        nb = max(s.size for s in model.sensors)
+        self._bias_s = np.zeros((nb, self.n_models))
+        self._bias_cov_s = np.zeros((nb, nb, self.n_models))
+        self._cross_s = np.zeros((n, nb, self.n_models))
+        self._bias_mask_s = np.zeros((nb, self.n_models))
+        #: per sensor: each bias model's bias estimates (bank size, channels; a view: writes go through)
         self.bias: list[FloatArray] = []
-        self.bias_var: list[FloatArray] = []
         #: per sensor: its previous sample (what a frozen channel repeats); the trim reading at first
         self.z_prev = [s.c0.astype(float).copy() for s in model.sensors]
         self._loglik = np.zeros(self.n_models)
@@ -185,14 +189,16 @@ class CoupledImm:
                 raise RuntimeError(f"sensor bank {bank.name} without channel health")  # build_banks sets them
             m = model.sensors[i].size
             prior_var = np.square(config.bias_prior_sigma_factor) * self._r[i]
-            self.bias.append(np.zeros((bank.size, m)))
-            self.bias_var.append(bank.channel_biased * prior_var[None, :])
+            self._bias_mask_s[:m, bank.first : bank.stop] = bank.channel_biased.T
+            self.bias.append(self._bias_s[:m, bank.first : bank.stop].T)
             self._update_args.append(_SensorArgs(
                 bank.first, bank.stop, self._C[i], self._c0[i], self._D[i], self._r[i],
-                bank.channel_health, bank.channel_variance, bank.channel_held, bank.channel_biased,
-                self.bias[i], self.bias_var[i], prior_var, self.z_prev[i],
+                bank.channel_health, bank.channel_variance, bank.channel_held, prior_var, self.z_prev[i],
                 np.zeros((bank.size, m)), np.zeros((bank.size, m)), self.log_mu[i], self._w_self[: bank.size],
             ))
+        #: the models with bias states
+        self._carriers = np.flatnonzero(self._bias_mask_s.any(axis=0)).astype(np.int64)
+        self._fresh_biases()
 
     # ------------------------------------------------------------------ probabilities
 
@@ -245,19 +251,45 @@ class CoupledImm:
         mixing.mixture(self._xs, self._Ps, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
         return xm, Pm
 
+    @property
+    def bias_var(self) -> list[FloatArray]:
+        """Per sensor: the variances of each bias model's bias estimates (bank size, channels; copies)."""
+        out = []
+        for i, bank in enumerate(self.sensor_banks):
+            m = self.model.sensors[i].size
+            cov = self._bias_cov_s[:m, :m, bank.first : bank.stop]
+            out.append(np.ascontiguousarray(np.einsum("kkj->jk", cov)))
+        return out
+
+    def augmented_covariance(self, m: int) -> FloatArray:
+        """Model ``m``'s covariance of ``(x, b)`` over the channels it estimates a bias on (just ``P`` for
+        a model without bias states)."""
+        k = np.flatnonzero(self._bias_mask_s[:, m])
+        K = self._cross_s[:, k, m]
+        out: FloatArray = np.block([[self.P[m], K], [K.T, self._bias_cov_s[:, :, m][np.ix_(k, k)]]])
+        return out
+
+    def _fresh_biases(self) -> None:
+        for m in self._carriers:
+            kernels.fresh_bias(self._bias_s, self._bias_cov_s, self._cross_s, self._bias_mask_s, int(m),
+                               self._prior_var_of(int(m)))
+
+    def _prior_var_of(self, m: int) -> FloatArray:
+        for i, bank in enumerate(self.sensor_banks):
+            if bank.first <= m < bank.stop:
+                return self._update_args[i].prior_var
+        raise IndexError(f"model {m} is in no sensor bank")
+
     def restart_partial_estimates(self) -> None:
         """Every bias hypothesis back to the bank's nominal estimate with a new bias from its prior (zero
-        mean, the prior variance), every stuck actuator's held position to the last command: what the
-        warm-up's transient taught them is not a failure (the pipeline calls this as learning starts)."""
-        for i, bank in enumerate(self.sensor_banks):
-            biased = bank.channel_biased
-            if biased is None:  # build_banks sets it
-                raise RuntimeError(f"sensor bank {bank.name} without channel bias flags")
-            rows = np.flatnonzero(biased.any(axis=1))
-            self.bias[i][:] = 0.0
-            self.bias_var[i][:] = biased * self._update_args[i].prior_var[None, :]
-            self.x[bank.first + rows] = self.x[bank.first]
-            self.P[bank.first + rows] = self.P[bank.first]
+        mean, the prior variance, uncorrelated with the state), every stuck actuator's held position to
+        the last command: what the warm-up's transient taught them is not a failure (the pipeline calls
+        this as learning starts)."""
+        self._fresh_biases()
+        for bank in self.sensor_banks:
+            rows = [m for m in self._carriers if bank.first <= m < bank.stop]
+            self.x[rows] = self.x[bank.first]
+            self.P[rows] = self.P[bank.first]
         self.u_held[:] = self._u_last[None, :]
 
     def forget_sample_time(self, sensor: int) -> None:
@@ -285,7 +317,7 @@ class CoupledImm:
             np.asarray(u, dtype=np.float64),
             ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
             self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
-            self.alias, self._act_offset_own,
+            self.alias, self._act_offset_own, self._cross_s, self._carriers,
         )
 
     # ------------------------------------------------------------------ update
@@ -305,8 +337,8 @@ class CoupledImm:
         exp_h, exp_f, exp_o, exp_e = self._expected_rows[sensor]
         kernels.update_step(
             self._xs, self._Ps, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
-            self._u_eff_s, a.health, a.variance, a.held, a.biased, a.bias, a.bias_var, a.prior_var, a.z_prev,
-            a.offset, a.extra, a.log_mu, self.log_mu[-1],
+            self._u_eff_s, a.health, a.variance, a.held, self._bias_s, self._bias_cov_s, self._cross_s,
+            self._bias_mask_s, a.prior_var, a.z_prev, a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
             a.w_self, self.bias_allowed, self.alias,

@@ -21,7 +21,7 @@ import numba
 import numpy as np
 
 from fdi_monitor.fdi.jit import LOG_2PI, A, I, jit, jit_contract, jit_fast
-from fdi_monitor.fdi.mixing import log_normalise, mix_bank, mix_fresh
+from fdi_monitor.fdi.mixing import log_normalise, mix_bank, mix_fresh, mix_fresh_bias
 
 
 @numba.njit(inline="always", fastmath={"contract"})
@@ -31,8 +31,14 @@ def _axpy(dst: A, a: float, src: A) -> None:
         dst[m] += a * src[m]
 
 
-@jit_fast
+@jit
 def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A) -> None:
+    """:func:`predict_models` for models without bias states."""
+    predict_models(x, P, Ad, Bd, Q, u_eff, var_max, np.zeros((x.shape[0], 1, 1)), np.zeros(0, dtype=np.int64))
+
+
+@jit_fast
+def predict_models(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A, cross: A, carriers: I) -> None:
     """``x_m <- Ad x_m + Bd u_eff_m``, ``P_m <- Ad P_m Ad' + Q`` (upper triangle mirrored, so
     exactly symmetric) for every model ``m``; ``u_eff[:, m]`` is model ``m``'s effective actuator
     input (:func:`effective_inputs`). Layout: the model axis last (``x (n, M)``, ``P (n, n, M)``,
@@ -44,9 +50,24 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A) -> None:
     Ceiling: a state the data stopped observing (its sensors silent) grows with the open-loop dynamics,
     unstable in hover, until its variance overflows; so a variance above ``var_max[i]`` is scaled back
     onto it (``P <- S P S``, ``S`` diagonal and positive: symmetric positive definite stays so, and
-    exactly symmetric) and the estimate is held within ``+-sqrt(var_max[i])``."""
+    exactly symmetric) and the estimate is held within ``+-sqrt(var_max[i])``.
+
+    A bias model (``m`` in ``carriers``) also carries the cross-covariance ``K_m`` of its state with its
+    bias estimates (``cross (n, channels, M)``; the biases are constant, so their own mean and
+    covariance do not change): ``K_m <- Ad K_m``, its rows scaled with ``P``'s by the ceiling (so the
+    augmented covariance ``[[P, K], [K', P_b]]`` stays positive semidefinite)."""
     n, n_models = x.shape
+    nb = cross.shape[1]
     ad_count, ad_col, ad_val = _row_nonzeros(Ad)
+    kn = np.empty((n, nb))
+    for m in carriers:
+        for i in range(n):
+            for k in range(nb):
+                acc = 0.0
+                for c in range(ad_count[i]):
+                    acc += ad_val[i, c] * cross[ad_col[i, c], k, m]
+                kn[i, k] = acc
+        cross[:, :, m] = kn
     bd_count, bd_col, bd_val = _row_nonzeros(Bd)
     xn = np.empty((n, n_models))
     for i in range(n):
@@ -85,12 +106,12 @@ def predict(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A) -> None:
                 _axpy(dst, ad_val[j, c], T[i, ad_col[j, c]])
             if j != i:
                 P[j, i, :] = dst
-    _ceiling(x, P, var_max)
+    _ceiling(x, P, var_max, cross, carriers)
 
 
 @jit
-def _ceiling(x: A, P: A, var_max: A) -> None:
-    """:func:`predict`'s ceiling on every variance and estimate."""
+def _ceiling(x: A, P: A, var_max: A, cross: A, carriers: I) -> None:
+    """:func:`predict_models`'s ceiling on every variance and estimate."""
     n, n_models = x.shape
     over = False
     for i in range(n):
@@ -113,6 +134,9 @@ def _ceiling(x: A, P: A, var_max: A) -> None:
             dst = P[i, j]
             for m in range(n_models):
                 dst[m] *= scale[i, m] * scale[j, m]
+    for m in carriers:
+        for i in range(n):
+            cross[i, :, m] *= scale[i, m]
 
 
 @jit
@@ -159,28 +183,35 @@ def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_hel
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u_eff: A,
     health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A, gate: float,
-    update_bias: bool, biased: A, bias: A, bias_var: A, ll_from: int = 0,
+    bias: A, bias_cov: A, cross: A, bias_mask: A, ll_from: int = 0,
 ) -> None:
     """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample
     (layout: the model axis last, as :func:`predict`).
 
     Model ``m`` sees channel ``c`` as ``h (c0_c + C_c x + D_c u_eff_m) + o + v``,
     ``v ~ N(0, f r_c + e)``, with ``(h, o, f, e) = (health, offset, variance, extra)[row, c]`` and
-    ``row = 0`` if ``shared`` else ``m - lo``. ``o`` is a frozen channel's previous reading or a
-    biased channel's bias estimate, ``e`` that estimate's variance. Adds each model's log-likelihood to
-    ``loglik[m]`` (for ``m >= ll_from``: the others' are not wanted). With ``update_bias``, a channel
-    with ``biased[row, c] = 1`` updates its bias estimate ``bias[row, c]`` (variance ``bias_var``)
-    instead of the state: gain ``bias_var / s``, with ``s = c P c' + f r + bias_var``. The state of a
-    bias hypothesis comes from the other channels and sensors only, so the pair stays honest without a
-    state-bias cross-covariance (updating both from the same innovation without it made both
-    overconfident: a bias model absorbing a transient then passed its wrong state to the nominal model
-    through mixing, and never let go).
+    ``row = 0`` if ``shared`` else ``m - lo``. ``o`` is a frozen channel's previous reading, or (shared:
+    the bank's expected model) the expected offset, ``e`` its variance. Adds each model's log-likelihood
+    to ``loglik[m]`` (for ``m >= ll_from``: the others' are not wanted).
+
+    Bias models (``bias_mask[k, m] = 1``: model ``m`` estimates a constant bias ``b_k`` on channel ``k``
+    of its own sensor) are augmented Kalman filters of ``(x, b)``: ``bias (channels, M)``, its covariance
+    ``bias_cov (channels, channels, M)`` and the state-bias cross-covariance ``cross (n, channels, M)``.
+    When not ``shared`` (the sample is the model's own sensor's), channel ``c`` of a model biased on it
+    reads ``h (c0 + C x + D u) + b_c + v``: the augmented row is ``(h C_c, e_c)``, so ``P c'`` gains
+    ``K e_c`` and the bias part ``K' h C_c' + P_b e_c``; any other channel's row is ``(h C_c, 0)``, whose
+    bias part ``K' h C_c'`` still moves the biases through their correlation with the state. Each update
+    is the exact augmented one: ``s = a P_a a' + f r``, ``x, b += (P_a a') nu / s``,
+    ``P_a -= (P_a a')(P_a a')' / s``. Without the cross-covariance (updating both from one innovation as
+    if independent) the bias estimate stiffened on the residual the state had already absorbed
+    (benchmarks/results/partial_failures.md, "The bias cascade").
 
     ``P <- P - (P c)(P c)' / s`` is computed element by element as ``P_ij - (pc_i pc_j) (1 / s)``: the
     product ``pc_i pc_j`` is the same number for ``(i, j)`` and ``(j, i)``, so a symmetric ``P`` stays
-    exactly symmetric. Measurement rows are mostly unit vectors: only the nonzero entries of ``C`` and
-    ``D`` enter the products. A channel with ``h = 0`` (dead or frozen) carries no information about
-    the state (its ``P c`` is zero, so the update adds exactly nothing): only its likelihood is taken.
+    exactly symmetric (``P_b`` likewise). Measurement rows are mostly unit vectors: only the nonzero
+    entries of ``C`` and ``D`` enter the products. A channel with ``h = 0`` (dead or frozen) carries no
+    information about the state (its ``P c`` is zero, so the update adds exactly nothing): only its
+    likelihood is taken.
 
     Validation gate: an innovation beyond ``gate`` standard deviations does not update that model's
     state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
@@ -188,20 +219,34 @@ def scalar_updates(
     """
     n = x.shape[0]
     n_ch = C.shape[0]
+    nb = bias.shape[0]
     nm = hi - lo
     if nm <= 0:
         return
     c_count, c_col, c_val = _row_nonzeros(C)
     d_count, d_col, d_val = _row_nonzeros(D)
+    # the models that carry bias states
+    carriers = np.empty(nm, dtype=np.int64)
+    n_carry = 0
+    for q in range(nm):
+        for k in range(nb):
+            if bias_mask[k, lo + q] != 0.0:
+                carriers[n_carry] = q
+                n_carry += 1
+                break
     pc = np.empty((n, nm))
-    nu, gain, inv_s, hv = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm)
+    pcb = np.empty((nb, n_carry))
+    nu, gain, inv_s, hv, bv = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm), np.zeros(nm)
     cpc, sv, nisv = np.empty(nm), np.empty(nm), np.empty(nm)
     gate2 = gate * gate
     for ch in range(n_ch):
         for q in range(nm):
             row = 0 if shared else q
             hv[q] = health[row, ch]
-        # the prediction of the reading: c0 + C x + D u, then the innovation
+        if not shared:
+            for q in range(nm):
+                bv[q] = bias_mask[ch, lo + q] if ch < nb else 0.0
+        # the prediction of the reading: c0 + C x + D u (+ b), then the innovation
         nu[:] = c0[ch]
         for e in range(c_count[ch]):
             _axpy(nu, c_val[ch, e], x[c_col[ch, e], lo:hi])
@@ -224,6 +269,19 @@ def scalar_updates(
                 _axpy(dst, c_val[ch, e], P[c_col[ch, e], i, lo:hi])
             for q in range(nm):
                 dst[q] *= hv[q]
+        # a bias model's augmented row: its bias on this channel (b and K e_c), and the bias part
+        for t in range(n_carry):
+            q = carriers[t]
+            m = lo + q
+            if bv[q] != 0.0:
+                nu[q] -= bias[ch, m]
+                for i in range(n):
+                    pc[i, q] += cross[i, ch, m]
+            for k in range(nb):
+                acc = 0.0
+                for e in range(c_count[ch]):
+                    acc += c_val[ch, e] * cross[c_col[ch, e], k, m]
+                pcb[k, t] = hv[q] * acc + (bias_cov[k, ch, m] if bv[q] != 0.0 else 0.0)
         # c P c' (times h), the innovation variance, gain and 1 / s: straight sweeps over the models
         cpc[:] = 0.0
         for e in range(c_count[ch]):
@@ -235,6 +293,10 @@ def scalar_updates(
         else:
             for q in range(nm):
                 sv[q] = variance[q, ch] * r[ch] + extra[q, ch] + hv[q] * cpc[q]
+        for t in range(n_carry):
+            q = carriers[t]
+            if bv[q] != 0.0:
+                sv[q] += pcb[ch, t]
         for q in range(nm):
             nis = nu[q] * nu[q] / sv[q]
             gated = nis > gate2
@@ -243,13 +305,25 @@ def scalar_updates(
             nisv[q] = gate2 if gated else nis
         for q in range(max(ll_from - lo, 0), nm):
             loglik[lo + q] += -0.5 * (nisv[q] + math.log(sv[q]) + LOG_2PI)
-        if update_bias:
-            for q in range(nm):
-                row = 0 if shared else q
-                if inv_s[q] != 0.0 and hv[q] != 0.0 and biased[row, ch] != 0.0:
-                    pb = bias_var[row, ch]
-                    bias[row, ch] += pb * gain[q]
-                    bias_var[row, ch] = pb - pb * pb * inv_s[q]
+        # the bias states: b += pcb g, K -= pc pcb' / s, P_b -= pcb pcb' / s (upper triangle mirrored)
+        for t in range(n_carry):
+            q = carriers[t]
+            m = lo + q
+            if inv_s[q] == 0.0:
+                continue
+            g, iv = gain[q], inv_s[q]
+            for k in range(nb):
+                pk = pcb[k, t]
+                if pk == 0.0:
+                    continue
+                bias[k, m] += pk * g
+                for i in range(n):
+                    cross[i, k, m] -= (pc[i, q] * pk) * iv
+                for j in range(k, nb):
+                    v = (pk * pcb[j, t]) * iv
+                    bias_cov[k, j, m] -= v
+                    if j != k:
+                        bias_cov[j, k, m] -= v
         for i in range(n):
             dst = x[i, lo:hi]
             src = pc[i]
@@ -281,16 +355,17 @@ def scalar_updates(
 def predict_step(
     x: A, P: A, Ad: A, Bd: A, Q: A, var_max: A, u_eff: A, u: A,
     act_first: int, act_log_mu: A, act_pi: A, own_health: A, own_held: A, u_held: A, held_var: A, u_last: A,
-    log_floor: float, w_self: A, alias: I, own_offset: A,
+    log_floor: float, w_self: A, alias: I, own_offset: A, cross: A, carriers: I,
 ) -> None:
     """One base tick of the coupled IMM: the actuator bank mixes with ``act_pi`` (and its stuck
     models' held positions with it: :func:`mix_fresh`, a stuck actuator starting now holds the
     command of the tick before, ``u_last``); every model's effective input
-    (:func:`effective_inputs`); every model predicts (:func:`predict`); ``u_last <- u``."""
+    (:func:`effective_inputs`); every model predicts, the bias models' cross-covariances with them
+    (:func:`predict_models`); ``u_last <- u``."""
     mix_bank(x, P, act_first, act_log_mu, act_pi, log_floor, w_self, alias)
     mix_fresh(u_held, held_var, own_held, w_self, u_last, np.zeros(u.shape[0]))
     effective_inputs(u, act_first, act_log_mu, own_health, own_held, u_held, u_eff, own_offset)
-    predict(x, P, Ad, Bd, Q, u_eff, var_max)
+    predict_models(x, P, Ad, Bd, Q, u_eff, var_max, cross, carriers)
     u_last[:] = u
 
 
@@ -311,8 +386,8 @@ def _take_likelihoods(log_mu: A, loglik: A, first: int, log_floor: float) -> Non
 def update_step(
     x: A, P: A, first: int, stop: int, act_first: int,
     C: A, c0: A, D: A, r: A, z: A, u_eff: A,
-    channel_health: A, channel_variance: A, channel_held: A, channel_biased: A,
-    bias: A, bias_var: A, bias_prior_var: A, z_prev: A, offset: A, extra: A,
+    channel_health: A, channel_variance: A, channel_held: A,
+    bias: A, bias_cov: A, cross: A, bias_mask: A, bias_prior_var: A, z_prev: A, offset: A, extra: A,
     log_mu: A, act_log_mu: A,
     pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
     expected_health: A, expected_variance: A, expected_offset: A, expected_extra: A, loglik: A, w_self: A,
@@ -320,51 +395,44 @@ def update_step(
 ) -> None:
     """One sample of the sensor whose bank is models ``first..stop-1`` (see
     :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``; its
-    bias estimates with it, :func:`mix_fresh`), update it model by model (a frozen channel predicts
-    ``z_prev``, a biased one adds its bias estimate and updates it), update its probabilities (if
-    ``learning``), write its posterior-expected channel health, variance, offset and extra variance,
-    update every other model with them, give the actuator bank (models ``act_first..``) its
-    likelihoods, and keep ``z`` as the next ``z_prev``. Without ``bias_allowed`` the bias hypotheses
-    are held at the probability floor (their likelihood is taken as nil). A model without a state of
-    its own (``alias[m] != m``: a frozen sensor's or channel's, whose twin is the dead sensor's or
-    channel's model) holds a copy of its twin's state (:func:`mix` keeps the two slots equal, and
-    every other step treats them alike: they read the same channels as their twin with the same
-    health), so its likelihood, taken like any model's, is its twin's on the channels it reads and
-    its own frozen one on the others."""
+    bias estimates with it, :func:`fdi_monitor.fdi.mixing.mix_fresh_bias`), update it model by model (a
+    frozen channel predicts ``z_prev``, a biased one is an augmented filter of state and bias:
+    :func:`scalar_updates`), update its probabilities (if ``learning``), write its posterior-expected
+    channel health, variance, offset and extra variance, update every other model with them, give the
+    actuator bank (models ``act_first..``) its likelihoods, and keep ``z`` as the next ``z_prev``.
+    Without ``bias_allowed`` the bias hypotheses are held at the probability floor (their likelihood is
+    taken as nil). A model without a state of its own (``alias[m] != m``: a frozen sensor's or
+    channel's, whose twin is the dead sensor's or channel's model) holds a copy of its twin's state
+    (:func:`mix` keeps the two slots equal, and every other step treats them alike: they read the same
+    channels as their twin with the same health), so its likelihood, taken like any model's, is its
+    twin's on the channels it reads and its own frozen one on the others."""
     size = stop - first
     n_ch = channel_health.shape[1]
     if do_mix:
         mix_bank(x, P, first, log_mu, pi, log_floor, w_self, alias)
-        mix_fresh(bias, bias_var, channel_biased, w_self, np.zeros(n_ch), bias_prior_var)
+        mix_fresh_bias(bias, bias_cov, cross, bias_mask, first, size, w_self, bias_prior_var)
     # a bias hypothesis on the floor is "a bias appearing now": the nominal model's estimate and a new
-    # bias from the prior (left to itself it would keep a bias it learnt from any old transient, the
-    # sensor banks' transitions being too rare to refresh it through mixing)
+    # bias from the prior, uncorrelated with the state (left to itself it would keep a bias it learnt
+    # from any old transient, the sensor banks' transitions being too rare to refresh it through mixing)
     fresh_below = log_floor + math.log(10.0)
     for i in range(1, size):
-        if log_mu[i] > fresh_below:
+        m = first + i
+        if log_mu[i] > fresh_below or not _carries(bias_mask, m):
             continue
-        is_bias = False
-        for c in range(n_ch):
-            if channel_biased[i, c] != 0.0:
-                is_bias = True
-                bias[i, c] = 0.0
-                bias_var[i, c] = bias_prior_var[c]
-        if is_bias:
-            x[:, first + i] = x[:, first]
-            P[:, :, first + i] = P[:, :, first]
+        fresh_bias(bias, bias_cov, cross, bias_mask, m, bias_prior_var)
+        x[:, m] = x[:, first]
+        P[:, :, m] = P[:, :, first]
     for i in range(size):
         for c in range(n_ch):
-            offset[i, c] = channel_held[i, c] * z_prev[c] + channel_biased[i, c] * bias[i, c]
-            extra[i, c] = channel_biased[i, c] * bias_var[i, c]
+            offset[i, c] = channel_held[i, c] * z_prev[c]
+            extra[i, c] = 0.0
     loglik[:] = 0.0
     scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
-                   False, loglik, gate, True, channel_biased, bias, bias_var)
+                   False, loglik, gate, bias, bias_cov, cross, bias_mask)
     if not bias_allowed:
         for i in range(size):
-            for c in range(n_ch):
-                if channel_biased[i, c] != 0.0:
-                    loglik[first + i] = -1e300
-                    break
+            if _carries(bias_mask, first + i):
+                loglik[first + i] = -1e300
     if learning:
         _take_likelihoods(log_mu, loglik, first, log_floor)
     for c in range(n_ch):
@@ -374,25 +442,49 @@ def update_step(
         e = 0.0
         for i in range(size):
             mu = math.exp(log_mu[i])
+            beta = bias_mask[c, first + i]
             h += mu * channel_health[i, c]
             f += mu * channel_variance[i, c]
-            o += mu * (channel_held[i, c] * z_prev[c] + channel_biased[i, c] * bias[i, c])
-            e += mu * channel_biased[i, c] * bias_var[i, c]
+            o += mu * (channel_held[i, c] * z_prev[c] + beta * bias[c, first + i])
+            e += mu * beta * bias_cov[c, c, first + i]
         expected_health[0, c] = h
         expected_variance[0, c] = f
         expected_offset[0, c] = o
         expected_extra[0, c] = e
-    # every other model, with the bank's expected model (only the actuator bank's likelihoods are used)
+    # every other model, with the bank's expected model (only the actuator bank's likelihoods are used;
+    # a bias model of another sensor moves its biases through their correlation with its state)
     n_models = x.shape[1]
     if first > 0:
         scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
-                       expected_extra, True, loglik, gate, False, expected_extra, expected_extra, expected_extra,
-                       act_first)
+                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, act_first)
     if stop < n_models:
         scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
-                       expected_variance, expected_extra, True, loglik, gate, False, expected_extra, expected_extra,
-                       expected_extra, act_first)
+                       expected_variance, expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask,
+                       act_first)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
     for c in range(n_ch):
         z_prev[c] = z[c]
+
+
+@jit
+def _carries(bias_mask: A, m: int) -> bool:
+    """Whether model ``m`` estimates a bias on any channel."""
+    found = False
+    for k in range(bias_mask.shape[0]):
+        if bias_mask[k, m] != 0.0:
+            found = True
+            break
+    return found
+
+
+@jit
+def fresh_bias(bias: A, bias_cov: A, cross: A, bias_mask: A, m: int, prior_var: A) -> None:
+    """Model ``m``'s biases back to their prior: zero, variance ``prior_var`` on its biased channels,
+    uncorrelated with each other and with the state."""
+    bias[:, m] = 0.0
+    bias_cov[:, :, m] = 0.0
+    cross[:, :, m] = 0.0
+    for k in range(bias_mask.shape[0]):
+        if bias_mask[k, m] != 0.0:
+            bias_cov[k, k, m] = prior_var[k]

@@ -93,6 +93,43 @@ def mix_fresh(value: A, var: A, mask: A, w_self: A, fresh: A, fresh_var: A) -> N
 
 
 @jit
+def mix_fresh_bias(bias: A, bias_cov: A, cross: A, mask: A, first: int, size: int, w_self: A, prior_var: A) -> None:
+    """:func:`mix_fresh` for the bias models of one bank (models ``first..first+size-1``), their
+    biases a vector with a full covariance and a cross-covariance with the state (the augmented filters
+    of :func:`fdi_monitor.fdi.kernels.scalar_updates`): model ``j`` keeps its own ``(b, P_b, K)`` with
+    weight ``w = w_self[j]``; the other models hold no bias, so the rest is a new one, ``N(0, P_0)``
+    (``P_0`` diagonal, ``prior_var`` on the masked channels) and uncorrelated with the state:
+    ``b0 = w b``, ``P_b0 = w (P_b + (b - b0)(b - b0)') + (1 - w) (P_0 + b0 b0')``, ``K0 = w K`` (the
+    spread term of the cross-covariance, ``w (x_j - x0_j) b'``, is left out: it needs the state before
+    its own mixing, and vanishes as ``w`` goes to 1 or ``b`` to 0). On the diagonal this is
+    :func:`mix_fresh` with a zero fresh value."""
+    nb = bias.shape[0]
+    for j in range(size):
+        m = first + j
+        carries = False
+        for k in range(nb):
+            if mask[k, m] != 0.0:
+                carries = True
+        if not carries:
+            continue
+        w = w_self[j]
+        for k in range(nb):
+            bk = bias[k, m]
+            b0k = w * bk
+            for l in range(k, nb):
+                bl = bias[l, m]
+                b0l = w * bl
+                v = w * (bias_cov[k, l, m] + (bk - b0k) * (bl - b0l)) + (1.0 - w) * b0k * b0l
+                if l == k and mask[k, m] != 0.0:
+                    v += (1.0 - w) * prior_var[k]
+                bias_cov[k, l, m] = v
+                bias_cov[l, k, m] = v
+        for k in range(nb):
+            bias[k, m] *= w
+        cross[:, :, m] *= w
+
+
+@jit
 def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
     """Posterior mixture of one bank: ``xm = sum mu_i x_i``, ``Pm = sum mu_i (P_i + d_i d_i')``
     (layout: the model axis last, as :func:`predict`)."""

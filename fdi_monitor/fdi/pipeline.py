@@ -115,6 +115,9 @@ class FdiPipeline:
         self._drift_modes = [np.array([h.label.startswith(("bias", "channel:")) or h.label == "noisy"
                                        for h in b.hypotheses]) for b in self.imm.sensor_banks]
         self._bias_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
+        #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
+        self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
+                            for b in self.imm.sensor_banks]
         self._explain_until_s = -math.inf  # no sensor explains another's drift from this time on
         self._t0: float | None = None
         self.k = 0
@@ -380,10 +383,17 @@ class FdiPipeline:
             and (float(log_act[0]) >= self._log_bias_nominal
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
                  >= self.config.decision.bias_nominal_probability)
-        )
+        ) or self._bias_established(track.index)
         self.imm.update(track.index, max(sample.t_s, self.t_s - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index))
         return events
+
+    def _bias_established(self, bank_index: int) -> bool:
+        """Whether the sensor's bias modes hold at least half its bank's mass: such a bias keeps learning
+        whatever the actuator bank believes (held on the floor mid-fault, a gyro bias's readings went to
+        the nominal model, whose drifting attitude the AHRS bank then explained as its own failure)."""
+        modes = self._bias_modes[bank_index]
+        return bool(np.exp(self.imm.log_mu[bank_index][modes]).sum() >= 0.5)
 
     def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
         out: list[Event] = []
