@@ -196,3 +196,29 @@ def test_kernel_cost_benchmark_tables(tmp_path: Path) -> None:
     stacked = [line.split("|") for line in text.splitlines() if line.startswith(("| 1 |", "| 2 |"))]
     assert [int(r[1]) for r in stacked] == [1, 2]
     assert all(float(r[2]) > 0.0 and float(r[3]) > 0.0 for r in stacked)
+
+
+def test_offline_soak_flies_the_schedule_and_scores_it(tmp_path: Path) -> None:
+    """Two vehicles through the soak's schedule offline (total failures: every one observable): each
+    planned fault is scored on each vehicle, every one is declared on its target, and the report's
+    totals are the vehicles' own."""
+    from benchmarks import soak_offline
+    from benchmarks.soak import SoakOptions
+
+    opts = SoakOptions(vehicle_s=200.0, seed=3, kinds="total")
+    faults, flights, _ = soak_offline.run(opts, vehicles=2, jobs=1)
+    assert len(faults) == 3
+    assert [f.seed for f in flights] == [3, 4]
+    for f in flights:
+        assert [o.fault for o in f.score.outcomes] == faults
+        missed = [o.fault.kind.name for o in f.score.outcomes if not o.declared]
+        assert missed == []
+        assert all(0.0 <= e.t_s <= opts.vehicle_s for e in f.events)
+    n_false = sum(len(f.score.false_declarations) for f in flights)
+    text = soak_offline.report(opts, faults, flights, 1.0, "test")
+    assert "| faults declared on the right target | 6 / 6 | all |" in text
+    assert f"| false declarations (all vehicles) | **{n_false}** " in text
+    out = tmp_path / "soak.md"
+    assert soak_offline.main(["--vehicles", "1", "--vehicle-hours-each", "0.02", "--out", str(out)]) == 0
+    assert out.read_text().startswith("# Offline soak: 1 vehicles x 0.02 h")
+    assert soak_offline.main(["--vehicles", "0", "--out", "-"]) == 2
