@@ -629,6 +629,7 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     z = ahrs.predict(ticks[60].x_true, u) + np.array([0.001, -0.002, 0.004])
     x, P = imm.x.copy(), imm.P.copy()
     mu = imm.probabilities(ahrs.index)
+    mu_gyro = imm.probabilities(model.sensor("gyro").index)
     u_eff = imm.u_eff.copy()
     z_prev = imm.z_prev[ahrs.index].copy()
     sl_ = slice(bank.first, bank.stop)
@@ -714,6 +715,17 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     mu_act_post /= mu_act_post.sum()
     np.testing.assert_allclose(imm.x[ab.first : ab.stop], np.array(act_x), rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(imm.probabilities(len(imm.banks) - 1), mu_act_post, rtol=1e-8, atol=1e-15)
+    # 4. cross-likelihoods: every other sensor bank's posteriors take the same likelihoods (no mixing:
+    #    that bank's own sample mixes it)
+    assert config.cross_likelihoods
+    gyro = imm.sensor_banks[model.sensor("gyro").index]
+    ll_g = [vector_update(x[m], P[m], ones, u_eff[m], h_bar, f_bar, o_bar, e_bar)[2]
+            for m in range(gyro.first, gyro.stop)]
+    log_g = np.log(mu_gyro) + np.array(ll_g)
+    mu_g_post = np.exp(log_g - scipy.special.logsumexp(log_g))
+    mu_g_post = np.maximum(mu_g_post, config.probability_floor)
+    mu_g_post /= mu_g_post.sum()
+    np.testing.assert_allclose(imm.probabilities(model.sensor("gyro").index), mu_g_post, rtol=1e-8, atol=1e-15)
 
 
 # ========================================================================= CoupledImm: coupling order
@@ -759,9 +771,9 @@ def test_failed_reading_does_not_drag_the_other_banks(model: VehicleModel) -> No
 
 
 def test_a_sensor_without_a_sample_keeps_its_probabilities(model: VehicleModel) -> None:
-    """No sample, no likelihood, no mixing: predicts and other sensors' samples leave a bank's
-    probabilities bit for bit; only its own sample moves them."""
-    imm, ticks = warm_imm(model, FdiConfig(), 40)
+    """No sample, no likelihood, no mixing: without cross-likelihoods predicts and other sensors'
+    samples leave a bank's probabilities bit for bit; only its own sample moves them."""
+    imm, ticks = warm_imm(model, FdiConfig(cross_likelihoods=False), 40)
     gps = model.sensor("gps")
     frozen = imm.log_mu[gps.index].copy()
     act_before = imm.log_mu[-1].copy()
@@ -778,6 +790,30 @@ def test_a_sensor_without_a_sample_keeps_its_probabilities(model: VehicleModel) 
     z = gps.predict(ticks[46].x_true, u)
     imm.update(gps.index, ticks[46].t_s, z, u)
     assert not np.array_equal(imm.log_mu[gps.index], frozen)
+
+
+def test_cross_likelihoods_move_a_bank_by_the_other_sensors_likelihoods_alone(model: VehicleModel) -> None:
+    """With cross-likelihoods another sensor's sample multiplies a bank's probabilities by its models'
+    likelihoods under that sensor's expected model, with no mixing (no transition over the time since
+    the bank's own last sample): by hand for one accelerometer sample seen by the gps bank."""
+    imm, ticks = warm_imm(model, FdiConfig(), 40)
+    gps, accel = model.sensor("gps"), model.sensor("accel")
+    bank = imm.sensor_banks[gps.index]
+    u = ticks[39].command_rad
+    imm.predict(u)
+    sample = next(s for s in ticks[40].samples if s.sensor == "accel")
+    x, P, u_eff = imm.x.copy(), imm.P.copy(), imm.u_eff.copy()
+    mu = imm.probabilities(gps.index)
+    imm.update(accel.index, sample.t_s, sample.z, u)
+    e = imm.expected[accel.index]
+    r = accel.sigma**2 * imm.config.channel_variance_scale("accel", accel.size)
+    ch = Channels(accel.C, accel.c0, accel.D, r, sample.z, np.ones(7))
+    ll = np.array([vector_update(x[m], P[m], ch, u_eff[m], e.health, e.variance, e.offset, e.extra)[2]
+                   for m in range(bank.first, bank.stop)])
+    post = np.exp(np.log(mu) + ll - scipy.special.logsumexp(np.log(mu) + ll))
+    post = np.maximum(post, imm.config.probability_floor)
+    np.testing.assert_allclose(imm.probabilities(gps.index), post / post.sum(), rtol=1e-8, atol=1e-15)
+    assert not np.allclose(post / post.sum(), mu, rtol=1e-6, atol=0)  # the sample did move it
 
 
 def test_one_gross_outlier_keeps_the_actuator_bank_normalised(model: VehicleModel) -> None:

@@ -286,11 +286,15 @@ def test_a_silent_bank_is_frozen_and_the_others_are_not_moved(
     bank = pipe.imm.sensor_banks[model.sensor("gps").index]
     gps_cols = np.arange(bank.first, bank.stop)
     assert pipe.imm.learning
-    # from the tick of the last sample before the silence to the tick before the first one after it
-    first, back = round(LAST_GPS_BEFORE_S / model.dt_s), round(FIRST_GPS_BACK_S / model.dt_s)
+    # from the tick the gps is declared stale to the tick before its first sample after the silence (before
+    # that its bank takes the other sensors' likelihoods: fdi.cross_likelihoods)
+    assert pipe.config.fdi.cross_likelihoods
+    stale = next(e for e in pipe.events if e.mode == "stale" and e.action == "declared")
+    first, back = round(stale.t_s / model.dt_s), round(FIRST_GPS_BACK_S / model.dt_s)
     frozen = np.array([lm[gps_cols] for lm in log_mu[first:back]])
-    assert len(frozen) == 104
+    assert len(frozen) == back - first > 50
     np.testing.assert_array_equal(frozen, np.broadcast_to(frozen[0], frozen.shape))
+    assert not np.array_equal(log_mu[first - 5][gps_cols], frozen[0])  # the other sensors' samples moved it
     assert not np.array_equal(log_mu[back][gps_cols], frozen[0])  # moves again with its first sample
     others = np.setdiff1d(np.arange(probs.shape[1]), gps_cols)
     np.testing.assert_allclose(probs[:, others], probs_full[:, others], rtol=0, atol=0.01)

@@ -15,7 +15,9 @@ Cycle, on vehicle time:
   no likelihood and moves no probability), updates each of its models with that model's measurement
   model and updates its mode probabilities; then every other model is updated with the bank's
   *posterior*-expected measurement model (docs/architecture.md, "Numerical rules": the ordering rule),
-  and the actuator bank's mode probabilities take the likelihoods of their models.
+  and the actuator bank's mode probabilities take the likelihoods of their models (with
+  ``fdi.cross_likelihoods`` every other sensor bank's too: the data that tell a gyro channel's bias from
+  an AHRS fault are the AHRS's).
 
 Measurement noise is diagonal, so a vector measurement is processed channel by channel as scalar
 updates: each is an exact Kalman update, the product of the scalar likelihoods is the exact joint
@@ -156,6 +158,11 @@ class CoupledImm:
         #: is not confidently nominal: the sensor banks' predictions then lag the vehicle, and a bias
         #: hypothesis would explain the lag and keep it)
         self.bias_allowed = True
+        self._bank_first = np.array([b.first for b in self.banks], dtype=np.int64)
+        #: per sensor bank: 1 while it takes the other sensors' likelihoods (``fdi.cross_likelihoods``);
+        #: the pipeline sets 0 while the sensor is stale: a silent sensor's bank stays as it was
+        self.listening = np.ones(len(self.sensor_banks))
+        self._deaf = np.zeros(len(self.sensor_banks))
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
         # each sensor's expected model, written in place by every update of its bank: the kernel
@@ -341,5 +348,6 @@ class CoupledImm:
             self._bias_mask_s, a.prior_var, a.z_prev, a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
-            a.w_self, self.bias_allowed, self.alias,
+            a.w_self, self.bias_allowed, self.alias, self._log_mu_all, self._bank_first,
+            self.listening if self.config.cross_likelihoods else self._deaf,
         )

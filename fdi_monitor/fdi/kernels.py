@@ -391,7 +391,7 @@ def update_step(
     log_mu: A, act_log_mu: A,
     pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
     expected_health: A, expected_variance: A, expected_offset: A, expected_extra: A, loglik: A, w_self: A,
-    bias_allowed: bool, alias: I,
+    bias_allowed: bool, alias: I, log_mu_all: A, bank_first: I, listening: A,
 ) -> None:
     """One sample of the sensor whose bank is models ``first..stop-1`` (see
     :meth:`fdi_monitor.fdi.imm.CoupledImm.update` for the cycle): mix that bank (if ``do_mix``; its
@@ -399,7 +399,9 @@ def update_step(
     frozen channel predicts ``z_prev``, a biased one is an augmented filter of state and bias:
     :func:`scalar_updates`), update its probabilities (if ``learning``), write its posterior-expected
     channel health, variance, offset and extra variance, update every other model with them, give the
-    actuator bank (models ``act_first..``) its likelihoods, and keep ``z`` as the next ``z_prev``.
+    actuator bank (models ``act_first..``) its likelihoods (and every other sensor bank ``b`` with
+    ``listening[b] = 1``, without mixing: ``bank_first`` holds each bank's first model, the actuator
+    bank's last, ``log_mu_all`` every bank's log-probabilities), and keep ``z`` as the next ``z_prev``.
     Without ``bias_allowed`` the bias hypotheses are held at the probability floor (their likelihood is
     taken as nil). A model without a state of its own (``alias[m] != m``: a frozen sensor's or
     channel's, whose twin is the dead sensor's or channel's model) holds a copy of its twin's state
@@ -451,18 +453,28 @@ def update_step(
         expected_variance[0, c] = f
         expected_offset[0, c] = o
         expected_extra[0, c] = e
-    # every other model, with the bank's expected model (only the actuator bank's likelihoods are used;
-    # a bias model of another sensor moves its biases through their correlation with its state)
+    # every other model, with the bank's expected model (the actuator bank's likelihoods, and the
+    # listening sensor banks'; a bias model of another sensor moves its biases through their correlation
+    # with its state)
     n_models = x.shape[1]
+    cross_ll = False
+    for b in range(listening.shape[0]):
+        if listening[b] != 0.0 and bank_first[b] != first:
+            cross_ll = True
+    ll_from = 0 if cross_ll else act_first
     if first > 0:
         scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
-                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, act_first)
+                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, ll_from)
     if stop < n_models:
         scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
                        expected_variance, expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask,
-                       act_first)
+                       ll_from)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
+        for b in range(listening.shape[0]):
+            lo, hi = bank_first[b], bank_first[b + 1]
+            if lo != first and listening[b] != 0.0:
+                _take_likelihoods(log_mu_all[lo:hi], loglik, lo, log_floor)
     for c in range(n_ch):
         z_prev[c] = z[c]
 

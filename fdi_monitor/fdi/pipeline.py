@@ -204,6 +204,7 @@ class FdiPipeline:
                 continue
             if t - since > track.limit_s + _TICK_EPS:
                 track.stale = True
+                self.imm.listening[track.index] = 0.0
                 out.append(Event(t, "declared", f"sensor:{track.name}", "stale", 1.0))
         self.events.extend(out)
         return out
@@ -216,6 +217,7 @@ class FdiPipeline:
         if track.stale or self._t0 is None:
             return []
         track.stale = True
+        self.imm.listening[track.index] = 0.0
         ev = Event(self.t_s, "declared", f"sensor:{sensor}", "stale", 1.0)
         self.events.append(ev)
         return [ev]
@@ -373,6 +375,7 @@ class FdiPipeline:
             self.events.append(ev)
             events.append(ev)
             self.imm.forget_sample_time(track.index)
+            self.imm.listening[track.index] = 1.0
         track.last_t = sample.t_s
         act = self.decisions[-1]
         log_act = self.imm.log_mu[-1]

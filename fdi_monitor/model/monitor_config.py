@@ -51,6 +51,9 @@ class FdiConfig:
     #: actuator name -> its failure modes' recovery rate (per hour), in place of
     #: ``actuator_recovery_rate_per_h`` (the prior on how long that actuator's failures last)
     actuator_recovery_rates_per_h: tuple[tuple[str, float], ...] = ()
+    #: every sensor bank's mode probabilities also take the likelihoods of the other sensors' samples
+    #: (as the actuator bank's do): a gyro channel bias shows in the AHRS's innovations, not the gyro's
+    cross_likelihoods: bool = True
 
     def variance_scale(self, sensor: str) -> float | tuple[float, ...]:
         """The factor on ``sensor``'s R: one number, or one per channel."""
@@ -240,7 +243,7 @@ def _numbers(
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
         if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
-                   "frozen_resolution", "actuator_recovery_rates_per_h") and section == "fdi":
+                   "frozen_resolution", "actuator_recovery_rates_per_h", "cross_likelihoods") and section == "fdi":
             continue
         if key not in rules:
             problems.lines.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -400,6 +403,13 @@ def parse_monitor_config(
     rates: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "actuator_recovery_rates_per_h" in raw_fdi:
         rates = _actuator_rates(raw_fdi["actuator_recovery_rates_per_h"], source, actuators, problems)
+    cross = FdiConfig.cross_likelihoods
+    if isinstance(raw_fdi, Mapping) and "cross_likelihoods" in raw_fdi:
+        value = raw_fdi["cross_likelihoods"]
+        if isinstance(value, bool):
+            cross = value
+        else:
+            problems.lines.append(f"{source}: fdi.cross_likelihoods: expected true or false, got {value!r}")
     scales: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _channel_scales(raw_fdi["measurement_variance_scale"], source, sensors, problems)
@@ -416,7 +426,7 @@ def parse_monitor_config(
     problems.raise_if_any()
     return MonitorConfig(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
-                      frozen_resolution=resolution, actuator_recovery_rates_per_h=rates),
+                      frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross),
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
