@@ -115,6 +115,9 @@ class FdiPipeline:
         self._drift_modes = [np.array([h.label.startswith(("bias", "channel:")) or h.label == "noisy"
                                        for h in b.hypotheses]) for b in self.imm.sensor_banks]
         self._bias_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
+        #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
+        self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
+                            for b in self.imm.sensor_banks]
         self._explain_until_s = -math.inf  # no sensor explains another's drift from this time on
         self._t0: float | None = None
         self.k = 0
@@ -206,6 +209,7 @@ class FdiPipeline:
                 continue
             if t - since > track.limit_s + _TICK_EPS:
                 track.stale = True
+                self.imm.listening[track.index] = 0.0
                 out.append(Event(t, "declared", f"sensor:{track.name}", "stale", 1.0))
         if out:
             self.events.extend(out)
@@ -219,6 +223,7 @@ class FdiPipeline:
         if track.stale or self._t0 is None:
             return []
         track.stale = True
+        self.imm.listening[track.index] = 0.0
         ev = Event(self.t_s, "declared", f"sensor:{sensor}", "stale", 1.0)
         self.events.append(ev)
         return [ev]
@@ -380,6 +385,7 @@ class FdiPipeline:
             self.events.append(ev)
             events.append(ev)
             self.imm.forget_sample_time(track.index)
+            self.imm.listening[track.index] = 1.0
         track.last_t = sample.t_s
         act = self.decisions[-1]
         log_act = self.imm.log_mu[-1]
@@ -390,10 +396,17 @@ class FdiPipeline:
             and (float(log_act[0]) >= self._log_bias_nominal
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
                  >= self.config.decision.bias_nominal_probability)
-        )
+        ) or self._bias_established(track.index)
         self.imm.update(track.index, max(sample.t_s, t - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index, t))
         return events
+
+    def _bias_established(self, bank_index: int) -> bool:
+        """Whether the sensor's bias modes hold at least half its bank's mass: such a bias keeps learning
+        whatever the actuator bank believes (held on the floor mid-fault, a gyro bias's readings went to
+        the nominal model, whose drifting attitude the AHRS bank then explained as its own failure)."""
+        modes = self._bias_modes[bank_index]
+        return bool(np.exp(self.imm.log_mu[bank_index][modes]).sum() >= 0.5)
 
     def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
         out: list[Event] = []
