@@ -762,6 +762,21 @@ def _mode_changes(outcomes: Sequence[FaultOutcome]) -> str:
     return f"{total} in {sum(faults_of.values())} faults ({worst})"
 
 
+def outcome_lines(outcomes: Sequence[tuple[str, FaultOutcome]]) -> list[str]:
+    """The report's lines on the faults missed and those declared with another mode; each outcome comes
+    with the name of the flight it was in (``seed 3``, ``2`` for a fleet's vehicle)."""
+    out: list[str] = []
+    missed = [(k, x) for k, x in outcomes if not x.declared]
+    misnamed = [(k, x) for k, x in outcomes if x.declared and not x.mode_as_documented]
+    if missed:
+        out += ["Missed (no declaration on the target in its window): " + "; ".join(
+            f"{k}: #{x.fault.index} {x.fault.kind.name} at {x.fault.start_s:.2f} s" for k, x in missed) + ".", ""]
+    if misnamed:
+        out += ["Declared with another mode (first mode): " + "; ".join(
+            f"{k}: #{x.fault.index} {x.fault.kind.name} as {x.first_mode}" for k, x in misnamed) + ".", ""]
+    return out
+
+
 def _context(e: Ev, faults: Sequence[PlannedFault]) -> str:
     """Where a declaration fell relative to the injected faults."""
     for f in faults:

@@ -51,6 +51,7 @@ from benchmarks.soak import (
     _udp_socket_stats,
     expected_samples,
     fault_kinds,
+    outcome_lines,
     plan_faults,
     prepare_flight,
     score,
@@ -278,14 +279,7 @@ def report(res: FleetSoakResult, command: str) -> str:
         *_rows(res),
         "",
     ]
-    missed = [(v.sysid, x) for v in res.vehicles for x in v.score.outcomes if not x.declared]
-    misnamed = [(v.sysid, x) for v in res.vehicles for x in v.score.outcomes if x.declared and not x.mode_as_documented]
-    if missed:
-        out += ["Missed (no declaration on the target in its window): " + "; ".join(
-            f"{k}: #{x.fault.index} {x.fault.kind.name} at {x.fault.start_s:.2f} s" for k, x in missed) + ".", ""]
-    if misnamed:
-        out += ["Declared with another mode (first mode): " + "; ".join(
-            f"{k}: #{x.fault.index} {x.fault.kind.name} as {x.first_mode}" for k, x in misnamed) + ".", ""]
+    out += outcome_lines([(str(v.sysid), x) for v in res.vehicles for x in v.score.outcomes])
     if by_kind:
         out += ["False declarations by target and mode: " + ", ".join(f"{k} {v}" for k, v in by_kind.most_common())
                 + ".", "", "Each (vehicle: time, target, mode, where it fell):", ""]

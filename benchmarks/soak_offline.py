@@ -38,6 +38,7 @@ from benchmarks.soak import (
     _ev,
     _fmt,
     fault_kinds,
+    outcome_lines,
     plan_faults,
     prepare_flight,
     score,
@@ -129,14 +130,7 @@ def report(opts: SoakOptions, faults: list[PlannedFault], flights: list[VehicleF
                    f"{_fmt(max(delays) if delays else None)} | {len(f.score.false_between)} | "
                    f"{len(f.score.false_other_target)} |")
     out.append("")
-    missed = [(s, x) for s, x in outcomes if not x.declared]
-    misnamed = [(s, x) for s, x in outcomes if x.declared and not x.mode_as_documented]
-    if missed:
-        out += ["Missed (no declaration on the target in its window): " + "; ".join(
-            f"seed {s}: #{x.fault.index} {x.fault.kind.name} at {x.fault.start_s:.2f} s" for s, x in missed) + ".", ""]
-    if misnamed:
-        out += ["Declared with another mode (first mode): " + "; ".join(
-            f"seed {s}: #{x.fault.index} {x.fault.kind.name} as {x.first_mode}" for s, x in misnamed) + ".", ""]
+    out += outcome_lines([(f"seed {s}", x) for s, x in outcomes])
     by_kind: Counter[str] = Counter(f"{e.target} {e.mode}" for _, e in false)
     by_fault: Counter[str] = Counter(_near(e, faults) for _, e in false)
     if false:
