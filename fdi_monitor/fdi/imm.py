@@ -163,6 +163,9 @@ class CoupledImm:
         #: the pipeline sets 0 while the sensor is stale: a silent sensor's bank stays as it was
         self.listening = np.ones(len(self.sensor_banks))
         self._deaf = np.zeros(len(self.sensor_banks))
+        #: False: no sensor bank takes the other sensors' likelihoods (the pipeline's choice while the
+        #: actuator bank is not confidently nominal)
+        self.cross_allowed = True
         self._last_sample_t: list[float | None] = [None] * len(self.sensor_banks)
         self._transition_cache: dict[tuple[int, int], FloatArray] = {}
         # each sensor's expected model, written in place by every update of its bank: the kernel
@@ -349,5 +352,5 @@ class CoupledImm:
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
             a.w_self, self.bias_allowed, self.alias, self._log_mu_all, self._bank_first,
-            self.listening if self.config.cross_likelihoods else self._deaf,
+            self.listening if self.config.cross_likelihoods and self.cross_allowed else self._deaf,
         )

@@ -389,14 +389,20 @@ class FdiPipeline:
         track.last_t = sample.t_s
         act = self.decisions[-1]
         log_act = self.imm.log_mu[-1]
-        self.imm.bias_allowed = (
+        # the actuator bank confidently nominal: no actuator failure declared, none cleared lately
+        actuators_settled = (
             act.declared is None
-            and not self._explained(track.index, t)
             and t - act.last_cleared_s >= self.config.decision.bias_recovery_grace_s - _TICK_EPS
             and (float(log_act[0]) >= self._log_bias_nominal
                  or float(np.exp(log_act[0]) + np.exp(log_act[self._tolerated_loss]).sum())
                  >= self.config.decision.bias_nominal_probability)
-        ) or self._bias_established(track.index)
+        )
+        self.imm.bias_allowed = (actuators_settled and not self._explained(track.index, t)
+                                 ) or self._bias_established(track.index)
+        # while they are not, every sensor bank's predictions lag the vehicle alike, and a sensor
+        # hypothesis with wider predictions (noisy) explained the lag in the other sensors' samples (the
+        # air data declared noisy 0.9 s after a c172x's engine out): only the own samples count then
+        self.imm.cross_allowed = actuators_settled
         self.imm.update(track.index, max(sample.t_s, t - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index, t))
         return events
