@@ -153,6 +153,19 @@ def test_elevator_floating_is_identified(c172x) -> None:  # type: ignore[no-unty
     assert m["faults"][0]["detected"] is True  # type: ignore[index]
 
 
+def test_an_engine_out_is_not_blamed_on_the_sensors(c172x) -> None:  # type: ignore[no-untyped-def]
+    """While the actuator bank is unsure (here: the engine out it has just declared) the sensor banks take
+    only their own samples' likelihoods: with the other sensors' too, the air data's ``noisy`` explained
+    the transient and was declared 0.9 s after the engine out (seeds 1 and 2)."""
+    model, config = c172x
+    assert config.fdi.cross_likelihoods
+    scenario = _scenario(model, "c172x-engine-out.toml")
+    for seed in (1, 2):
+        trace = run_simulation(model, config, scenario, seed=seed, controller="fcs")
+        declared = [(e.target, e.mode) for e in trace.events if e.action == "declared"]
+        assert declared == [("actuator:throttle", "floating")], seed
+
+
 def test_rudder_floating_is_declared_with_the_probe_and_not_without(c172x) -> None:  # type: ignore[no-untyped-def]
     """The rudder trims at zero deflection and wings-level cruise barely moves it: floating, it changes nothing
     the FDI can see. The MM-FTC's probe (c172x-monitor.toml [probe]: the rudder alone, 0.25 of its travel

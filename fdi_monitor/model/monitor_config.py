@@ -53,6 +53,7 @@ class FdiConfig:
     actuator_recovery_rates_per_h: tuple[tuple[str, float], ...] = ()
     #: every sensor bank's mode probabilities also take the likelihoods of the other sensors' samples
     #: (as the actuator bank's do): a gyro channel bias shows in the AHRS's innovations, not the gyro's
+    #: (the pipeline suspends them while the actuator bank is not confidently nominal)
     cross_likelihoods: bool = True
 
     def variance_scale(self, sensor: str) -> float | tuple[float, ...]:
