@@ -102,7 +102,7 @@ def vehicle_axis_table(vehicles: list[int], repeats: int) -> list[tuple[int, flo
         no_bias, no_cov, no_cross = np.zeros((1, m)), np.zeros((1, 1, m)), np.zeros((x.shape[0], 1, m))
         for _ in range(n):
             kernels.scalar_updates(x, P, 0, m, C, c0, D, r, z, u_eff, h, o, f, e, True, loglik, 1e9,
-                                   no_bias, no_cov, no_cross, no_bias, 0)
+                                   no_bias, no_cov, no_cross, no_bias, np.zeros(0, dtype=np.int64), 0)
 
     imm, model, _ = _flown_imm()
     a = imm._update_args[0]

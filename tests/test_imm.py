@@ -74,10 +74,10 @@ def scalar_updates_aos(x: Array, P: Array, lo: int, hi: int, C: Array, c0: Array
     _back(xs, Ps, x, P)
 
 
-def no_bias(n: int, n_models: int) -> tuple[Array, Array, Array, Array]:
+def no_bias(n: int, n_models: int) -> tuple[Array, Array, Array, Array, Array]:
     """scalar_updates' bias arguments for models without bias states."""
     return (np.zeros((1, n_models)), np.zeros((1, 1, n_models)), np.zeros((n, 1, n_models)),
-            np.zeros((1, n_models)))
+            np.zeros((1, n_models)), np.zeros(0, dtype=np.int64))
 
 
 def mix_aos(x: Array, P: Array, *rest: object) -> None:
@@ -1003,7 +1003,8 @@ def test_a_bias_model_is_the_augmented_kalman_filter_of_state_and_bias(beta: lis
     loglik = np.zeros(1)
     zeros = np.zeros((1, 3))
     scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], np.ones((1, 3)), zeros,
-                       f[None, :], zeros, False, loglik, math.inf, bias, bias_cov, cross, mask[:, None].copy())
+                       f[None, :], zeros, False, loglik, math.inf, bias, bias_cov, cross, mask[:, None].copy(),
+                       np.array([0]))
     np.testing.assert_allclose(x[0], x_ref, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(P[0], P_ref, rtol=1e-9, atol=1e-11)
     np.testing.assert_allclose(bias[:, 0], b_ref, rtol=1e-9, atol=1e-11)
@@ -1032,14 +1033,14 @@ def test_another_sensors_sample_corrects_a_bias_through_its_cross_covariance() -
     bias, bias_cov, cross = np.array([[b0]]), np.array([[[pb0]]]), K0[:, None, None].copy()
     one = np.ones((1, 1))
     scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], one, np.zeros((1, 1)), one,
-                       np.zeros((1, 1)), True, np.zeros(1), math.inf, bias, bias_cov, cross, one.copy())
+                       np.zeros((1, 1)), True, np.zeros(1), math.inf, bias, bias_cov, cross, one.copy(), np.array([0]))
     assert bias[0, 0] == pytest.approx(b0 + kc * nu / s, rel=1e-12)
     assert bias_cov[0, 0, 0] == pytest.approx(pb0 - kc**2 / s, rel=1e-12)
     np.testing.assert_allclose(cross[:, 0, 0], K0 - pc * kc / s, rtol=1e-10, atol=1e-12)
     bias, bias_cov, cross = np.array([[b0]]), np.array([[[pb0]]]), np.zeros((n, 1, 1))
     x, P = rng.standard_normal((1, n)), Pa[None, :n, :n].copy()
     scalar_updates_aos(x, P, 0, 1, ch.C, ch.c0, ch.D, ch.r, ch.z, ch.u[None, :], one, np.zeros((1, 1)), one,
-                       np.zeros((1, 1)), True, np.zeros(1), math.inf, bias, bias_cov, cross, one.copy())
+                       np.zeros((1, 1)), True, np.zeros(1), math.inf, bias, bias_cov, cross, one.copy(), np.array([0]))
     assert (bias[0, 0], bias_cov[0, 0, 0]) == (b0, pb0)
 
 
@@ -1054,7 +1055,7 @@ def test_mix_fresh_bias_is_the_moment_matched_own_and_new_mixture() -> None:
     mask = np.array([[1.0, 0.0], [1.0, 0.0], [0.0, 0.0]])
     prior = np.array([4.0, 9.0, 16.0])
     w = 0.8
-    mixing.mix_fresh_bias(bias, cov, cross, mask, 0, 2, np.array([w, 0.5]), prior)
+    mixing.mix_fresh_bias(bias, cov, cross, mask, np.array([0]), 0, 2, np.array([w, 0.5]), prior)
     b = np.array([2.0, -1.0])
     b0 = w * b
     d = b - b0

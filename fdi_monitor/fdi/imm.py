@@ -348,7 +348,7 @@ class CoupledImm:
         kernels.update_step(
             self._xs, self._Ps, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
             self._u_eff_s, a.health, a.variance, a.held, self._bias_s, self._bias_cov_s, self._cross_s,
-            self._bias_mask_s, a.prior_var, a.z_prev, a.offset, a.extra, a.log_mu, self.log_mu[-1],
+            self._bias_mask_s, self._carriers, a.prior_var, a.z_prev, a.offset, a.extra, a.log_mu, self.log_mu[-1],
             self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
             self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
             a.w_self, self.bias_allowed, self.alias, self._log_mu_all, self._bank_first,

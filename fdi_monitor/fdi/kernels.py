@@ -183,7 +183,7 @@ def effective_inputs(u: A, act_first: int, act_log_mu: A, own_health: A, own_hel
 def scalar_updates(
     x: A, P: A, lo: int, hi: int, C: A, c0: A, D: A, r: A, z: A, u_eff: A,
     health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A, gate: float,
-    bias: A, bias_cov: A, cross: A, bias_mask: A, ll_from: int = 0,
+    bias: A, bias_cov: A, cross: A, bias_mask: A, carriers: I, ll_from: int = 0,
 ) -> None:
     """Sequential scalar Kalman updates of models ``lo..hi-1`` with every channel of one sample
     (layout: the model axis last, as :func:`predict`).
@@ -196,7 +196,8 @@ def scalar_updates(
 
     Bias models (``bias_mask[k, m] = 1``: model ``m`` estimates a constant bias ``b_k`` on channel ``k``
     of its own sensor) are augmented Kalman filters of ``(x, b)``: ``bias (channels, M)``, its covariance
-    ``bias_cov (channels, channels, M)`` and the state-bias cross-covariance ``cross (n, channels, M)``.
+    ``bias_cov (channels, channels, M)`` and the state-bias cross-covariance ``cross (n, channels, M)``;
+    ``carriers`` lists them (the IMM derives it once from ``bias_mask``).
     When not ``shared`` (the sample is the model's own sensor's), channel ``c`` of a model biased on it
     reads ``h (c0 + C x + D u) + b_c + v``: the augmented row is ``(h C_c, e_c)``, so ``P c'`` gains
     ``K e_c`` and the bias part ``K' h C_c' + P_b e_c``; any other channel's row is ``(h C_c, 0)``, whose
@@ -225,15 +226,13 @@ def scalar_updates(
         return
     c_count, c_col, c_val = _row_nonzeros(C)
     d_count, d_col, d_val = _row_nonzeros(D)
-    # the models that carry bias states
-    carriers = np.empty(nm, dtype=np.int64)
+    # the models of lo..hi-1 that carry bias states (their index q = m - lo)
+    mine = np.empty(carriers.shape[0], dtype=np.int64)
     n_carry = 0
-    for q in range(nm):
-        for k in range(nb):
-            if bias_mask[k, lo + q] != 0.0:
-                carriers[n_carry] = q
-                n_carry += 1
-                break
+    for m in carriers:
+        if lo <= m < hi:
+            mine[n_carry] = m - lo
+            n_carry += 1
     pc = np.empty((n, nm))
     pcb = np.empty((nb, n_carry))
     nu, gain, inv_s, hv, bv = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm), np.zeros(nm)
@@ -271,7 +270,7 @@ def scalar_updates(
                 dst[q] *= hv[q]
         # a bias model's augmented row: its bias on this channel (b and K e_c), and the bias part
         for t in range(n_carry):
-            q = carriers[t]
+            q = mine[t]
             m = lo + q
             if bv[q] != 0.0:
                 nu[q] -= bias[ch, m]
@@ -294,7 +293,7 @@ def scalar_updates(
             for q in range(nm):
                 sv[q] = variance[q, ch] * r[ch] + extra[q, ch] + hv[q] * cpc[q]
         for t in range(n_carry):
-            q = carriers[t]
+            q = mine[t]
             if bv[q] != 0.0:
                 sv[q] += pcb[ch, t]
         for q in range(nm):
@@ -307,7 +306,7 @@ def scalar_updates(
             loglik[lo + q] += -0.5 * (nisv[q] + math.log(sv[q]) + LOG_2PI)
         # the bias states: b += pcb g, K -= pc pcb' / s, P_b -= pcb pcb' / s (upper triangle mirrored)
         for t in range(n_carry):
-            q = carriers[t]
+            q = mine[t]
             m = lo + q
             if inv_s[q] == 0.0:
                 continue
@@ -387,8 +386,8 @@ def update_step(
     x: A, P: A, first: int, stop: int, act_first: int,
     C: A, c0: A, D: A, r: A, z: A, u_eff: A,
     channel_health: A, channel_variance: A, channel_held: A,
-    bias: A, bias_cov: A, cross: A, bias_mask: A, bias_prior_var: A, z_prev: A, offset: A, extra: A,
-    log_mu: A, act_log_mu: A,
+    bias: A, bias_cov: A, cross: A, bias_mask: A, carriers: I, bias_prior_var: A, z_prev: A, offset: A,
+    extra: A, log_mu: A, act_log_mu: A,
     pi: A, do_mix: bool, learning: bool, log_floor: float, gate: float,
     expected_health: A, expected_variance: A, expected_offset: A, expected_extra: A, loglik: A, w_self: A,
     bias_allowed: bool, alias: I, log_mu_all: A, bank_first: I, listening: A,
@@ -412,29 +411,28 @@ def update_step(
     n_ch = channel_health.shape[1]
     if do_mix:
         mix_bank(x, P, first, log_mu, pi, log_floor, w_self, alias)
-        mix_fresh_bias(bias, bias_cov, cross, bias_mask, first, size, w_self, bias_prior_var)
+        mix_fresh_bias(bias, bias_cov, cross, bias_mask, carriers, first, size, w_self, bias_prior_var)
     # a bias hypothesis on the floor is "a bias appearing now": the nominal model's estimate and a new
     # bias from the prior, uncorrelated with the state (left to itself it would keep a bias it learnt
     # from any old transient, the sensor banks' transitions being too rare to refresh it through mixing)
     fresh_below = log_floor + math.log(10.0)
-    for i in range(1, size):
-        m = first + i
-        if log_mu[i] > fresh_below or not _carries(bias_mask, m):
-            continue
-        fresh_bias(bias, bias_cov, cross, bias_mask, m, bias_prior_var)
-        x[:, m] = x[:, first]
-        P[:, :, m] = P[:, :, first]
+    for m in carriers:
+        if first <= m < stop and log_mu[m - first] <= fresh_below:
+            fresh_bias(bias, bias_cov, cross, bias_mask, m, bias_prior_var)
+            x[:, m] = x[:, first]
+            P[:, :, m] = P[:, :, first]
     for i in range(size):
         for c in range(n_ch):
             offset[i, c] = channel_held[i, c] * z_prev[c]
-            extra[i, c] = 0.0
     loglik[:] = 0.0
+    # (``extra`` stays zero for the bank's own models: a bias model's uncertainty is in its augmented
+    # covariance, not in an added measurement variance)
     scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
-                   False, loglik, gate, bias, bias_cov, cross, bias_mask)
+                   False, loglik, gate, bias, bias_cov, cross, bias_mask, carriers)
     if not bias_allowed:
-        for i in range(size):
-            if _carries(bias_mask, first + i):
-                loglik[first + i] = -1e300
+        for m in carriers:
+            if first <= m < stop:
+                loglik[m] = -1e300
     if learning:
         _take_likelihoods(log_mu, loglik, first, log_floor)
     for c in range(n_ch):
@@ -464,11 +462,11 @@ def update_step(
     ll_from = 0 if cross_ll else act_first
     if first > 0:
         scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
-                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, ll_from)
+                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, ll_from)
     if stop < n_models:
         scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
                        expected_variance, expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask,
-                       ll_from)
+                       carriers, ll_from)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
         for b in range(listening.shape[0]):
@@ -477,17 +475,6 @@ def update_step(
                 _take_likelihoods(log_mu_all[lo:hi], loglik, lo, log_floor)
     for c in range(n_ch):
         z_prev[c] = z[c]
-
-
-@jit
-def _carries(bias_mask: A, m: int) -> bool:
-    """Whether model ``m`` estimates a bias on any channel."""
-    found = False
-    for k in range(bias_mask.shape[0]):
-        if bias_mask[k, m] != 0.0:
-            found = True
-            break
-    return found
 
 
 @jit

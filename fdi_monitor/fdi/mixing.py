@@ -93,26 +93,23 @@ def mix_fresh(value: A, var: A, mask: A, w_self: A, fresh: A, fresh_var: A) -> N
 
 
 @jit
-def mix_fresh_bias(bias: A, bias_cov: A, cross: A, mask: A, first: int, size: int, w_self: A, prior_var: A) -> None:
+def mix_fresh_bias(bias: A, bias_cov: A, cross: A, mask: A, carriers: I, first: int, size: int, w_self: A,
+                   prior_var: A) -> None:
     """:func:`mix_fresh` for the bias models of one bank (models ``first..first+size-1``), their
     biases a vector with a full covariance and a cross-covariance with the state (the augmented filters
-    of :func:`fdi_monitor.fdi.kernels.scalar_updates`): model ``j`` keeps its own ``(b, P_b, K)`` with
-    weight ``w = w_self[j]``; the other models hold no bias, so the rest is a new one, ``N(0, P_0)``
-    (``P_0`` diagonal, ``prior_var`` on the masked channels) and uncorrelated with the state:
+    of :func:`fdi_monitor.fdi.kernels.scalar_updates`; ``carriers``: the models that have them): model
+    ``j`` keeps its own ``(b, P_b, K)`` with weight ``w = w_self[j]``; the other models hold no bias, so
+    the rest is a new one, ``N(0, P_0)`` (``P_0`` diagonal, ``prior_var`` on the masked channels) and
+    uncorrelated with the state:
     ``b0 = w b``, ``P_b0 = w (P_b + (b - b0)(b - b0)') + (1 - w) (P_0 + b0 b0')``, ``K0 = w K`` (the
     spread term of the cross-covariance, ``w (x_j - x0_j) b'``, is left out: it needs the state before
     its own mixing, and vanishes as ``w`` goes to 1 or ``b`` to 0). On the diagonal this is
     :func:`mix_fresh` with a zero fresh value."""
     nb = bias.shape[0]
-    for j in range(size):
-        m = first + j
-        carries = False
-        for k in range(nb):
-            if mask[k, m] != 0.0:
-                carries = True
-        if not carries:
+    for m in carriers:
+        if not first <= m < first + size:
             continue
-        w = w_self[j]
+        w = w_self[m - first]
         for k in range(nb):
             bk = bias[k, m]
             b0k = w * bk
