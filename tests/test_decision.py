@@ -16,8 +16,11 @@ from fdi_monitor.fdi.hypotheses import Bank, build_banks
 from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig
 from fdi_monitor.model.vehicle import VehicleModel
 
+# every mass at the declare threshold counts as strong here (one confirmation time); WEAK has both
 CONFIG = DecisionConfig(declare_probability=0.9, declare_confirm_s=0.04, clear_probability=0.5, clear_confirm_s=0.5,
-                        frozen_confirm_samples=2.0)
+                        frozen_confirm_samples=2.0, declare_strong_probability=0.9)
+WEAK = DecisionConfig(declare_probability=0.9, declare_confirm_s=0.04, clear_probability=0.5, clear_confirm_s=0.5,
+                      frozen_confirm_samples=2.0, declare_strong_probability=0.99, declare_weak_confirm_s=0.3)
 DT = 0.01
 
 
@@ -113,16 +116,73 @@ def test_the_threshold_itself_counts_as_above(ahrs: Bank) -> None:
 
 
 def test_zero_confirmation_time_declares_at_once(ahrs: Bank) -> None:
-    d = BankDecision(ahrs, DecisionConfig(0.9, 0.0, 0.5, 0.5))
+    d = BankDecision(ahrs, DecisionConfig(0.9, 0.0, 0.5, 0.5, declare_weak_confirm_s=0.0))
     assert [e.action for e in d.evaluate(0.5, probs(ahrs, noisy=0.93))] == ["declared"]
 
 
-def test_a_dip_below_the_threshold_restarts_the_confirmation(ahrs: Bank) -> None:
+def test_a_fall_below_the_clear_threshold_restarts_the_confirmation(ahrs: Bank) -> None:
     d = BankDecision(ahrs, CONFIG)
-    high, low = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.85)
+    high, low = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.45)
     events = feed(d, 1.0, [high, high, high, low, high, high, high, high, high, high])
-    # crossed at 1.00, dipped at 1.03 (no declaration at 1.04), crossed again at 1.04: declared at 1.08
+    # crossed at 1.00, fell away at 1.03 (no declaration at 1.04), crossed again at 1.04: declared at 1.08
     assert declared_at(events) == [1.08]
+
+
+def test_a_dip_that_stays_above_the_clear_threshold_keeps_the_confirmation(ahrs: Bank) -> None:
+    """Crossed at 1.00, 0.85 at 1.03 (nothing declared: below the threshold), 0.95 again at 1.04:
+    confirmed since 1.00."""
+    d = BankDecision(ahrs, CONFIG)
+    high, dip = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.85)
+    events = feed(d, 1.0, [high, high, high, dip, high, high])
+    assert declared_at(events) == [1.04]
+
+
+# ------------------------------------------------------------------ strong and weak evidence (WEAK)
+
+
+def test_weak_evidence_is_confirmed_after_the_longer_time(ahrs: Bank) -> None:
+    """0.95 (below declare_strong_probability 0.99) from 1.00: declared at 1.30, not 1.04."""
+    d = BankDecision(ahrs, WEAK)
+    events = feed(d, 1.0, [probs(ahrs, channel_phi=0.95)] * 40)
+    assert declared_at(events) == [1.30]
+    assert events[0].mode == "channel:phi" and events[0].probability == pytest.approx(0.95)
+
+
+def test_strong_evidence_is_confirmed_after_the_short_time(ahrs: Bank) -> None:
+    d = BankDecision(ahrs, WEAK)
+    assert declared_at(feed(d, 1.0, [probs(ahrs, channel_phi=0.995)] * 10)) == [1.04]
+    # weak at first, strong once the short time has passed: declared as soon as it is strong
+    d = BankDecision(ahrs, WEAK)
+    events = feed(d, 1.0, [probs(ahrs, channel_phi=0.95)] * 6 + [probs(ahrs, channel_phi=0.995)] * 4)
+    assert declared_at(events) == [1.06]
+
+
+def test_a_brief_excursion_below_strong_is_not_declared(banks: dict[str, Bank]) -> None:
+    """The soak's false cyclic declarations: a loss hypothesis at 0.96 for 0.1 s, then back to 0.6 and
+    below the clear threshold; nothing is declared, and a later excursion starts afresh."""
+    bank = banks["actuator"]
+    loss = next(i for i, h in enumerate(bank.hypotheses) if h.target == "actuator:lon_R" and h.label == "loss:0.5")
+
+    def at(p: float) -> NDArray[np.float64]:
+        mu = np.zeros(bank.size)
+        mu[loss] = p
+        mu[0] = 1.0 - p
+        return mu
+
+    d = BankDecision(bank, WEAK)
+    trace = [at(0.3)] * 5 + [at(0.96)] * 10 + [at(0.6)] * 10 + [at(0.3)] * 5 + [at(0.96)] * 25 + [at(0.3)] * 5
+    assert feed(d, 1.0, trace) == []
+    assert d.declared is None and d._candidate is None
+
+
+def test_weak_evidence_survives_a_dip_above_the_clear_threshold(ahrs: Bank) -> None:
+    """0.95 from 1.00, 0.6 over 1.10-1.19, 0.95 again: still confirmed from 1.00, declared at 1.30;
+    with a fall to 0.45 instead the confirmation restarts at 1.20: declared at 1.50."""
+    hi, mid, lo = (probs(ahrs, channel_phi=p) for p in (0.95, 0.6, 0.45))
+    d = BankDecision(ahrs, WEAK)
+    assert declared_at(feed(d, 1.0, [hi] * 10 + [mid] * 10 + [hi] * 40)) == [1.30]
+    d = BankDecision(ahrs, WEAK)
+    assert declared_at(feed(d, 1.0, [hi] * 10 + [lo] * 10 + [hi] * 40)) == [1.50]
 
 
 def test_a_mode_change_within_the_target_does_not_restart_the_confirmation(ahrs: Bank) -> None:
@@ -252,7 +312,7 @@ def test_switching_mode_clears_then_declares_at_the_same_time(ahrs: Bank) -> Non
 def test_a_mode_change_is_a_switch_not_a_clear(ahrs: Bank) -> None:
     """While the target stays failed a new mode is a cleared + declared pair once the new mode has
     held mode_switch_share of the mass for mode_switch_confirm_s, even if clearing would be quicker."""
-    d = BankDecision(ahrs, DecisionConfig(0.9, 0.1, 0.5, 0.02, mode_switch_confirm_s=0.1))
+    d = BankDecision(ahrs, DecisionConfig(0.9, 0.1, 0.5, 0.02, mode_switch_confirm_s=0.1, declare_weak_confirm_s=0.1))
     feed(d, 0.0, [probs(ahrs, channel_theta=0.97)] * 11)
     assert d.declared is not None
     events = feed(d, 1.0, [probs(ahrs, no_signal=0.96)] * 11)
@@ -405,15 +465,19 @@ def test_a_hold_still_clears_and_changes_modes(ahrs: Bank) -> None:
 
 
 @settings(max_examples=100, deadline=None)
-@given(st.lists(st.tuples(st.integers(0, 5), st.floats(-1e-6, 1e-6)), min_size=1, max_size=120))
-def test_evaluate_log_decides_exactly_as_evaluate(banks: dict[str, Bank], steps: list[tuple[int, float]]) -> None:
+@given(st.sampled_from([CONFIG, WEAK]),
+       st.lists(st.tuples(st.integers(0, 5), st.sampled_from(["declare_probability", "clear_probability",
+                                                              "declare_strong_probability"]),
+                          st.floats(-1e-6, 1e-6)), min_size=1, max_size=120))
+def test_evaluate_log_decides_exactly_as_evaluate(banks: dict[str, Bank], config: DecisionConfig,
+                                                  steps: list[tuple[int, str, float]]) -> None:
     """The log-domain shortcut gives the same events and the same state as :meth:`evaluate` on the
-    exponentials, including posteriors within a hair of the declare threshold (where the shortcut
-    must not decide anything evaluate would not)."""
+    exponentials, including posteriors within a hair of the declare, clear and strong thresholds
+    (where the shortcut must not decide, nor drop a candidate, where evaluate would not)."""
     bank = banks["sensor:ahrs"]
-    a, b = BankDecision(bank, CONFIG), BankDecision(bank, CONFIG)
-    for i, (mode, hair) in enumerate(steps):
-        failed = min(max(CONFIG.declare_probability + hair, 0.0), 1.0) if mode else 0.0
+    a, b = BankDecision(bank, config), BankDecision(bank, config)
+    for i, (mode, level, hair) in enumerate(steps):
+        failed = min(max(getattr(config, level) + hair, 0.0), 1.0) if mode else 0.0
         mu = np.full(bank.size, 1e-9)
         mu[mode] += failed
         mu[0] += 1.0 - mu.sum()

@@ -113,6 +113,11 @@ class DecisionConfig:
     #: predecessor exactly, which a healthy noisy sensor never does, so its evidence is decisive at once
     #: (a 100 Hz gyro was declared at its 5th frozen sample with 0.04 s alone)
     frozen_confirm_samples: float = 1.0
+    #: a target whose mass reaches ``declare_probability`` but not this is confirmed only after
+    #: ``declare_weak_confirm_s`` during which its mass stayed at or above ``clear_probability``; at or
+    #: above this, after ``declare_confirm_s`` (strong evidence decides fast, a brief excursion does not)
+    declare_strong_probability: float = 0.99
+    declare_weak_confirm_s: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -198,6 +203,8 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "loss_max_effectiveness": (0.0, 1.0, True),
     "stuck_near_trim_fraction": (0.0, 1.0, True),
     "frozen_confirm_samples": (0.0, 1000.0, True),
+    "declare_strong_probability": (0.0, 1.0, True),
+    "declare_weak_confirm_s": (0.0, math.inf, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
@@ -217,7 +224,8 @@ _PROBE_RULES: dict[str, tuple[float, float, bool]] = {
 }
 #: Keys whose value is a probability (the message says so).
 _PROBABILITIES = frozenset({"probability_floor", "declare_probability", "clear_probability", "mode_share",
-                            "mode_switch_share", "bias_nominal_probability", "auto_on_mass"})
+                            "mode_switch_share", "bias_nominal_probability", "auto_on_mass",
+                            "declare_strong_probability"})
 #: Sections the file may hold that no code reads yet: they must be empty, lest a setting be silently ignored.
 _RESERVED_SECTIONS: dict[str, str] = {
     "service": "the link and MAVLink options are command-line options (--link, --out, --sysid, --tlog)",
@@ -423,6 +431,11 @@ def parse_monitor_config(
         problems.lines.append(
             f"{source}: decision.clear_probability: expected a value <= declare_probability "
             f"({merged['declare_probability']:g}) for hysteresis, got {merged['clear_probability']:g}"
+        )
+    if merged["declare_strong_probability"] < merged["declare_probability"]:
+        problems.lines.append(
+            f"{source}: decision.declare_strong_probability: expected a value >= declare_probability "
+            f"({merged['declare_probability']:g}), got {merged['declare_strong_probability']:g}"
         )
     problems.raise_if_any()
     return MonitorConfig(
