@@ -435,13 +435,16 @@ def update_step(
                 loglik[m] = -1e300
     if learning:
         _take_likelihoods(log_mu, loglik, first, log_floor)
+    mu_bank = np.empty(size)
+    for i in range(size):
+        mu_bank[i] = math.exp(log_mu[i])
     for c in range(n_ch):
         h = 0.0
         f = 0.0
         o = 0.0
         e = 0.0
         for i in range(size):
-            mu = math.exp(log_mu[i])
+            mu = mu_bank[i]
             beta = bias_mask[c, first + i]
             h += mu * channel_health[i, c]
             f += mu * channel_variance[i, c]

@@ -28,7 +28,6 @@ def log_normalise(log_mu: A, log_floor: float) -> None:
     for _ in range(n):
         changed = False
         k = 0
-        free = 0.0
         for i in range(n):
             if floored[i]:
                 k += 1
@@ -36,10 +35,13 @@ def log_normalise(log_mu: A, log_floor: float) -> None:
                 floored[i] = True
                 changed = True
                 k += 1
-            else:
-                free += math.exp(log_mu[i])
         if not changed:
             return
+        # the mass of the entries above the floor (only needed when some fell below it this pass)
+        free = 0.0
+        for i in range(n):
+            if not floored[i]:
+                free += math.exp(log_mu[i])
         if free <= 0.0:
             for i in range(n):
                 log_mu[i] = -math.log(n)
