@@ -30,6 +30,7 @@ logarithms (log-sum-exp normalisation) with a floor so no hypothesis dies foreve
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -43,6 +44,9 @@ from fdi_monitor.model.vehicle import VehicleModel
 
 FloatArray = NDArray[np.float64]
 _LOG_2PI = math.log(2.0 * math.pi)
+# the two fused steps, called with their arguments unpacked from the tuples CoupledImm builds once
+_predict_step: Callable[..., None] = kernels.predict_step
+_update_step: Callable[..., None] = kernels.update_step
 
 
 @dataclass(frozen=True)
@@ -209,6 +213,20 @@ class CoupledImm:
         #: the models with bias states
         self._carriers = np.flatnonzero(self._bias_mask_s.any(axis=0)).astype(np.int64)
         self._fresh_biases()
+        # the kernels' arguments that never change (the same arrays every call: built once, not per call)
+        self._act_pi = ab.transition(model.dt_s)
+        self._predict_head = (self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._var_max, self._u_eff_s)
+        self._predict_tail = (self._act_health_own, self._act_held_own, self.u_held, self._held_var,
+                              self._u_last, self._log_floor, self._w_self[: ab.size], self.alias,
+                              self._act_offset_own, self._cross_s, self._carriers)
+        self._update_head = [(self._xs, self._Ps, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r)
+                             for a in self._update_args]
+        self._update_mid = [(self._u_eff_s, a.health, a.variance, a.held, self._bias_s, self._bias_cov_s,
+                             self._cross_s, self._bias_mask_s, self._carriers, a.prior_var, a.z_prev, a.offset,
+                             a.extra, a.log_mu, self.log_mu[-1]) for a in self._update_args]
+        self._update_tail = [(*self._expected_rows[i], self._loglik, a.w_self)
+                             for i, a in enumerate(self._update_args)]
+        self._update_end = (self.alias, self._log_mu_all, self._bank_first)
 
     # ------------------------------------------------------------------ probabilities
 
@@ -260,6 +278,12 @@ class CoupledImm:
         xm, Pm = np.empty(n), np.empty((n, n))
         mixing.mixture(self._xs, self._Ps, self.actuator_bank.first, self.log_mu[-1], xm, Pm)
         return xm, Pm
+
+    def mean_estimate(self) -> FloatArray:
+        """:meth:`estimate`'s combined estimate alone (the same numbers), without its covariance."""
+        xm = np.empty(self.model.n_states)
+        mixing.mixture_mean(self._xs, self.actuator_bank.first, self.log_mu[-1], xm)
+        return xm
 
     @property
     def bias_var(self) -> list[FloatArray]:
@@ -320,37 +344,28 @@ class CoupledImm:
     # ------------------------------------------------------------------ predict
     def predict(self, u: FloatArray) -> None:
         """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
-        ab = self.actuator_bank
         self._u_predicted = u
-        kernels.predict_step(
-            self._xs, self._Ps, self._Ad, self._Bd, self._Q, self._var_max, self._u_eff_s,
-            np.asarray(u, dtype=np.float64),
-            ab.first, self.log_mu[-1], self._transition(len(self.banks) - 1, self.model.dt_s), self._act_health_own,
-            self._act_held_own, self.u_held, self._held_var, self._u_last, self._log_floor, self._w_self[: ab.size],
-            self.alias, self._act_offset_own, self._cross_s, self._carriers,
-        )
+        _predict_step(*self._predict_head, np.asarray(u, dtype=np.float64), self.actuator_bank.first,
+                             self.log_mu[-1], self._act_pi, *self._predict_tail)
 
     # ------------------------------------------------------------------ update
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:
         """Process one sample ``z`` of sensor ``sensor`` taken at ``t_s``, with ``u`` the actuator
         command applied when it was taken (the pipeline's: the command of the last :meth:`predict`,
         whose effective inputs are reused; another ``u`` has them recomputed)."""
-        a = self._update_args[sensor]
-        ab = self.actuator_bank
         if u is not self._u_predicted and not np.array_equal(u, self._u_last):  # not the last predict's command
+            ab = self.actuator_bank
             kernels.effective_inputs(np.asarray(u, dtype=np.float64), ab.first, self.log_mu[-1],
                                      self._act_health_own, self._act_held_own, self.u_held, self._u_eff_s,
                                      self._act_offset_own)
         last = self._last_sample_t[sensor]
         dt = self.model.dt_s if last is None else max(t_s - last, 0.0)
         self._last_sample_t[sensor] = t_s
-        exp_h, exp_f, exp_o, exp_e = self._expected_rows[sensor]
-        kernels.update_step(
-            self._xs, self._Ps, a.first, a.stop, ab.first, a.C, a.c0, a.D, a.r, np.asarray(z, dtype=np.float64),
-            self._u_eff_s, a.health, a.variance, a.held, self._bias_s, self._bias_cov_s, self._cross_s,
-            self._bias_mask_s, self._carriers, a.prior_var, a.z_prev, a.offset, a.extra, a.log_mu, self.log_mu[-1],
-            self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, self.learning,
-            self._log_floor, self._gate if self.learning else math.inf, exp_h, exp_f, exp_o, exp_e, self._loglik,
-            a.w_self, self.bias_allowed, self.alias, self._log_mu_all, self._bank_first,
+        learning = self.learning
+        _update_step(
+            *self._update_head[sensor], np.asarray(z, dtype=np.float64), *self._update_mid[sensor],
+            self._transition(sensor, dt) if dt > 0.0 else self._no_mix, dt > 0.0, learning,
+            self._log_floor, self._gate if learning else math.inf, *self._update_tail[sensor],
+            self.bias_allowed, *self._update_end,
             self.listening if self.config.cross_likelihoods and self.cross_allowed else self._deaf,
         )

@@ -218,25 +218,51 @@ def scalar_updates(
     state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
     innovation at the gate, which still rules the model out against one that explains the reading.
     """
+    if hi - lo <= 0:
+        return
+    c_count, c_col, c_val = _row_nonzeros(C)
+    d_count, d_col, d_val = _row_nonzeros(D)
+    work, iwork = _workspace(x.shape[0], hi - lo, bias.shape[0], carriers.shape[0])
+    _scalar_updates(x, P, lo, hi, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff, health, offset,
+                    variance, extra, shared, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, ll_from,
+                    work, iwork)
+
+
+@jit
+def _workspace(n: int, n_models: int, nb: int, n_carriers: int) -> tuple[A, I]:
+    """Scratch space for :func:`_scalar_updates` of up to ``n_models`` models (allocated once per sample)."""
+    return np.empty((n + 8) * n_models + nb * n_carriers), np.empty(n_carriers, dtype=np.int64)
+
+
+@jit_contract
+def _scalar_updates(
+    x: A, P: A, lo: int, hi: int, c_count: I, c_col: I, c_val: A, d_count: I, d_col: I, d_val: A,
+    c0: A, r: A, z: A, u_eff: A, health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A,
+    gate: float, bias: A, bias_cov: A, cross: A, bias_mask: A, carriers: I, ll_from: int, work: A, iwork: I,
+) -> None:
+    """:func:`scalar_updates` with the nonzero entries of ``C`` and ``D`` (:func:`_row_nonzeros`) and its
+    scratch space (:func:`_workspace`) given."""
     n = x.shape[0]
-    n_ch = C.shape[0]
+    n_ch = c_count.shape[0]
     nb = bias.shape[0]
     nm = hi - lo
     if nm <= 0:
         return
-    c_count, c_col, c_val = _row_nonzeros(C)
-    d_count, d_col, d_val = _row_nonzeros(D)
     # the models of lo..hi-1 that carry bias states (their index q = m - lo)
-    mine = np.empty(carriers.shape[0], dtype=np.int64)
+    mine = iwork
     n_carry = 0
     for m in carriers:
         if lo <= m < hi:
             mine[n_carry] = m - lo
             n_carry += 1
-    pc = np.empty((n, nm))
-    pcb = np.empty((nb, n_carry))
-    nu, gain, inv_s, hv, bv = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm), np.zeros(nm)
-    cpc, sv, nisv = np.empty(nm), np.empty(nm), np.empty(nm)
+    pc = work[: n * nm].reshape((n, nm))
+    o = n * nm
+    nu, gain, inv_s, hv = work[o : o + nm], work[o + nm : o + 2 * nm], work[o + 2 * nm : o + 3 * nm], \
+        work[o + 3 * nm : o + 4 * nm]
+    bv, cpc, sv, nisv = work[o + 4 * nm : o + 5 * nm], work[o + 5 * nm : o + 6 * nm], \
+        work[o + 6 * nm : o + 7 * nm], work[o + 7 * nm : o + 8 * nm]
+    pcb = work[o + 8 * nm : o + 8 * nm + nb * n_carry].reshape((nb, n_carry))
+    bv[:] = 0.0
     gate2 = gate * gate
     for ch in range(n_ch):
         for q in range(nm):
@@ -427,8 +453,13 @@ def update_step(
     loglik[:] = 0.0
     # (``extra`` stays zero for the bank's own models: a bias model's uncertainty is in its augmented
     # covariance, not in an added measurement variance)
-    scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
-                   False, loglik, gate, bias, bias_cov, cross, bias_mask, carriers)
+    c_count, c_col, c_val = _row_nonzeros(C)
+    d_count, d_col, d_val = _row_nonzeros(D)
+    n_models = x.shape[1]
+    work, iwork = _workspace(x.shape[0], n_models, bias.shape[0], carriers.shape[0])
+    _scalar_updates(x, P, first, stop, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff, channel_health,
+                    offset, channel_variance, extra, False, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, 0,
+                    work, iwork)
     if not bias_allowed:
         for m in carriers:
             if first <= m < stop:
@@ -457,19 +488,15 @@ def update_step(
     # every other model, with the bank's expected model (the actuator bank's likelihoods, and the
     # listening sensor banks'; a bias model of another sensor moves its biases through their correlation
     # with its state)
-    n_models = x.shape[1]
     cross_ll = False
     for b in range(listening.shape[0]):
         if listening[b] != 0.0 and bank_first[b] != first:
             cross_ll = True
     ll_from = 0 if cross_ll else act_first
-    if first > 0:
-        scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
-                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, ll_from)
-    if stop < n_models:
-        scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
-                       expected_variance, expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask,
-                       carriers, ll_from)
+    for lo, hi in ((0, first), (stop, n_models)):
+        _scalar_updates(x, P, lo, hi, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff,
+                        expected_health, expected_offset, expected_variance, expected_extra, True, loglik, gate, bias,
+                        bias_cov, cross, bias_mask, carriers, ll_from, work, iwork)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
         for b in range(listening.shape[0]):

@@ -149,6 +149,19 @@ def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
             Pm[b, a] = acc
 
 
+@jit
+def mixture_mean(x: A, first: int, log_mu: A, xm: A) -> None:
+    """:func:`mixture`'s ``xm`` alone (the same sums), without the covariance."""
+    size = log_mu.shape[0]
+    n = x.shape[0]
+    mu = np.exp(log_mu)
+    for a in range(n):
+        acc = 0.0
+        for i in range(size):
+            acc += mu[i] * x[a, first + i]
+        xm[a] = acc
+
+
 #: mixing weights below this are left out of a mixed estimate (the kept ones renormalised): with 36
 #: models in a bank most weights are 1e-9 to 1e-7 (floored hypotheses), and each term costs an n x n
 #: accumulation; a term of weight 1e-7 moves a mixed estimate by 1e-7 of its spread

@@ -425,7 +425,7 @@ class FdiPipeline:
         return self.imm.all_probabilities()
 
     def estimate(self) -> FloatArray:
-        return self.imm.estimate()[0]
+        return self.imm.mean_estimate()
 
     def sizes(self) -> dict[str, int]:
         """Lengths of the pipeline's growable containers (for leak checks of long runs)."""
