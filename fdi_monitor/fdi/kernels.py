@@ -280,18 +280,21 @@ def _scalar_updates(
         for q in range(nm):
             row = 0 if shared else q
             nu[q] = z[ch] - hv[q] * nu[q] - offset[row, ch]
-        # P c from the rows of P that c picks (P is exactly symmetric), times h
+        # P c from the rows of P that c picks (P is exactly symmetric: the upper triangle, the only one
+        # kept up to date until the end of this call), times h
         for i in range(n):
             dst = pc[i]
             if c_count[ch] == 0:
                 dst[:] = 0.0
                 continue
-            first_row = P[c_col[ch, 0], i, lo:hi]
+            k0 = c_col[ch, 0]
+            first_row = P[k0, i, lo:hi] if k0 <= i else P[i, k0, lo:hi]
             c_first = c_val[ch, 0]
             for q in range(nm):
                 dst[q] = c_first * first_row[q]
             for e in range(1, c_count[ch]):
-                _axpy(dst, c_val[ch, e], P[c_col[ch, e], i, lo:hi])
+                k = c_col[ch, e]
+                _axpy(dst, c_val[ch, e], P[k, i, lo:hi] if k <= i else P[i, k, lo:hi])
             for q in range(nm):
                 dst[q] *= hv[q]
         # a bias model's augmented row: its bias on this channel (b and K e_c), and the bias part
@@ -354,20 +357,35 @@ def _scalar_updates(
             src = pc[i]
             for q in range(nm):
                 dst[q] += src[q] * gain[q]
-        # P_ij and P_ji take the same product (upper triangle computed once: exactly symmetric)
+        # the upper triangle (P_ij and P_ji take the same product: mirrored at the end, exactly symmetric)
         for i in range(n):
             pci = pc[i]
             dii = P[i, i, lo:hi]
             for q in range(nm):
                 dii[q] -= (pci[q] * pci[q]) * inv_s[q]
-            for j in range(i + 1, n):
-                pcj = pc[j]
-                dij = P[i, j, lo:hi]
-                dji = P[j, i, lo:hi]
-                for q in range(nm):
-                    v = (pci[q] * pcj[q]) * inv_s[q]
-                    dij[q] -= v
-                    dji[q] -= v
+        _downdate_upper(P, pc, inv_s, lo, hi, cpc)
+    for i in range(n):
+        for j in range(i + 1, n):
+            src, dst = P[i, j, lo:hi], P[j, i, lo:hi]
+            for q in range(nm):
+                dst[q] = src[q]
+
+
+@jit_contract
+def _downdate_upper(P: A, pc: A, inv_s: A, lo: int, hi: int, spare: A) -> None:
+    """``P_ij -= (pc_i pc_j) (1 / s)`` above the diagonal, the product rounded before the difference (as
+    when it also served ``P_ji``: its second use, ``spare``, keeps the compiler from fusing the two)."""
+    n = P.shape[0]
+    nm = hi - lo
+    for i in range(n):
+        pci = pc[i]
+        for j in range(i + 1, n):
+            pcj = pc[j]
+            dij = P[i, j, lo:hi]
+            for q in range(nm):
+                v = (pci[q] * pcj[q]) * inv_s[q]
+                dij[q] -= v
+                spare[q] = v
 
 
 # ---------------------------------------------------------------------------- fused steps
