@@ -29,3 +29,9 @@ def jit_fast(f: F) -> F:
 def jit_contract(f: F) -> F:
     """Multiply-adds fused (``fma``), nothing reordered: ``P - (a b) k`` stays exactly symmetric."""
     return cast(F, numba.njit(cache=True, nogil=True, fastmath={"contract"})(f))
+
+
+def jit_ieee(f: F) -> F:
+    """No exception checks on division (``error_model="numpy"``: a division by zero gives inf or nan
+    rather than raising), so a loop of divisions vectorises; for kernels whose divisors are positive."""
+    return cast(F, numba.njit(cache=True, nogil=True, error_model="numpy")(f))

@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from fdi_monitor.fdi.jit import LOG_2PI, A, I, jit, jit_contract, jit_fast
+from fdi_monitor.fdi.jit import LOG_2PI, A, I, jit, jit_contract, jit_fast, jit_ieee
 from fdi_monitor.fdi.mixing import log_normalise, mix_bank, mix_fresh, mix_fresh_bias
 
 
@@ -325,12 +325,7 @@ def _scalar_updates(
             q = mine[t]
             if bv[q] != 0.0:
                 sv[q] += pcb[ch, t]
-        for q in range(nm):
-            nis = nu[q] * nu[q] / sv[q]
-            gated = nis > gate2
-            gain[q] = 0.0 if gated else nu[q] / sv[q]
-            inv_s[q] = 0.0 if gated else 1.0 / sv[q]
-            nisv[q] = gate2 if gated else nis
+        _gate(nu, sv, gate2, gain, inv_s, nisv)
         for q in range(max(ll_from - lo, 0), nm):
             loglik[lo + q] += -0.5 * (nisv[q] + math.log(sv[q]) + LOG_2PI)
         # the bias states: b += pcb g, K -= pc pcb' / s, P_b -= pcb pcb' / s (upper triangle mirrored)
@@ -363,18 +358,29 @@ def _scalar_updates(
             dii = P[i, i, lo:hi]
             for q in range(nm):
                 dii[q] -= (pci[q] * pci[q]) * inv_s[q]
-        _downdate_upper(P, pc, inv_s, lo, hi, cpc)
-    for i in range(n):
-        for j in range(i + 1, n):
-            src, dst = P[i, j, lo:hi], P[j, i, lo:hi]
-            for q in range(nm):
-                dst[q] = src[q]
+        _downdate_upper(P, pc, inv_s, lo, hi, cpc, ch == n_ch - 1)
+
+
+@jit_ieee
+def _gate(nu: A, sv: A, gate2: float, gain: A, inv_s: A, nisv: A) -> None:
+    """The validation gate of :func:`scalar_updates` on every model (NIS ``nu^2 / s`` beyond ``gate2``:
+    no update, and the likelihood of an innovation at the gate); branch-free, so it vectorises."""
+    for q in range(nu.shape[0]):
+        v, s = nu[q], sv[q]
+        nis = v * v / s
+        g = v / s
+        iv = 1.0 / s
+        gated = nis > gate2
+        gain[q] = 0.0 if gated else g
+        inv_s[q] = 0.0 if gated else iv
+        nisv[q] = gate2 if gated else nis
 
 
 @jit_contract
-def _downdate_upper(P: A, pc: A, inv_s: A, lo: int, hi: int, spare: A) -> None:
+def _downdate_upper(P: A, pc: A, inv_s: A, lo: int, hi: int, spare: A, mirror: bool) -> None:
     """``P_ij -= (pc_i pc_j) (1 / s)`` above the diagonal, the product rounded before the difference (as
-    when it also served ``P_ji``: its second use, ``spare``, keeps the compiler from fusing the two)."""
+    when it also served ``P_ji``: its second use, ``spare``, keeps the compiler from fusing the two);
+    ``mirror``: then ``P_ji = P_ij`` (the last channel of a sample: P exactly symmetric again)."""
     n = P.shape[0]
     nm = hi - lo
     for i in range(n):
@@ -386,6 +392,10 @@ def _downdate_upper(P: A, pc: A, inv_s: A, lo: int, hi: int, spare: A) -> None:
                 v = (pci[q] * pcj[q]) * inv_s[q]
                 dij[q] -= v
                 spare[q] = v
+            if mirror:
+                dji = P[j, i, lo:hi]
+                for q in range(nm):
+                    dji[q] = dij[q]
 
 
 # ---------------------------------------------------------------------------- fused steps
