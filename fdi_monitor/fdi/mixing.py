@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from fdi_monitor.fdi.jit import A, I, jit, jit_contract
+from fdi_monitor.fdi.jit import A, I, jit, jit_contract, jit_ieee
 
 
 @jit
@@ -60,17 +60,31 @@ def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self:
     size = log_mu.shape[0]
     mu = np.exp(log_mu)
     w = np.empty((size, size))
+    c = np.empty(size)
+    _mixing_weights(pi, mu, w, c)
     for j in range(size):
-        c = 0.0
-        for i in range(size):
-            w[i, j] = pi[i, j] * mu[i]
-            c += w[i, j]
-        for i in range(size):
-            w[i, j] /= c
-        log_mu[j] = math.log(c)
+        log_mu[j] = math.log(c[j])
         w_self[j] = w[j, j]
     log_normalise(log_mu, log_floor)
     mix(x, P, first, w, mu, alias)
+
+
+@jit_ieee
+def _mixing_weights(pi: A, mu: A, w: A, c: A) -> None:
+    """``w_ij = pi_ij mu_i / c_j``, ``c_j = sum_i pi_ij mu_i`` (summed over ``i`` in order), row by row
+    (contiguous sweeps; ``c_j >= pi_jj mu_j > 0``, so no division check)."""
+    size = mu.shape[0]
+    for j in range(size):
+        c[j] = 0.0
+    for i in range(size):
+        m = mu[i]
+        for j in range(size):
+            v = pi[i, j] * m
+            w[i, j] = v
+            c[j] += v
+    for i in range(size):
+        for j in range(size):
+            w[i, j] /= c[j]
 
 
 @jit
