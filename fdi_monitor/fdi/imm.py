@@ -122,8 +122,7 @@ class CoupledImm:
                                                         (n, n, self.n_models)))
         #: every model's state estimate, ``x[m]`` (a view of the kernels' arrays: writes go through)
         self.x: FloatArray = self._xs.T
-        #: every model's covariance, ``P[m]`` (a view, as ``x``)
-        self.P: FloatArray = self._Ps.transpose(2, 0, 1)
+        self._P_view: FloatArray = self._Ps.transpose(2, 0, 1)
         # every bank's log-probabilities, in bank order; ``log_mu[b]`` is bank b's view of them
         self._log_mu_all = np.empty(self.n_models)
         self.log_mu: list[FloatArray] = []
@@ -227,6 +226,13 @@ class CoupledImm:
         self._update_tail = [(*self._expected_rows[i], self._loglik, a.w_self)
                              for i, a in enumerate(self._update_args)]
         self._update_end = (self.alias, self._log_mu_all, self._bank_first)
+
+    @property
+    def P(self) -> FloatArray:
+        """Every model's covariance, ``P[m]`` (a view of the kernels' array, as ``x``: writes go through).
+        The updates keep only its upper triangle (every kernel reads that one); reading it mirrors it."""
+        mixing.mirror_upper(self._Ps)
+        return self._P_view
 
     # ------------------------------------------------------------------ probabilities
 

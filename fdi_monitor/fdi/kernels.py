@@ -91,12 +91,13 @@ def predict_models(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A, cross: 
             continue
         a0, k0 = ad_val[i, 0], ad_col[i, 0]
         for j in range(n):
-            dst, src = T[i, j], P[k0, j]
+            dst, src = T[i, j], (P[k0, j] if k0 <= j else P[j, k0])  # P's upper triangle (update_step's)
             for m in range(n_models):
                 dst[m] = a0 * src[m]
         for c in range(1, ad_count[i]):
+            kc = ad_col[i, c]
             for j in range(n):
-                _axpy(T[i, j], ad_val[i, c], P[ad_col[i, c], j])
+                _axpy(T[i, j], ad_val[i, c], P[kc, j] if kc <= j else P[j, kc])
     # P = T Ad' + Q: element (i, j) is row i of T dotted with row j of Ad (upper triangle, mirrored)
     for i in range(n):
         for j in range(i, n):
@@ -225,7 +226,7 @@ def scalar_updates(
     work, iwork = _workspace(x.shape[0], hi - lo, bias.shape[0], carriers.shape[0])
     _scalar_updates(x, P, lo, hi, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff, health, offset,
                     variance, extra, shared, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, ll_from,
-                    work, iwork)
+                    work, iwork, True)
 
 
 @jit
@@ -239,9 +240,12 @@ def _scalar_updates(
     x: A, P: A, lo: int, hi: int, c_count: I, c_col: I, c_val: A, d_count: I, d_col: I, d_val: A,
     c0: A, r: A, z: A, u_eff: A, health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A,
     gate: float, bias: A, bias_cov: A, cross: A, bias_mask: A, carriers: I, ll_from: int, work: A, iwork: I,
+    mirror: bool,
 ) -> None:
     """:func:`scalar_updates` with the nonzero entries of ``C`` and ``D`` (:func:`_row_nonzeros`) and its
-    scratch space (:func:`_workspace`) given."""
+    scratch space (:func:`_workspace`) given. It reads and updates P's upper triangle; ``mirror``: and then
+    copies it onto the lower one (False: :func:`update_step`'s, whose readers all take the upper triangle,
+    and ``CoupledImm.P`` mirrors it when read)."""
     n = x.shape[0]
     n_ch = c_count.shape[0]
     nb = bias.shape[0]
@@ -358,7 +362,7 @@ def _scalar_updates(
             dii = P[i, i, lo:hi]
             for q in range(nm):
                 dii[q] -= (pci[q] * pci[q]) * inv_s[q]
-        _downdate_upper(P, pc, inv_s, lo, hi, cpc, ch == n_ch - 1)
+        _downdate_upper(P, pc, inv_s, lo, hi, cpc, mirror and ch == n_ch - 1)
 
 
 @jit_ieee
@@ -487,7 +491,7 @@ def update_step(
     work, iwork = _workspace(x.shape[0], n_models, bias.shape[0], carriers.shape[0])
     _scalar_updates(x, P, first, stop, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff, channel_health,
                     offset, channel_variance, extra, False, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, 0,
-                    work, iwork)
+                    work, iwork, False)
     if not bias_allowed:
         for m in carriers:
             if first <= m < stop:
@@ -524,7 +528,7 @@ def update_step(
     for lo, hi in ((0, first), (stop, n_models)):
         _scalar_updates(x, P, lo, hi, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff,
                         expected_health, expected_offset, expected_variance, expected_extra, True, loglik, gate, bias,
-                        bias_cov, cross, bias_mask, carriers, ll_from, work, iwork)
+                        bias_cov, cross, bias_mask, carriers, ll_from, work, iwork, False)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
         for b in range(listening.shape[0]):
@@ -545,3 +549,4 @@ def fresh_bias(bias: A, bias_cov: A, cross: A, bias_mask: A, m: int, prior_var: 
     for k in range(bias_mask.shape[0]):
         if bias_mask[k, m] != 0.0:
             bias_cov[k, k, m] = prior_var[k]
+

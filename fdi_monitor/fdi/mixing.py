@@ -241,8 +241,8 @@ def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
             e[a] = xb[i, a] - r[a]
         for a in range(n):
             ea = e[a]
-            for b in range(n):
-                Sb[i, a * n + b] = P[a, b, first + i] + ea * e[b]
+            for b in range(n):  # P's upper triangle (update_step keeps only that one up to date)
+                Sb[i, a * n + b] = (P[a, b, first + i] if a <= b else P[b, a, first + i]) + ea * e[b]
     x0, P0 = np.empty(n), np.empty(nn)
     for j in range(size):
         if not changed[j]:
@@ -274,3 +274,15 @@ def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
         if twin != first + j:
             x[:, first + j] = x[:, twin]
             P[:, :, first + j] = P[:, :, twin]
+
+
+@jit
+def mirror_upper(P: A) -> None:
+    """``P_ji = P_ij`` for ``i < j`` on every model (layout: the model axis last): the lower triangle from
+    the upper one, which :func:`fdi_monitor.fdi.kernels.update_step` alone keeps up to date."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            src, dst = P[i, j], P[j, i]
+            for m in range(P.shape[2]):
+                dst[m] = src[m]
