@@ -20,7 +20,7 @@ import math
 import numba
 import numpy as np
 
-from fdi_monitor.fdi.jit import LOG_2PI, A, I, jit, jit_contract, jit_fast
+from fdi_monitor.fdi.jit import LOG_2PI, A, I, jit, jit_contract, jit_fast, jit_ieee
 from fdi_monitor.fdi.mixing import log_normalise, mix_bank, mix_fresh, mix_fresh_bias
 
 
@@ -91,12 +91,13 @@ def predict_models(x: A, P: A, Ad: A, Bd: A, Q: A, u_eff: A, var_max: A, cross: 
             continue
         a0, k0 = ad_val[i, 0], ad_col[i, 0]
         for j in range(n):
-            dst, src = T[i, j], P[k0, j]
+            dst, src = T[i, j], (P[k0, j] if k0 <= j else P[j, k0])  # P's upper triangle (update_step's)
             for m in range(n_models):
                 dst[m] = a0 * src[m]
         for c in range(1, ad_count[i]):
+            kc = ad_col[i, c]
             for j in range(n):
-                _axpy(T[i, j], ad_val[i, c], P[ad_col[i, c], j])
+                _axpy(T[i, j], ad_val[i, c], P[kc, j] if kc <= j else P[j, kc])
     # P = T Ad' + Q: element (i, j) is row i of T dotted with row j of Ad (upper triangle, mirrored)
     for i in range(n):
         for j in range(i, n):
@@ -218,25 +219,54 @@ def scalar_updates(
     state (a gross outlier would otherwise drag it anywhere), and its log-likelihood is that of an
     innovation at the gate, which still rules the model out against one that explains the reading.
     """
+    if hi - lo <= 0:
+        return
+    c_count, c_col, c_val = _row_nonzeros(C)
+    d_count, d_col, d_val = _row_nonzeros(D)
+    work, iwork = _workspace(x.shape[0], hi - lo, bias.shape[0], carriers.shape[0])
+    _scalar_updates(x, P, lo, hi, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff, health, offset,
+                    variance, extra, shared, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, ll_from,
+                    work, iwork, True)
+
+
+@jit
+def _workspace(n: int, n_models: int, nb: int, n_carriers: int) -> tuple[A, I]:
+    """Scratch space for :func:`_scalar_updates` of up to ``n_models`` models (allocated once per sample)."""
+    return np.empty((n + 8) * n_models + nb * n_carriers), np.empty(n_carriers, dtype=np.int64)
+
+
+@jit_contract
+def _scalar_updates(
+    x: A, P: A, lo: int, hi: int, c_count: I, c_col: I, c_val: A, d_count: I, d_col: I, d_val: A,
+    c0: A, r: A, z: A, u_eff: A, health: A, offset: A, variance: A, extra: A, shared: bool, loglik: A,
+    gate: float, bias: A, bias_cov: A, cross: A, bias_mask: A, carriers: I, ll_from: int, work: A, iwork: I,
+    mirror: bool,
+) -> None:
+    """:func:`scalar_updates` with the nonzero entries of ``C`` and ``D`` (:func:`_row_nonzeros`) and its
+    scratch space (:func:`_workspace`) given. It reads and updates P's upper triangle; ``mirror``: and then
+    copies it onto the lower one (False: :func:`update_step`'s, whose readers all take the upper triangle,
+    and ``CoupledImm.P`` mirrors it when read)."""
     n = x.shape[0]
-    n_ch = C.shape[0]
+    n_ch = c_count.shape[0]
     nb = bias.shape[0]
     nm = hi - lo
     if nm <= 0:
         return
-    c_count, c_col, c_val = _row_nonzeros(C)
-    d_count, d_col, d_val = _row_nonzeros(D)
     # the models of lo..hi-1 that carry bias states (their index q = m - lo)
-    mine = np.empty(carriers.shape[0], dtype=np.int64)
+    mine = iwork
     n_carry = 0
     for m in carriers:
         if lo <= m < hi:
             mine[n_carry] = m - lo
             n_carry += 1
-    pc = np.empty((n, nm))
-    pcb = np.empty((nb, n_carry))
-    nu, gain, inv_s, hv, bv = np.empty(nm), np.empty(nm), np.empty(nm), np.empty(nm), np.zeros(nm)
-    cpc, sv, nisv = np.empty(nm), np.empty(nm), np.empty(nm)
+    pc = work[: n * nm].reshape((n, nm))
+    o = n * nm
+    nu, gain, inv_s, hv = work[o : o + nm], work[o + nm : o + 2 * nm], work[o + 2 * nm : o + 3 * nm], \
+        work[o + 3 * nm : o + 4 * nm]
+    bv, cpc, sv, nisv = work[o + 4 * nm : o + 5 * nm], work[o + 5 * nm : o + 6 * nm], \
+        work[o + 6 * nm : o + 7 * nm], work[o + 7 * nm : o + 8 * nm]
+    pcb = work[o + 8 * nm : o + 8 * nm + nb * n_carry].reshape((nb, n_carry))
+    bv[:] = 0.0
     gate2 = gate * gate
     for ch in range(n_ch):
         for q in range(nm):
@@ -254,18 +284,21 @@ def scalar_updates(
         for q in range(nm):
             row = 0 if shared else q
             nu[q] = z[ch] - hv[q] * nu[q] - offset[row, ch]
-        # P c from the rows of P that c picks (P is exactly symmetric), times h
+        # P c from the rows of P that c picks (P is exactly symmetric: the upper triangle, the only one
+        # kept up to date until the end of this call), times h
         for i in range(n):
             dst = pc[i]
             if c_count[ch] == 0:
                 dst[:] = 0.0
                 continue
-            first_row = P[c_col[ch, 0], i, lo:hi]
+            k0 = c_col[ch, 0]
+            first_row = P[k0, i, lo:hi] if k0 <= i else P[i, k0, lo:hi]
             c_first = c_val[ch, 0]
             for q in range(nm):
                 dst[q] = c_first * first_row[q]
             for e in range(1, c_count[ch]):
-                _axpy(dst, c_val[ch, e], P[c_col[ch, e], i, lo:hi])
+                k = c_col[ch, e]
+                _axpy(dst, c_val[ch, e], P[k, i, lo:hi] if k <= i else P[i, k, lo:hi])
             for q in range(nm):
                 dst[q] *= hv[q]
         # a bias model's augmented row: its bias on this channel (b and K e_c), and the bias part
@@ -296,12 +329,7 @@ def scalar_updates(
             q = mine[t]
             if bv[q] != 0.0:
                 sv[q] += pcb[ch, t]
-        for q in range(nm):
-            nis = nu[q] * nu[q] / sv[q]
-            gated = nis > gate2
-            gain[q] = 0.0 if gated else nu[q] / sv[q]
-            inv_s[q] = 0.0 if gated else 1.0 / sv[q]
-            nisv[q] = gate2 if gated else nis
+        _gate(nu, sv, gate2, gain, inv_s, nisv)
         for q in range(max(ll_from - lo, 0), nm):
             loglik[lo + q] += -0.5 * (nisv[q] + math.log(sv[q]) + LOG_2PI)
         # the bias states: b += pcb g, K -= pc pcb' / s, P_b -= pcb pcb' / s (upper triangle mirrored)
@@ -328,20 +356,50 @@ def scalar_updates(
             src = pc[i]
             for q in range(nm):
                 dst[q] += src[q] * gain[q]
-        # P_ij and P_ji take the same product (upper triangle computed once: exactly symmetric)
+        # the upper triangle (P_ij and P_ji take the same product: mirrored at the end, exactly symmetric)
         for i in range(n):
             pci = pc[i]
             dii = P[i, i, lo:hi]
             for q in range(nm):
                 dii[q] -= (pci[q] * pci[q]) * inv_s[q]
-            for j in range(i + 1, n):
-                pcj = pc[j]
-                dij = P[i, j, lo:hi]
+        _downdate_upper(P, pc, inv_s, lo, hi, cpc, mirror and ch == n_ch - 1)
+
+
+@jit_ieee
+def _gate(nu: A, sv: A, gate2: float, gain: A, inv_s: A, nisv: A) -> None:
+    """The validation gate of :func:`scalar_updates` on every model (NIS ``nu^2 / s`` beyond ``gate2``:
+    no update, and the likelihood of an innovation at the gate); branch-free, so it vectorises."""
+    for q in range(nu.shape[0]):
+        v, s = nu[q], sv[q]
+        nis = v * v / s
+        g = v / s
+        iv = 1.0 / s
+        gated = nis > gate2
+        gain[q] = 0.0 if gated else g
+        inv_s[q] = 0.0 if gated else iv
+        nisv[q] = gate2 if gated else nis
+
+
+@jit_contract
+def _downdate_upper(P: A, pc: A, inv_s: A, lo: int, hi: int, spare: A, mirror: bool) -> None:
+    """``P_ij -= (pc_i pc_j) (1 / s)`` above the diagonal, the product rounded before the difference (as
+    when it also served ``P_ji``: its second use, ``spare``, keeps the compiler from fusing the two);
+    ``mirror``: then ``P_ji = P_ij`` (the last channel of a sample: P exactly symmetric again)."""
+    n = P.shape[0]
+    nm = hi - lo
+    for i in range(n):
+        pci = pc[i]
+        for j in range(i + 1, n):
+            pcj = pc[j]
+            dij = P[i, j, lo:hi]
+            for q in range(nm):
+                v = (pci[q] * pcj[q]) * inv_s[q]
+                dij[q] -= v
+                spare[q] = v
+            if mirror:
                 dji = P[j, i, lo:hi]
                 for q in range(nm):
-                    v = (pci[q] * pcj[q]) * inv_s[q]
-                    dij[q] -= v
-                    dji[q] -= v
+                    dji[q] = dij[q]
 
 
 # ---------------------------------------------------------------------------- fused steps
@@ -427,21 +485,29 @@ def update_step(
     loglik[:] = 0.0
     # (``extra`` stays zero for the bank's own models: a bias model's uncertainty is in its augmented
     # covariance, not in an added measurement variance)
-    scalar_updates(x, P, first, stop, C, c0, D, r, z, u_eff, channel_health, offset, channel_variance, extra,
-                   False, loglik, gate, bias, bias_cov, cross, bias_mask, carriers)
+    c_count, c_col, c_val = _row_nonzeros(C)
+    d_count, d_col, d_val = _row_nonzeros(D)
+    n_models = x.shape[1]
+    work, iwork = _workspace(x.shape[0], n_models, bias.shape[0], carriers.shape[0])
+    _scalar_updates(x, P, first, stop, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff, channel_health,
+                    offset, channel_variance, extra, False, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, 0,
+                    work, iwork, False)
     if not bias_allowed:
         for m in carriers:
             if first <= m < stop:
                 loglik[m] = -1e300
     if learning:
         _take_likelihoods(log_mu, loglik, first, log_floor)
+    mu_bank = np.empty(size)
+    for i in range(size):
+        mu_bank[i] = math.exp(log_mu[i])
     for c in range(n_ch):
         h = 0.0
         f = 0.0
         o = 0.0
         e = 0.0
         for i in range(size):
-            mu = math.exp(log_mu[i])
+            mu = mu_bank[i]
             beta = bias_mask[c, first + i]
             h += mu * channel_health[i, c]
             f += mu * channel_variance[i, c]
@@ -454,19 +520,15 @@ def update_step(
     # every other model, with the bank's expected model (the actuator bank's likelihoods, and the
     # listening sensor banks'; a bias model of another sensor moves its biases through their correlation
     # with its state)
-    n_models = x.shape[1]
     cross_ll = False
     for b in range(listening.shape[0]):
         if listening[b] != 0.0 and bank_first[b] != first:
             cross_ll = True
     ll_from = 0 if cross_ll else act_first
-    if first > 0:
-        scalar_updates(x, P, 0, first, C, c0, D, r, z, u_eff, expected_health, expected_offset, expected_variance,
-                       expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask, carriers, ll_from)
-    if stop < n_models:
-        scalar_updates(x, P, stop, n_models, C, c0, D, r, z, u_eff, expected_health, expected_offset,
-                       expected_variance, expected_extra, True, loglik, gate, bias, bias_cov, cross, bias_mask,
-                       carriers, ll_from)
+    for lo, hi in ((0, first), (stop, n_models)):
+        _scalar_updates(x, P, lo, hi, c_count, c_col, c_val, d_count, d_col, d_val, c0, r, z, u_eff,
+                        expected_health, expected_offset, expected_variance, expected_extra, True, loglik, gate, bias,
+                        bias_cov, cross, bias_mask, carriers, ll_from, work, iwork, False)
     if learning:
         _take_likelihoods(act_log_mu, loglik, act_first, log_floor)
         for b in range(listening.shape[0]):
@@ -487,3 +549,4 @@ def fresh_bias(bias: A, bias_cov: A, cross: A, bias_mask: A, m: int, prior_var: 
     for k in range(bias_mask.shape[0]):
         if bias_mask[k, m] != 0.0:
             bias_cov[k, k, m] = prior_var[k]
+

@@ -7,7 +7,7 @@ import math
 
 import numpy as np
 
-from fdi_monitor.fdi.jit import A, I, jit, jit_contract
+from fdi_monitor.fdi.jit import A, I, jit, jit_contract, jit_ieee
 
 
 @jit
@@ -28,7 +28,6 @@ def log_normalise(log_mu: A, log_floor: float) -> None:
     for _ in range(n):
         changed = False
         k = 0
-        free = 0.0
         for i in range(n):
             if floored[i]:
                 k += 1
@@ -36,10 +35,13 @@ def log_normalise(log_mu: A, log_floor: float) -> None:
                 floored[i] = True
                 changed = True
                 k += 1
-            else:
-                free += math.exp(log_mu[i])
         if not changed:
             return
+        # the mass of the entries above the floor (only needed when some fell below it this pass)
+        free = 0.0
+        for i in range(n):
+            if not floored[i]:
+                free += math.exp(log_mu[i])
         if free <= 0.0:
             for i in range(n):
                 log_mu[i] = -math.log(n)
@@ -58,17 +60,31 @@ def mix_bank(x: A, P: A, first: int, log_mu: A, pi: A, log_floor: float, w_self:
     size = log_mu.shape[0]
     mu = np.exp(log_mu)
     w = np.empty((size, size))
+    c = np.empty(size)
+    _mixing_weights(pi, mu, w, c)
     for j in range(size):
-        c = 0.0
-        for i in range(size):
-            w[i, j] = pi[i, j] * mu[i]
-            c += w[i, j]
-        for i in range(size):
-            w[i, j] /= c
-        log_mu[j] = math.log(c)
+        log_mu[j] = math.log(c[j])
         w_self[j] = w[j, j]
     log_normalise(log_mu, log_floor)
     mix(x, P, first, w, mu, alias)
+
+
+@jit_ieee
+def _mixing_weights(pi: A, mu: A, w: A, c: A) -> None:
+    """``w_ij = pi_ij mu_i / c_j``, ``c_j = sum_i pi_ij mu_i`` (summed over ``i`` in order), row by row
+    (contiguous sweeps; ``c_j >= pi_jj mu_j > 0``, so no division check)."""
+    size = mu.shape[0]
+    for j in range(size):
+        c[j] = 0.0
+    for i in range(size):
+        m = mu[i]
+        for j in range(size):
+            v = pi[i, j] * m
+            w[i, j] = v
+            c[j] += v
+    for i in range(size):
+        for j in range(size):
+            w[i, j] /= c[j]
 
 
 @jit
@@ -147,6 +163,19 @@ def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
             Pm[b, a] = acc
 
 
+@jit
+def mixture_mean(x: A, first: int, log_mu: A, xm: A) -> None:
+    """:func:`mixture`'s ``xm`` alone (the same sums), without the covariance."""
+    size = log_mu.shape[0]
+    n = x.shape[0]
+    mu = np.exp(log_mu)
+    for a in range(n):
+        acc = 0.0
+        for i in range(size):
+            acc += mu[i] * x[a, first + i]
+        xm[a] = acc
+
+
 #: mixing weights below this are left out of a mixed estimate (the kept ones renormalised): with 36
 #: models in a bank most weights are 1e-9 to 1e-7 (floored hypotheses), and each term costs an n x n
 #: accumulation; a term of weight 1e-7 moves a mixed estimate by 1e-7 of its spread
@@ -212,8 +241,8 @@ def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
             e[a] = xb[i, a] - r[a]
         for a in range(n):
             ea = e[a]
-            for b in range(n):
-                Sb[i, a * n + b] = P[a, b, first + i] + ea * e[b]
+            for b in range(n):  # P's upper triangle (update_step keeps only that one up to date)
+                Sb[i, a * n + b] = (P[a, b, first + i] if a <= b else P[b, a, first + i]) + ea * e[b]
     x0, P0 = np.empty(n), np.empty(nn)
     for j in range(size):
         if not changed[j]:
@@ -245,3 +274,15 @@ def mix(x: A, P: A, first: int, w: A, mu: A, alias: I) -> None:
         if twin != first + j:
             x[:, first + j] = x[:, twin]
             P[:, :, first + j] = P[:, :, twin]
+
+
+@jit
+def mirror_upper(P: A) -> None:
+    """``P_ji = P_ij`` for ``i < j`` on every model (layout: the model axis last): the lower triangle from
+    the upper one, which :func:`fdi_monitor.fdi.kernels.update_step` alone keeps up to date."""
+    n = P.shape[0]
+    for i in range(n):
+        for j in range(i + 1, n):
+            src, dst = P[i, j], P[j, i]
+            for m in range(P.shape[2]):
+                dst[m] = src[m]
