@@ -190,9 +190,12 @@ class RunSpec:
 
 
 def make_runs(
-    cases: Sequence[FailureCase], seeds: int, duration_s: float, nominal_hours: float, nominal_run_s: float
+    cases: Sequence[FailureCase], seeds: int, duration_s: float, nominal_hours: float, nominal_run_s: float,
+    numbers: Sequence[int] | None = None,
 ) -> list[RunSpec]:
-    """Nominal runs first (the long ones: better load balance), then ``seeds`` runs per failure case."""
+    """Nominal runs first (the long ones: better load balance), then ``seeds`` runs per failure case.
+    ``numbers``: each case's position in the full list of cases, which sets its runs' seeds and onsets
+    (default: its position in ``cases``), so that an ``--only`` subset flies exactly the full run's runs."""
     runs: list[RunSpec] = []
     total_s = nominal_hours * 3600.0
     n_nominal = math.ceil(total_s / nominal_run_s - 1e-9) if total_s > 0 else 0
@@ -201,10 +204,11 @@ def make_runs(
         rate = NOMINAL_CLIMB_RATES_MPS[j % len(NOMINAL_CLIMB_RATES_MPS)]
         runs.append(RunSpec(None, None, _SEED_BASE_NOMINAL + j, length, rate))
     for i, case in enumerate(cases):
+        number = i if numbers is None else numbers[i]
         for j in range(seeds):
-            rng = np.random.default_rng([_ONSET_SEED, i, j])
+            rng = np.random.default_rng([_ONSET_SEED, number, j])
             onset = float(rng.uniform(*ONSET_WINDOW_S))
-            runs.append(RunSpec(i, case, _SEED_BASE_FAILURE + 1000 * i + j, duration_s, CLIMB_RATE_MPS, onset))
+            runs.append(RunSpec(i, case, _SEED_BASE_FAILURE + 1000 * number + j, duration_s, CLIMB_RATE_MPS, onset))
     return runs
 
 
@@ -711,12 +715,15 @@ def main(argv: Sequence[str] | None = None) -> str:
         declare_fraction=args.gate_declare_fraction,
         clear_fraction=args.gate_clear_fraction,
     )
-    cases = failure_cases(model, args.cases)
+    every_case = failure_cases(model, args.cases)
+    chosen = list(enumerate(every_case))
     if args.only:
-        cases = tuple(c for c in cases if any(c.name.startswith(o) for o in args.only))
+        chosen = [(i, c) for i, c in chosen if any(c.name.startswith(o) for o in args.only)]
     if args.quick:
-        cases = tuple(c for c in cases if c.name in ("sensor:air_data no_signal", "actuator:lon_L floating"))
-    specs = make_runs(cases, args.seeds, args.duration, args.nominal_hours, args.nominal_run_s)
+        chosen = [(i, c) for i, c in chosen if c.name in ("sensor:air_data no_signal", "actuator:lon_L floating")]
+    cases = tuple(c for _, c in chosen)
+    specs = make_runs(cases, args.seeds, args.duration, args.nominal_hours, args.nominal_run_s,
+                      numbers=[i for i, _ in chosen])
 
     compute = "(skipped: --no-compute)" if args.no_compute else compute_table(
         model, config, gate, args.duration, args.filterpy_ticks)

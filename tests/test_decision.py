@@ -120,21 +120,12 @@ def test_zero_confirmation_time_declares_at_once(ahrs: Bank) -> None:
     assert [e.action for e in d.evaluate(0.5, probs(ahrs, noisy=0.93))] == ["declared"]
 
 
-def test_a_fall_below_the_clear_threshold_restarts_the_confirmation(ahrs: Bank) -> None:
+def test_a_dip_below_the_threshold_restarts_the_confirmation(ahrs: Bank) -> None:
     d = BankDecision(ahrs, CONFIG)
-    high, low = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.45)
+    high, low = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.85)
     events = feed(d, 1.0, [high, high, high, low, high, high, high, high, high, high])
-    # crossed at 1.00, fell away at 1.03 (no declaration at 1.04), crossed again at 1.04: declared at 1.08
+    # crossed at 1.00, dipped at 1.03 (no declaration at 1.04), crossed again at 1.04: declared at 1.08
     assert declared_at(events) == [1.08]
-
-
-def test_a_dip_that_stays_above_the_clear_threshold_keeps_the_confirmation(ahrs: Bank) -> None:
-    """Crossed at 1.00, 0.85 at 1.03 (nothing declared: below the threshold), 0.95 again at 1.04:
-    confirmed since 1.00."""
-    d = BankDecision(ahrs, CONFIG)
-    high, dip = probs(ahrs, channel_phi=0.95), probs(ahrs, channel_phi=0.85)
-    events = feed(d, 1.0, [high, high, high, dip, high, high])
-    assert declared_at(events) == [1.04]
 
 
 # ------------------------------------------------------------------ strong and weak evidence (WEAK)
@@ -158,8 +149,8 @@ def test_strong_evidence_is_confirmed_after_the_short_time(ahrs: Bank) -> None:
 
 
 def test_a_brief_excursion_below_strong_is_not_declared(banks: dict[str, Bank]) -> None:
-    """The soak's false cyclic declarations: a loss hypothesis at 0.96 for 0.1 s, then back to 0.6 and
-    below the clear threshold; nothing is declared, and a later excursion starts afresh."""
+    """The soak's false cyclic declarations: a loss hypothesis at 0.96 for 0.1 s, then back to 0.6;
+    nothing is declared; a dip restarts the confirmation, so 0.1 s + 0.25 s are not 0.3 s."""
     bank = banks["actuator"]
     loss = next(i for i, h in enumerate(bank.hypotheses) if h.target == "actuator:lon_R" and h.label == "loss:0.5")
 
@@ -170,19 +161,19 @@ def test_a_brief_excursion_below_strong_is_not_declared(banks: dict[str, Bank]) 
         return mu
 
     d = BankDecision(bank, WEAK)
-    trace = [at(0.3)] * 5 + [at(0.96)] * 10 + [at(0.6)] * 10 + [at(0.3)] * 5 + [at(0.96)] * 25 + [at(0.3)] * 5
+    trace = [at(0.3)] * 5 + [at(0.96)] * 10 + [at(0.6)] * 10 + [at(0.96)] * 10 + [at(0.6)] + [at(0.96)] * 25 + [at(0.3)]
     assert feed(d, 1.0, trace) == []
     assert d.declared is None and d._candidate is None
 
 
-def test_weak_evidence_survives_a_dip_above_the_clear_threshold(ahrs: Bank) -> None:
-    """0.95 from 1.00, 0.6 over 1.10-1.19, 0.95 again: still confirmed from 1.00, declared at 1.30;
-    with a fall to 0.45 instead the confirmation restarts at 1.20: declared at 1.50."""
-    hi, mid, lo = (probs(ahrs, channel_phi=p) for p in (0.95, 0.6, 0.45))
+def test_a_dip_restarts_a_weak_confirmation(ahrs: Bank) -> None:
+    """0.95 from 1.00, one evaluation at 0.85 at 1.10, 0.95 again from 1.11: confirmed from 1.11, declared
+    at 1.41; and no mass at 0.99 after a dip counts the time before it."""
+    hi, dip, strong = (probs(ahrs, channel_phi=p) for p in (0.95, 0.85, 0.995))
     d = BankDecision(ahrs, WEAK)
-    assert declared_at(feed(d, 1.0, [hi] * 10 + [mid] * 10 + [hi] * 40)) == [1.30]
+    assert declared_at(feed(d, 1.0, [hi] * 10 + [dip] + [hi] * 40)) == [1.41]
     d = BankDecision(ahrs, WEAK)
-    assert declared_at(feed(d, 1.0, [hi] * 10 + [lo] * 10 + [hi] * 40)) == [1.50]
+    assert declared_at(feed(d, 1.0, [hi] * 10 + [dip] + [strong] * 10)) == [1.15]
 
 
 def test_a_mode_change_within_the_target_does_not_restart_the_confirmation(ahrs: Bank) -> None:

@@ -116,9 +116,8 @@ class BankDecision:
 
     * **Declare**: a target is declared when its group's posterior mass reaches ``declare_probability``
       and its mode has settled (the leading mode holds ``mode_share`` of the group's mass), once
-      confirmed: after ``declare_confirm_s`` if the mass is at ``declare_strong_probability``, else after
-      ``declare_weak_confirm_s``. The confirmation runs from the first evaluation at
-      ``declare_probability`` while the mass stays at or above ``clear_probability``. A brief excursion
+      confirmed: it has stayed at or above ``declare_probability`` for ``declare_confirm_s`` and is now at
+      ``declare_strong_probability``, or it has stayed there for ``declare_weak_confirm_s``. A brief excursion
       of a weakly observed hypothesis (a cyclic's ``loss`` while the controller counters a gust: 0.96
       for 0.1 s) is not a failure; strong evidence still decides in ``declare_confirm_s``. At the onset
       of a total AHRS failure ``channel:psi`` leads for about 0.2 s (the heading jumps, roll and pitch
@@ -170,15 +169,11 @@ class BankDecision:
         # evaluate's common case ("no target can reach the threshold"), as a bound on log mu[0]; the
         # margin (far above exp's rounding) makes it imply evaluate's own test, so the result is the same
         self._log_quiet = math.log(1.0 - (config.declare_probability - _EPS)) + 1e-12
-        # ... and, while a candidate is being confirmed, "its mass cannot be at clear_probability"
-        self._log_quiet_candidate = (math.log(1.0 - config.clear_probability) + 1e-12
-                                     if config.clear_probability < 1.0 else math.inf)
 
     @property
     def quiet(self) -> float:
-        """A bound on ``log mu[0]`` above which (and with nothing declared) no evaluation can declare,
-        nor keep a candidate being confirmed."""
-        return self._log_quiet if self._candidate is None else self._log_quiet_candidate
+        """A bound on ``log mu[0]`` above which (and with nothing declared) no evaluation can declare."""
+        return self._log_quiet
 
     def group_mass(self, mu: NDArray[np.float64], index: int) -> float:
         """The posterior mass of every failure mode of hypothesis ``index``'s target."""
@@ -212,7 +207,7 @@ class BankDecision:
 
     def evaluate_log(self, t_s: float, log_mu: NDArray[np.float64], *, hold: bool = False) -> list[Event]:
         """:meth:`evaluate` on log-probabilities, without the exponentials in the common case."""
-        if self.declared is None and log_mu[0] > self.quiet:
+        if self.declared is None and log_mu[0] > self._log_quiet:
             self._candidate = None
             return []
         return self.evaluate(t_s, np.exp(log_mu), hold=hold)
@@ -222,10 +217,8 @@ class BankDecision:
         confirmed (a candidate starts afresh once the hold ends); clearing and mode changes go on."""
         cfg = self.config
         eps = _EPS
-        if (self.declared is None and 1.0 - float(mu[0]) < cfg.declare_probability - eps
-                and (self._candidate is None or 1.0 - float(mu[0]) < cfg.clear_probability)):
-            # the common case, exactly: no target's mass (at most 1 - mu[0]) can reach the threshold,
-            # nor keep a candidate alive
+        if self.declared is None and 1.0 - float(mu[0]) < cfg.declare_probability - eps:
+            # the common case, exactly: no target's mass (at most 1 - mu[0]) can reach the threshold
             self._candidate = None
             return []
         events: list[Event] = []
@@ -254,8 +247,8 @@ class BankDecision:
                     self.declared, self.mode, self.mode_changes = member, mode, 0
                     self._candidate, self._switch, self._clear_since = None, None, None
                     return events
-            elif self._candidate is not None and self.group_mass(mu, self._candidate) < cfg.clear_probability:
-                self._candidate = None  # the candidate's mass fell away: its confirmation starts afresh
+            else:
+                self._candidate = None
         elif declared is not None:
             self._candidate = None
             # a mode change within the declared target

@@ -113,9 +113,9 @@ class DecisionConfig:
     #: predecessor exactly, which a healthy noisy sensor never does, so its evidence is decisive at once
     #: (a 100 Hz gyro was declared at its 5th frozen sample with 0.04 s alone)
     frozen_confirm_samples: float = 1.0
-    #: a target whose mass reaches ``declare_probability`` but not this is confirmed only after
-    #: ``declare_weak_confirm_s`` during which its mass stayed at or above ``clear_probability``; at or
-    #: above this, after ``declare_confirm_s`` (strong evidence decides fast, a brief excursion does not)
+    #: a target whose mass has held ``declare_probability`` for ``declare_confirm_s`` is declared if its
+    #: mass is at this, else once it has held ``declare_probability`` for ``declare_weak_confirm_s``
+    #: (strong evidence decides fast, a brief excursion does not)
     declare_strong_probability: float = 0.99
     declare_weak_confirm_s: float = 0.2
 
