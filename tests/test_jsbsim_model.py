@@ -26,6 +26,8 @@ def _numbers(doc: dict) -> dict[str, np.ndarray]:
     for name, s in doc["sensors"].items():
         for key in ("c0", "C", "D", "sigma"):
             out[f"{name}.{key}"] = np.array(s[key])
+    for key, value in doc["process_noise"].items():
+        out[f"process_noise.{key}"] = np.array(value)
     return out
 
 
@@ -125,6 +127,32 @@ def test_matrix_form_shape_errors_name_the_key(tmp_path: Path) -> None:
     message = str(info.value)
     assert f"{bad}: actuators.trim_rad: expected a list of 3 numbers" in message
     assert f"{bad}: model.B[0]: expected 20 rows of 3 finite numbers" in message
+
+
+def test_the_euler_kinematics_error_is_process_noise_on_the_attitude(tmp_path: Path) -> None:
+    """The generated phi' theta' psi' rows are the kinematics at the trim attitude; the file carries their
+    linearisation error away from it as white noise on the Euler angles (2 (excursion x sigma_rate)^2 tau),
+    the roll's (pitch excursion x yaw rate) the largest. The Eagle-Eye's exact hover kinematics have none."""
+    model = load_vehicle(C172X)
+    ix = [model.state_index(s) for s in ("phi", "theta", "psi")]
+    psd = np.diag(model.Qc)[ix]
+    tau = gen.ROT_SCALE_M / float(np.linalg.norm(load_toml(C172X)["trim"]["airspeed_mps"]))
+    expected = [2.0 * (d * gen.ROT_SIGMA_RAD_S) ** 2 * tau for d in
+                (gen.EULER_PITCH_EXCURSION_RAD, gen.EULER_BANK_EXCURSION_RAD, gen.EULER_BANK_EXCURSION_RAD)]
+    np.testing.assert_allclose(psd, expected, rtol=1e-6)
+    assert psd[0] > 5 * psd[1] > 0.0
+    # the discrete noise carries it: the roll's one-tick variance ~ psd dt
+    assert model.Qd[ix[0], ix[0]] == pytest.approx(psd[0] * model.dt_s, rel=0.05)
+    eagle = load_vehicle(ROOT / "config" / "eagle_eye.toml")
+    assert np.all(np.diag(eagle.Qc)[[eagle.state_index(s) for s in ("phi", "theta", "psi")]] == 0.0)
+    # a bad entry is named
+    bad = tmp_path / "bad.toml"
+    text = C172X.read_text()
+    line = next(t for t in text.splitlines() if t.startswith("attitude_psd = "))
+    bad.write_text(text.replace(line, "attitude_psd = [1e-5, -1e-6, 0.0]"))
+    with pytest.raises(ConfigError) as info:
+        load_vehicle(bad)
+    assert f"{bad}: process_noise.attitude_psd: expected every entry >= 0" in str(info.value)
 
 
 def test_the_generated_accelerometer_has_the_x_channel() -> None:

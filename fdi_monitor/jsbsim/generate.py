@@ -85,6 +85,15 @@ ROT_SCALE_M: Final = 20.0
 #: How long a backlash error is allowed to persist in the actuator-position noise (see :func:`wind_psd`).
 BACKLASH_HOLD_S: Final = 0.1
 ROT_SIGMA_RAD_S: Final = 0.06
+#: The Euler kinematics' linearisation error. The phi' theta' psi' rows of A are the kinematics at the
+#: trim attitude (phi' = p + tan(theta_0) r, ...); away from it they miss the products of the attitude's
+#: excursion from the trim with the body rates: phi' by ~ d_theta r, theta' by ~ d_phi r, psi' by
+#: ~ d_phi q. Carried as white noise of that rate error's variance over the rotational turbulence's
+#: correlation time tau (:func:`attitude_psd`). Excursions measured on the c172x's nominal flight in
+#: moderate turbulence (benchmarks.jsbsim_montecarlo, a 2 m/s climb): pitch 0.04-0.15 rad above the
+#: trim's (the throttle at its stop, the speed 2-3 m/s down), bank 0.027 rad (1 sigma).
+EULER_PITCH_EXCURSION_RAD: Final = 0.1
+EULER_BANK_EXCURSION_RAD: Final = 0.03
 #: Wind states: first-order Gauss-Markov with the Dryden scale length above 2000 ft (MIL-F-8785C:
 #: L = 1750 ft), time constant L / V, driven by white noise of this PSD: measured, JSBSim's moderate
 #: (severity 4) turbulence moves the wind by about 0.19 m/s (1 sigma) per 10 ms step in each axis.
@@ -293,6 +302,19 @@ def wind_psd(record: dict[str, Any]) -> tuple[float, ...]:
     return (WIND_PSD, WIND_PSD, WIND_PSD, rot, rot, rot, *act)
 
 
+def attitude_psd(record: dict[str, Any]) -> tuple[float, float, float]:
+    """White-noise PSD on ``phi' theta' psi'`` ((rad/s)^2/Hz) for the Euler kinematics' linearisation
+    error: ``2 (excursion x ROT_SIGMA_RAD_S)^2 tau``, tau = ROT_SCALE_M / V (the body rates follow the
+    rotational turbulence, and decorrelate with it)."""
+    trim = TrimPoint(**record["trim"])
+    tau_s = ROT_SCALE_M / float(np.linalg.norm(trim.v_level_mps))
+
+    def psd(excursion_rad: float) -> float:
+        return 2.0 * (excursion_rad * ROT_SIGMA_RAD_S) ** 2 * tau_s
+
+    return (psd(EULER_PITCH_EXCURSION_RAD), psd(EULER_BANK_EXCURSION_RAD), psd(EULER_BANK_EXCURSION_RAD))
+
+
 def sensor_rows(
     record: dict[str, Any], A: FloatArray, B: FloatArray
 ) -> dict[str, tuple[FloatArray, FloatArray, FloatArray]]:
@@ -428,6 +450,13 @@ def vehicle_text(aircraft: str, speed_kt: float, altitude_ft: float, record: dic
         "# is not taken for a failure.",
         f"velocity_psd = {_vec(VELOCITY_PSD)}   # (m/s^2)^2/Hz on u', v', w'",
         f"rate_psd = {_vec(RATE_PSD)}       # (rad/s^2)^2/Hz on p', q', r'",
+        f"attitude_psd = {_vec(attitude_psd(record))}   # (rad/s)^2/Hz on phi', theta', psi'",
+        "# [measured]: phi' theta' psi' are the Euler kinematics at the trim attitude; away from it they miss",
+        "# ~ d_theta r, d_phi r and d_phi q: 2 (d x sigma_rate)^2 tau, pitch excursion"
+        f" {EULER_PITCH_EXCURSION_RAD:g} rad, bank {EULER_BANK_EXCURSION_RAD:g} rad,",
+        f"# sigma_rate {ROT_SIGMA_RAD_S:g} rad/s, tau = {ROT_SCALE_M:g} m / V; excursions measured on the c172x's",
+        "# climb in moderate turbulence (without it its roll estimate lagged the truth by 1.5 AHRS sigma",
+        "# and the AHRS was declared channel:phi 6-24 times an hour of nominal flight).",
         f"disturbance_psd = {_vec(wind_psd(record))}",
         "# on ug' vg' wg' ((m/s^2)^2/Hz) [measured]: JSBSim's moderate turbulence moves the wind ~0.19 m/s per",
         "# 10 ms; the wind decays with tau = L / V, L = 1750 ft (MIL-F-8785C above 2000 ft). On pg' qg' rg'",

@@ -117,6 +117,9 @@ class VehicleSpec:
     state_names: tuple[str, ...] = STATES
     #: white-noise PSD driving each disturbance state (after the ten :data:`STATES`)
     disturbance_psd: tuple[float, ...] = ()
+    #: ``[process_noise] attitude_psd``: white noise on ``phi' theta' psi'`` (the Euler kinematics'
+    #: linearisation error away from the trim attitude; zero: the kinematics are exact, as the hover's)
+    attitude_psd: tuple[float, float, float] = (0.0, 0.0, 0.0)
     #: ``[actuators] floating_rad``: the absolute position each actuator takes when it fails floating
     #: (a JSBSim aircraft: zero deflection, throttle 0 = engine out); ``None``: its trim (no
     #: perturbation, the paper's zero-moment model, as the Eagle-Eye's)
@@ -413,12 +416,14 @@ def _assemble_matrix_form(spec: VehicleSpec, matrices: MatrixModel) -> VehicleMo
 
 
 def _process_noise(spec: VehicleSpec, n: int) -> FloatArray:
-    """The continuous process noise: the velocity and rate PSDs on their states' diagonal."""
+    """The continuous process noise: the velocity, rate and attitude PSDs on their states' diagonal."""
     Qc = np.zeros((n, n))
     for i, s in enumerate(("u", "v", "w")):
         Qc[_IX[s], _IX[s]] = spec.velocity_psd[i]
     for i, s in enumerate(("p", "q", "r")):
         Qc[_IX[s], _IX[s]] = spec.rate_psd[i]
+    for i, s in enumerate(("phi", "theta", "psi")):
+        Qc[_IX[s], _IX[s]] = spec.attitude_psd[i]
     return Qc
 
 

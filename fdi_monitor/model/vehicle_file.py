@@ -69,6 +69,13 @@ def _number(
     return number
 
 
+def _attitude_psd(noise: Mapping[str, object], problems: Problems) -> tuple[float, ...]:
+    """``process_noise.attitude_psd``: optional (absent: no process noise on the Euler angles)."""
+    if "attitude_psd" not in noise:
+        return (0.0, 0.0, 0.0)
+    return _vector(noise, "process_noise", "attitude_psd", 3, "phi', theta', psi'", problems, nonnegative=True)
+
+
 def _vector(
     table: Mapping[str, object],
     prefix: str,
@@ -235,9 +242,10 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
     mixing = _parse_mixing(mix.get("matrix"), primary, p)
 
     noise = _table(data, "process_noise", p)
-    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd"), p)
+    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd", "attitude_psd"), p)
     vel = _vector(noise, "process_noise", "velocity_psd", 3, "u', v', w'", p, nonnegative=True)
     rate = _vector(noise, "process_noise", "rate_psd", 3, "p', q', r'", p, nonnegative=True)
+    att = _attitude_psd(noise, p)
 
     sensors = _parse_sensors(_table(data, "sensors", p), base_rate, p)
     controller = _parse_controller(_table(data, "controller", p), p)
@@ -260,6 +268,7 @@ def parse_vehicle(data: Mapping[str, object], *, source: str) -> VehicleSpec:
         mixing=mixing,
         velocity_psd=(vel[0], vel[1], vel[2]),
         rate_psd=(rate[0], rate[1], rate[2]),
+        attitude_psd=(att[0], att[1], att[2]),
         sensors=sensors,
         controller=controller,
     )
@@ -407,9 +416,10 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
     B = _matrix(model, "model", "B", n, n_act, "d(state)/d(actuator), one row per state", p)
 
     noise = _table(data, "process_noise", p)
-    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd", "disturbance_psd"), p)
+    _unknown_keys(noise, "process_noise", ("velocity_psd", "rate_psd", "attitude_psd", "disturbance_psd"), p)
     vel = _vector(noise, "process_noise", "velocity_psd", 3, "u', v', w'", p, nonnegative=True)
     rate = _vector(noise, "process_noise", "rate_psd", 3, "p', q', r'", p, nonnegative=True)
+    att = _attitude_psd(noise, p)
     disturbance: tuple[float, ...] = ()
     if extra:
         disturbance = _vector(noise, "process_noise", "disturbance_psd", extra,
@@ -436,6 +446,7 @@ def _parse_matrix_form(data: Mapping[str, object], *, source: str) -> VehicleSpe
         mixing=tuple(tuple(1.0 if i == j else 0.0 for j in range(n_act)) for i in range(n_act)),
         velocity_psd=(vel[0], vel[1], vel[2]),
         rate_psd=(rate[0], rate[1], rate[2]),
+        attitude_psd=(att[0], att[1], att[2]),
         sensors=sensors,
         controller=controller,
         actuator_names=names,
