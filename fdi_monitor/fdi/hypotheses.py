@@ -147,6 +147,7 @@ def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: 
 def _sensor_row(
     m: int, config: FdiConfig, *, dead: FloatArray | None = None, factor: float = 1.0,
     frozen: FloatArray | None = None, biased: FloatArray | None = None, frozen_factor: FloatArray | None = None,
+    dead_factor: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """One sensor hypothesis's per-channel health, variance factor, frozen flags and bias flags: dead
     channels (``c0, C, D`` zeroed, noise at ``failed_variance_factor``), frozen ones (health 0, predict
@@ -154,7 +155,7 @@ def _sensor_row(
     h, f = np.ones(m), np.full(m, factor)
     if dead is not None:
         h[dead > 0] = 0.0
-        f[dead > 0] = config.failed_variance_factor
+        f[dead > 0] = config.failed_variance_factor if dead_factor is None else dead_factor[dead > 0]
     held = np.zeros(m) if frozen is None else frozen.astype(float)
     if frozen is not None:
         h[frozen > 0] = 0.0
@@ -183,10 +184,20 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         every = np.ones(m)
         one = [np.eye(m)[i] for i in range(m)]
         per_channel = m > 1
+        sigma2 = np.square(sensor.sigma)
+        r = sigma2 * config.channel_variance_scale(sensor.name, sensor.size)
+        # a dead channel's noise: failed_variance_factor of R, or of sigma^2 x fdi.failed_variance_scale
+        # where that names the sensor: its reading does not involve the model, so the model-error allowance
+        # need not widen it (the c172x's az, R = sigma^2 x 1000: a dead az read 0 +- 0.05 m/s^2 against a
+        # modelled sigma of 3.2 m/s^2, and bias:az, sigma 1.6 m/s^2 about the learnt offset, explained it
+        # better once its augmented filter had the offset). As a factor on R, which the kernels scale:
+        df = (config.failed_variance_factor * config.failed_channel_scale(sensor.name, m) * sigma2 / r
+              if sensor.name in dict(config.failed_variance_scale) else None)
         rows.append((NOMINAL, *_sensor_row(m, config)))
-        rows.append(("no_signal", *_sensor_row(m, config, dead=every)))
+        rows.append(("no_signal", *_sensor_row(m, config, dead=every, dead_factor=df)))
         if per_channel:
-            rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i])) for i, c in enumerate(sensor.channels))
+            rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i], dead_factor=df))
+                        for i, c in enumerate(sensor.channels))
         rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
         # a frozen channel repeats its previous reading: its variance is frozen_variance_factor of the
         # sensor's own noise sigma^2, not of the filter's R (measurement_variance_scale widens R for the
@@ -195,8 +206,6 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         # ~2 % of samples, and two such samples in a row declared it frozen); and a quantised reading
         # repeats by chance: at least the resolution's q^2 / (2 pi) (an exact repeat then scores
         # log(sqrt(2 pi S) / q) over nominal). As a factor on R, which the kernels scale:
-        sigma2 = np.square(sensor.sigma)
-        r = sigma2 * config.channel_variance_scale(sensor.name, sensor.size)
         q = config.resolution(sensor.name)
         ff = np.maximum(config.frozen_variance_factor * sigma2, q * q / (2.0 * np.pi)) / r
         rows.append(("stuck", *_sensor_row(m, config, frozen=every, frozen_factor=ff)))

@@ -55,6 +55,11 @@ class FdiConfig:
     #: (as the actuator bank's do): a gyro channel bias shows in the AHRS's innovations, not the gyro's
     #: (the pipeline suspends them while the actuator bank is not confidently nominal)
     cross_likelihoods: bool = True
+    #: sensor name -> the factor (one number, or one per channel) on the sensor's sigma^2 in a dead
+    #: channel's noise, ``failed_variance_factor x sigma^2 x this``, in place of its
+    #: ``measurement_variance_scale`` (the default: as wide as the filter's R): a dead channel's reading
+    #: does not involve the model, so the model-error allowance need not widen it
+    failed_variance_scale: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
 
     def variance_scale(self, sensor: str) -> float | tuple[float, ...]:
         """The factor on ``sensor``'s R: one number, or one per channel."""
@@ -66,6 +71,17 @@ class FdiConfig:
         scale = self.variance_scale(sensor)
         if isinstance(scale, tuple) and len(scale) != channels:
             raise ConfigError(f"fdi.measurement_variance_scale.{sensor}: expected one number or {channels} "
+                              f"(one per channel of the vehicle's {sensor}), got {len(scale)}")
+        return np.broadcast_to(np.asarray(scale, dtype=float), (channels,)).copy()
+
+    def failed_channel_scale(self, sensor: str, channels: int) -> NDArray[np.float64]:
+        """The factor on each of ``sensor``'s ``channels`` sigma^2 in a dead channel's noise
+        (``failed_variance_scale``, else its :meth:`channel_variance_scale`)."""
+        scale = dict(self.failed_variance_scale).get(sensor)
+        if scale is None:
+            return self.channel_variance_scale(sensor, channels)
+        if isinstance(scale, tuple) and len(scale) != channels:
+            raise ConfigError(f"fdi.failed_variance_scale.{sensor}: expected one number or {channels} "
                               f"(one per channel of the vehicle's {sensor}), got {len(scale)}")
         return np.broadcast_to(np.asarray(scale, dtype=float), (channels,)).copy()
 
@@ -244,7 +260,8 @@ def _numbers(
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
         if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
-                   "frozen_resolution", "actuator_recovery_rates_per_h", "cross_likelihoods") and section == "fdi":
+                   "frozen_resolution", "actuator_recovery_rates_per_h", "cross_likelihoods",
+                   "failed_variance_scale") and section == "fdi":
             continue
         if key not in rules:
             problems.lines.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -264,22 +281,23 @@ def _numbers(
 
 def _channel_scales(
     raw: object, source: str, sensors: Sequence[str] | Mapping[str, Sequence[str]], problems: Problems,
+    key: str = "measurement_variance_scale",
 ) -> tuple[tuple[str, float | tuple[float, ...]], ...]:
-    """``fdi.measurement_variance_scale``: ``<sensor> = number > 0`` or a list of them, one per channel
-    (its length checked when ``sensors`` maps each sensor to its channels)."""
-    path = f"{source}: fdi.measurement_variance_scale"
+    """``fdi.measurement_variance_scale`` (or ``fdi.<key>``): ``<sensor> = number > 0`` or a list of them,
+    one per channel (its length checked when ``sensors`` maps each sensor to its channels)."""
+    path = f"{source}: fdi.{key}"
     if not isinstance(raw, Mapping):
         problems.lines.append(f"{path}: expected a table of sensor = positive number, got {raw!r}")
         return ()
     lists = {k: v for k, v in raw.items() if isinstance(v, list)}
     out: list[tuple[str, float | tuple[float, ...]]] = list(_variance_scales(
-        {k: v for k, v in raw.items() if k not in lists}, source, tuple(sensors), problems))
+        {k: v for k, v in raw.items() if k not in lists}, source, tuple(sensors), problems, key))
     for name, value in lists.items():
         channels = sensors.get(name) if isinstance(sensors, Mapping) else None
         n = len(channels) if channels is not None else len(value)
         each = f"one per channel: {', '.join(channels)}" if channels is not None else "one per channel"
         if name not in sensors:
-            _variance_scales({name: 1.0}, source, tuple(sensors), problems)   # the unknown-sensor message
+            _variance_scales({name: 1.0}, source, tuple(sensors), problems, key)   # the unknown-sensor message
         elif not (len(value) == n and value and all(
                 is_number(v) and not isinstance(v, bool) and float(v) > 0 for v in value)):
             problems.lines.append(f"{path}.{name}: expected a number > 0 or a list of {n} numbers > 0 ({each}), "
@@ -411,6 +429,10 @@ def parse_monitor_config(
             cross = value
         else:
             problems.lines.append(f"{source}: fdi.cross_likelihoods: expected true or false, got {value!r}")
+    failed: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
+    if isinstance(raw_fdi, Mapping) and "failed_variance_scale" in raw_fdi:
+        failed = _channel_scales(raw_fdi["failed_variance_scale"], source, sensors, problems,
+                                 "failed_variance_scale")
     scales: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _channel_scales(raw_fdi["measurement_variance_scale"], source, sensors, problems)
@@ -427,7 +449,8 @@ def parse_monitor_config(
     problems.raise_if_any()
     return MonitorConfig(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
-                      frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross),
+                      frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross,
+                      failed_variance_scale=failed),
         decision=DecisionConfig(**decision),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
