@@ -53,8 +53,9 @@ def test_a_dead_channel_takes_the_sensor_noise_where_the_key_names_it(tmp_path: 
     assert before[accel.index].channel_variance is not None
     np.testing.assert_array_equal(before[accel.index].channel_variance[labels.index("no_signal")],
                                   np.full(3, plain.fdi.failed_variance_factor))
+    named = dict(config.fdi.failed_variance_scale)
     for b0, b1 in zip(before, after, strict=True):
-        if b0.sensor_index is not None and b0.sensor_index != accel.index:
+        if b0.sensor_index is not None and model.sensors[b0.sensor_index].name not in named:
             np.testing.assert_array_equal(b0.channel_variance, b1.channel_variance)
 
 
