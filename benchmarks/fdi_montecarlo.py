@@ -719,8 +719,9 @@ def main(argv: Sequence[str] | None = None) -> str:
     chosen = list(enumerate(every_case))
     if args.only:
         chosen = [(i, c) for i, c in chosen if any(c.name.startswith(o) for o in args.only)]
-    if args.quick:
-        chosen = [(i, c) for i, c in chosen if c.name in ("sensor:air_data no_signal", "actuator:lon_L floating")]
+    if args.quick:  # the smoke test's two cases, numbered 0 and 1 as they always were (its seeds and onsets)
+        chosen = list(enumerate(c for _, c in chosen if c.name in ("sensor:air_data no_signal",
+                                                                    "actuator:lon_L floating")))
     cases = tuple(c for _, c in chosen)
     specs = make_runs(cases, args.seeds, args.duration, args.nominal_hours, args.nominal_run_s,
                       numbers=[i for i, _ in chosen])
