@@ -143,27 +143,6 @@ def mix_fresh_bias(bias: A, bias_cov: A, cross: A, mask: A, carriers: I, first: 
 
 
 @jit
-def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
-    """Posterior mixture of one bank: ``xm = sum mu_i x_i``, ``Pm = sum mu_i (P_i + d_i d_i')``
-    (layout: the model axis last, as :func:`predict`)."""
-    size = log_mu.shape[0]
-    n = x.shape[0]
-    mu = np.exp(log_mu)
-    for a in range(n):
-        acc = 0.0
-        for i in range(size):
-            acc += mu[i] * x[a, first + i]
-        xm[a] = acc
-    for a in range(n):
-        for b in range(a, n):
-            acc = 0.0
-            for i in range(size):
-                acc += mu[i] * (P[a, b, first + i] + (x[a, first + i] - xm[a]) * (x[b, first + i] - xm[b]))
-            Pm[a, b] = acc
-            Pm[b, a] = acc
-
-
-@jit
 def mixture_mean(x: A, first: int, log_mu: A, xm: A) -> None:
     """:func:`mixture`'s ``xm`` alone (the same sums), without the covariance."""
     size = log_mu.shape[0]
@@ -174,6 +153,23 @@ def mixture_mean(x: A, first: int, log_mu: A, xm: A) -> None:
         for i in range(size):
             acc += mu[i] * x[a, first + i]
         xm[a] = acc
+
+
+@jit
+def mixture(x: A, P: A, first: int, log_mu: A, xm: A, Pm: A) -> None:
+    """Posterior mixture of one bank: ``xm = sum mu_i x_i``, ``Pm = sum mu_i (P_i + d_i d_i')``
+    (layout: the model axis last, as :func:`predict`)."""
+    size = log_mu.shape[0]
+    n = x.shape[0]
+    mixture_mean(x, first, log_mu, xm)
+    mu = np.exp(log_mu)
+    for a in range(n):
+        for b in range(a, n):
+            acc = 0.0
+            for i in range(size):
+                acc += mu[i] * (P[a, b, first + i] + (x[a, first + i] - xm[a]) * (x[b, first + i] - xm[b]))
+            Pm[a, b] = acc
+            Pm[b, a] = acc
 
 
 #: mixing weights below this are left out of a mixed estimate (the kept ones renormalised): with 36
