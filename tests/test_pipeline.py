@@ -461,3 +461,32 @@ def test_partial_failures_are_named_on_time_and_nothing_else(
     if fault.mode == "loss":
         assert declared[0].effectiveness is not None and abs(declared[0].effectiveness - 0.5) < 0.15
         assert declared[0].as_dict()["effectiveness"] == pytest.approx(declared[0].effectiveness, abs=1e-6)
+
+
+def test_a_declared_dead_channel_explains_another_sensors_drift(model: VehicleModel) -> None:
+    """A declared gyro ``channel:q`` (a drift mode: its wrong q readings drift the shared pitch) makes the
+    AHRS bank's drift modes (``channel:theta``, ``bias``, ``noisy``) count as its nominal for the
+    decisions, while a frozen or silent AHRS (``stuck``, ``no_signal``) still shows; a gyro declared
+    ``stuck`` (not a drift mode) explains nothing."""
+    pipe = FdiPipeline(model, MonitorConfig())
+    names = [b.name for b in pipe.imm.sensor_banks]
+    gyro, ahrs = names.index("sensor:gyro"), names.index("sensor:ahrs")
+    ahrs_labels = [h.label for h in pipe.imm.sensor_banks[ahrs].hypotheses]
+    theta, dead = ahrs_labels.index("channel:theta"), ahrs_labels.index("no_signal")
+    log_mu = np.full(len(ahrs_labels), math.log(1e-9))
+    log_mu[theta] = math.log(0.95)
+    log_mu[0] = math.log(0.05)
+    pipe.imm.log_mu[ahrs][:] = log_mu
+    assert not pipe._explained(ahrs, 0.0)
+    for mode, explains in (("channel:q", True), ("stuck", False)):
+        d = pipe.decisions[gyro]
+        d.declared = [h.label for h in pipe.imm.sensor_banks[gyro].hypotheses].index(mode)
+        d.mode = mode
+        pipe._refresh_explanations()
+        assert pipe._explained(ahrs, 0.0) is explains, mode
+        view = pipe._decision_view(ahrs, 0.0)
+        if explains:
+            assert view is not None and view[theta] == 0.0 and view[0] == pytest.approx(1.0, abs=1e-6)
+            assert view[dead] > 0.0  # a silent AHRS is no drift: still its own
+        else:
+            assert view is None or view[theta] == pytest.approx(0.95)

@@ -49,6 +49,13 @@ class _SensorTrack:
     stale: bool = False
 
 
+def _drifts(mode: str) -> bool:
+    """A sensor failure mode whose wrong readings drift the shared states, so that the other sensors'
+    readings disagree with them: ``bias``, ``bias:<c>``, ``channel:<c>``, ``noisy`` (not ``stuck``,
+    ``no_signal``: those the filters stop using at once)."""
+    return mode.startswith(("bias", "channel:")) or mode == "noisy"
+
+
 class FdiPipeline:
     """Coupled IMM + decisions + staleness on vehicle time."""
 
@@ -256,15 +263,17 @@ class FdiPipeline:
                   else decision.evaluate_log(t, log_mu, hold=hold))
         if bank_index < len(self._bias_cleared_s) and events:
             for e in events:
-                if e.action == "cleared" and e.mode.startswith("bias"):
+                if e.action == "cleared" and _drifts(e.mode):
                     self._bias_cleared_s[bank_index] = e.t_s
             self._refresh_explanations()
         self.events.extend(events)
         return events
 
     def _explained(self, sensor: int, t_s: float | None = None) -> bool:
-        """Whether another sensor's declared bias explains drifts in ``sensor``'s readings: while a sensor
-        is declared biased, and for ``decision.bias_recovery_grace_s`` after, its bias estimate (learnt
+        """Whether another sensor's declared drift failure (bias, dead channel, noisy: :func:`_drifts`)
+        explains drifts in ``sensor``'s readings (a dead gyro q channel drifts the pitch the AHRS is
+        compared with: the AHRS's channel:theta was declared 0.03 s after the gyro's channel:q in the
+        soak), while it is declared and for ``decision.bias_recovery_grace_s`` after. A bias estimate (learnt
         against the other sensors, so never exact) leaves a residual that the shared states integrate
         (a gyro's rate residual drifts the attitude the AHRS is compared with), and that drift is its
         sensor's failure, not this one's: this sensor's bias, dead-channel and noisy hypotheses (the
@@ -281,7 +290,7 @@ class FdiPipeline:
         for other, d in enumerate(self.decisions[:-1]):
             if other == sensor:
                 continue
-            if d.declared is not None and (d.mode or "").startswith("bias"):
+            if d.declared is not None and _drifts(d.mode or ""):
                 return True
             if t - self._bias_cleared_s[other] < grace - _TICK_EPS:
                 return True
@@ -292,7 +301,7 @@ class FdiPipeline:
         biased (for ever while one is) or within ``bias_recovery_grace_s`` of one's clearing."""
         grace = self.config.decision.bias_recovery_grace_s
         until = max(self._bias_cleared_s) + grace
-        if any(d.declared is not None and (d.mode or "").startswith("bias") for d in self.decisions[:-1]):
+        if any(d.declared is not None and _drifts(d.mode or "") for d in self.decisions[:-1]):
             until = math.inf
         self._explain_until_s = until
 
