@@ -352,7 +352,7 @@ class CoupledImm:
         """Advance every model one base tick with the actuator command ``u`` (perturbation, rad)."""
         self._u_predicted = u
         _predict_step(*self._predict_head, np.asarray(u, dtype=np.float64), self.actuator_bank.first,
-                             self.log_mu[-1], self._act_pi, *self._predict_tail)
+                      self.log_mu[-1], self._act_pi, *self._predict_tail)
 
     # ------------------------------------------------------------------ update
     def update(self, sensor: int, t_s: float, z: FloatArray, u: FloatArray) -> None:

@@ -119,9 +119,8 @@ class FdiPipeline:
         self._floating_delta = model.actuators.floating_delta  # where a floating actuator sits (0: trim)
         # per sensor bank: the modes a residual drift of the shared states explains (bias, bias:<c>,
         # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
-        self._drift_modes = [np.array([h.label.startswith(("bias", "channel:")) or h.label == "noisy"
-                                       for h in b.hypotheses]) for b in self.imm.sensor_banks]
-        self._bias_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
+        self._drift_modes = [np.array([_drifts(h.label) for h in b.hypotheses]) for b in self.imm.sensor_banks]
+        self._drift_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
                             for b in self.imm.sensor_banks]
@@ -261,10 +260,10 @@ class FdiPipeline:
         mu = self._decision_view(bank_index, t)
         events = (decision.evaluate(t, mu, hold=hold) if mu is not None
                   else decision.evaluate_log(t, log_mu, hold=hold))
-        if bank_index < len(self._bias_cleared_s) and events:
+        if bank_index < len(self._drift_cleared_s) and events:
             for e in events:
                 if e.action == "cleared" and _drifts(e.mode):
-                    self._bias_cleared_s[bank_index] = e.t_s
+                    self._drift_cleared_s[bank_index] = e.t_s
             self._refresh_explanations()
         self.events.extend(events)
         return events
@@ -285,22 +284,22 @@ class FdiPipeline:
         ``t_s``: the current tick's time, if the caller has it."""
         t = self.t_s if t_s is None else t_s
         if t >= self._explain_until_s - _TICK_EPS:
-            return False  # the common case: no sensor is, or lately was, declared biased
+            return False  # the common case: no sensor is, or lately was, declared with a drift failure
         grace = self.config.decision.bias_recovery_grace_s
         for other, d in enumerate(self.decisions[:-1]):
             if other == sensor:
                 continue
             if d.declared is not None and _drifts(d.mode or ""):
                 return True
-            if t - self._bias_cleared_s[other] < grace - _TICK_EPS:
+            if t - self._drift_cleared_s[other] < grace - _TICK_EPS:
                 return True
         return False
 
     def _refresh_explanations(self) -> None:
-        """:meth:`_explained`'s shortcut, after a sensor's events: until when some sensor is declared
-        biased (for ever while one is) or within ``bias_recovery_grace_s`` of one's clearing."""
+        """:meth:`_explained`'s shortcut, after a sensor's events: until when some sensor is declared with
+        a drift failure (for ever while one is) or within ``bias_recovery_grace_s`` of one's clearing."""
         grace = self.config.decision.bias_recovery_grace_s
-        until = max(self._bias_cleared_s) + grace
+        until = max(self._drift_cleared_s) + grace
         if any(d.declared is not None and _drifts(d.mode or "") for d in self.decisions[:-1]):
             until = math.inf
         self._explain_until_s = until
