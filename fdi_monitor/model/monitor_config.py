@@ -15,6 +15,15 @@ from fdi_monitor.model.schema import Problems, is_number
 from fdi_monitor.model.vehicle import SENSOR_NAMES
 
 
+def _per_channel(scale: float | tuple[float, ...], key: str, sensor: str, channels: int) -> NDArray[np.float64]:
+    """``fdi.<key>.<sensor>`` (one number, or one per channel) as one factor per channel; a list of another
+    length raises :class:`ConfigError` (the file was checked against another vehicle)."""
+    if isinstance(scale, tuple) and len(scale) != channels:
+        raise ConfigError(f"fdi.{key}.{sensor}: expected one number or {channels} "
+                          f"(one per channel of the vehicle's {sensor}), got {len(scale)}")
+    return np.broadcast_to(np.asarray(scale, dtype=float), (channels,)).copy()
+
+
 @dataclass(frozen=True)
 class FdiConfig:
     sensor_failure_rate_per_h: float = 36.0
@@ -68,11 +77,7 @@ class FdiConfig:
     def channel_variance_scale(self, sensor: str, channels: int) -> NDArray[np.float64]:
         """The factor on each of ``sensor``'s ``channels`` R entries. Raises :class:`ConfigError` when a
         per-channel list has another length (the file was checked against another vehicle)."""
-        scale = self.variance_scale(sensor)
-        if isinstance(scale, tuple) and len(scale) != channels:
-            raise ConfigError(f"fdi.measurement_variance_scale.{sensor}: expected one number or {channels} "
-                              f"(one per channel of the vehicle's {sensor}), got {len(scale)}")
-        return np.broadcast_to(np.asarray(scale, dtype=float), (channels,)).copy()
+        return _per_channel(self.variance_scale(sensor), "measurement_variance_scale", sensor, channels)
 
     def failed_channel_scale(self, sensor: str, channels: int) -> NDArray[np.float64]:
         """The factor on each of ``sensor``'s ``channels`` sigma^2 in a dead channel's noise
@@ -80,10 +85,7 @@ class FdiConfig:
         scale = dict(self.failed_variance_scale).get(sensor)
         if scale is None:
             return self.channel_variance_scale(sensor, channels)
-        if isinstance(scale, tuple) and len(scale) != channels:
-            raise ConfigError(f"fdi.failed_variance_scale.{sensor}: expected one number or {channels} "
-                              f"(one per channel of the vehicle's {sensor}), got {len(scale)}")
-        return np.broadcast_to(np.asarray(scale, dtype=float), (channels,)).copy()
+        return _per_channel(scale, "failed_variance_scale", sensor, channels)
 
     def resolution(self, sensor: str) -> float:
         """The resolution of ``sensor``'s readings (0: unquantised)."""
