@@ -194,10 +194,10 @@ def test_the_hold_lasts_the_grace_after_the_bias_is_cleared(model: VehicleModel,
     d = pipe.decisions[gyro]
     d.declared, d.mode = None, None
     grace = config.decision.bias_recovery_grace_s
-    pipe._bias_cleared_s[gyro] = pipe.t_s - 0.5 * grace
+    pipe._drift_cleared_s[gyro] = pipe.t_s - 0.5 * grace
     pipe._refresh_explanations()
     assert pipe._explained(ahrs)
-    pipe._bias_cleared_s[gyro] = pipe.t_s - 1.01 * grace
+    pipe._drift_cleared_s[gyro] = pipe.t_s - 1.01 * grace
     pipe._refresh_explanations()
     assert not pipe._explained(ahrs)
     # a declared failure that is not a bias (a dead gyro) explains no drift
