@@ -12,7 +12,9 @@ turbulence. Every single failure: each sensor ``no_signal``, each channel ``chan
 engine out (``throttle`` floating). Each is flown ``--seeds`` times per turbulence level, with its own
 seed and an onset drawn uniformly in [4, 8] s, to the end of the ``--duration`` (15 s) run, cruise
 then a 2 m/s climb command from 3 s. Nominal flight for the false-declaration rate: ``--nominal-runs``
-runs of ``--nominal-run-s`` (120 s) per turbulence level, a 2 m/s climb from 10 s to 40 s, then level.
+runs of ``--nominal-run-s`` (120 s) per turbulence level, cruise with a climb: level to 10 s, a 2 m/s
+climb command from 10 s to ``--nominal-climb-end-s`` (40 s), then level again (the command ramps up and
+down over the controller's ``climb_ramp_s``).
 
 Each run feeds the same samples and commands to :class:`~fdi_monitor.fdi.pipeline.FdiPipeline` (with
 ``config/vehicles/c172x-monitor.toml``) and to :class:`benchmarks.baselines.ChiSquareGatedKf`.
@@ -144,7 +146,8 @@ def _pct(values: list[float], q: float) -> str:
     return f"{float(np.percentile(values, q)):.2f}"
 
 
-def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_run_s: float, wall_s: float) -> str:
+def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_run_s: float, wall_s: float,
+           nominal_climb_end_s: float = 40.0) -> str:
     lines = ["# JSBSim c172x: FDI Monte-Carlo (measured)", "",
              f"`.venv/bin/python -m benchmarks.jsbsim_montecarlo --seeds {seeds}` ({wall_s:.0f} s wall). Plant: JSBSim "
              "c172x, 100 kt / 3000 ft cruise then a 2 m/s climb command from 3 s, built-in FCS flying; "
@@ -209,7 +212,10 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
     lines.append("")
     nominal = [o for o in outcomes if o.case is None]
     if nominal:
+        climb = (f"a 2 m/s climb command from 10 s to {nominal_climb_end_s:g} s, level before and after"
+                 if nominal_climb_end_s < nominal_run_s else "a 2 m/s climb command from 10 s to the end")
         lines += ["## Nominal flight (false declarations)", "",
+                  f"Runs of {nominal_run_s:g} s: {climb}.", "",
                   "| turbulence | flight (h) | IMM declarations | per hour | peer declarations | per hour | "
                   "IMM declared targets |", "|---|---|---|---|---|---|---|"]
         for turb in ("light", "moderate"):
@@ -232,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=15.0)
     p.add_argument("--nominal-runs", type=int, default=15)
     p.add_argument("--nominal-run-s", type=float, default=120.0)
+    p.add_argument("--nominal-climb-end-s", type=float, default=40.0,
+                   help="end of the nominal runs' climb (from 10 s); a value past --nominal-run-s climbs to the end")
     p.add_argument("--turbulence", nargs="+", default=["light", "moderate"])
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--only", nargs="+", default=None, metavar="TEXT",
@@ -255,12 +263,13 @@ def main(argv: list[str] | None = None) -> int:
                 jobs.append((case, turb, seed, round(onset, 2), args.duration, failure_manoeuvre))
         for k in range(args.nominal_runs):
             jobs.append((None, turb, 90000 + k + (0 if turb == "light" else 500), None, args.nominal_run_s,
-                         Manoeuvre(climb_start_s=10.0, climb_rate_mps=2.0)))
+                         Manoeuvre(climb_start_s=10.0, climb_rate_mps=2.0, climb_end_s=args.nominal_climb_end_s)))
     started = time.perf_counter()
     with ProcessPoolExecutor(max_workers=args.jobs) as pool:
         outcomes = list(pool.map(_job, jobs, chunksize=4))
     wall = time.perf_counter() - started
     text = report(outcomes, seeds=args.seeds, duration_s=args.duration, nominal_run_s=args.nominal_run_s,
+                  nominal_climb_end_s=args.nominal_climb_end_s,
                   wall_s=wall)
     print(text)
     args.out.parent.mkdir(parents=True, exist_ok=True)

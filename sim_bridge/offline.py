@@ -55,7 +55,8 @@ def summary(sim: Simulation, rec: RunRecord) -> str:
     speed = np.abs(rec.x_true[:, [ix("u"), ix("v"), ix("w")]]).max()
     m = sim.scenario.manoeuvre
     ramp = model.spec.controller.climb_ramp_s
-    h_ref = np.array([climb_altitude_profile(t, m.climb_start_s, m.climb_rate_mps, ramp) for t in rec.t_s])
+    h_ref = np.array([climb_altitude_profile(t, m.climb_start_s, m.climb_rate_mps, ramp, m.climb_end_s)
+                      for t in rec.t_s])
     h_err = np.abs(rec.x_true[:, ix("h")] - h_ref).max()
     climb = -rec.x_true[:, ix("w")]
     tail = rec.t_s >= rec.t_s[-1] - 2.0

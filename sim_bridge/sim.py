@@ -143,7 +143,8 @@ class Simulation:
         """The hover-to-climb command at ``t_s`` (default: now)."""
         m = self.scenario.manoeuvre
         return climb_rate_command(
-            self.t_s if t_s is None else t_s, m.climb_start_s, m.climb_rate_mps, self._ctrl.climb_ramp_s
+            self.t_s if t_s is None else t_s, m.climb_start_s, m.climb_rate_mps, self._ctrl.climb_ramp_s,
+            m.climb_end_s
         )
 
     def actuate(

@@ -626,6 +626,22 @@ def test_climb_reference() -> None:
     np.testing.assert_allclose(numeric, exact, atol=1e-6)
 
 
+def test_climb_reference_with_an_end_levels_off_along_the_same_ramp() -> None:
+    """A climb that ends (the JSBSim benchmark's nominal cruise with a climb): level again from the end,
+    along the same ramp, and the altitude holds what the climb gained."""
+    assert climb_rate_command(4.0, 2.0, 2.5, 1.0, climb_end_s=5.0) == 2.5
+    assert climb_rate_command(5.5, 2.0, 2.5, 1.0, climb_end_s=5.0) == pytest.approx(1.25)
+    assert climb_rate_command(7.0, 2.0, 2.5, 1.0, climb_end_s=5.0) == 0.0
+    assert climb_altitude_profile(9.0, 2.0, 2.5, 1.0, climb_end_s=5.0) == pytest.approx(3.0 * 2.5)
+    t = np.linspace(0.0, 9.0, 9001)
+    rates = np.array([climb_rate_command(x, 2.0, 2.5, 1.0, 5.0) for x in t])
+    numeric = np.concatenate([[0.0], np.cumsum(0.5 * (rates[1:] + rates[:-1]) * np.diff(t))])
+    exact = np.array([climb_altitude_profile(x, 2.0, 2.5, 1.0, 5.0) for x in t])
+    np.testing.assert_allclose(numeric, exact, atol=1e-6)
+    with pytest.raises(ConfigError, match=r"^Manoeuvre\.climb_end_s: expected "):
+        Manoeuvre(climb_start_s=10.0, climb_rate_mps=2.0, climb_end_s=10.0)
+
+
 # --------------------------------------------------------------------------------------------------
 # Properties
 # --------------------------------------------------------------------------------------------------

@@ -3,7 +3,9 @@
 The manoeuvre (``[manoeuvre]`` of a scenario file) is a hover until ``climb_start_s``, then a climb
 at ``climb_rate_mps`` reached along a linear ramp of ``ramp_s`` (the vehicle file's
 ``[controller] climb_ramp_s``, so that the command is one an FCS can follow without saturating).
-The SITL's FCS, the MM-FTC (offline and live) and the control metrics all call these two functions.
+A manoeuvre with a ``climb_end_s`` (set by the benchmarks; scenario files have no such key) levels off
+there along the same ramp. The SITL's FCS, the MM-FTC (offline and live) and the control metrics all
+call these two functions.
 """
 
 from __future__ import annotations
@@ -11,8 +13,14 @@ from __future__ import annotations
 __all__ = ["climb_altitude_profile", "climb_rate_command"]
 
 
-def climb_rate_command(t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float) -> float:
-    """Hover until ``climb_start_s``, then a linear ramp to ``climb_rate_mps`` over ``ramp_s``."""
+def climb_rate_command(
+    t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float, climb_end_s: float | None = None
+) -> float:
+    """Hover until ``climb_start_s``, then a linear ramp to ``climb_rate_mps`` over ``ramp_s``; from
+    ``climb_end_s`` (if given) the same ramp back to 0."""
+    if climb_end_s is not None:
+        return (climb_rate_command(t_s, climb_start_s, climb_rate_mps, ramp_s)
+                - climb_rate_command(t_s, climb_end_s, climb_rate_mps, ramp_s))
     if t_s < climb_start_s:
         return 0.0
     if ramp_s <= 0.0:
@@ -20,8 +28,13 @@ def climb_rate_command(t_s: float, climb_start_s: float, climb_rate_mps: float, 
     return climb_rate_mps * min(1.0, (t_s - climb_start_s) / ramp_s)
 
 
-def climb_altitude_profile(t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float) -> float:
+def climb_altitude_profile(
+    t_s: float, climb_start_s: float, climb_rate_mps: float, ramp_s: float, climb_end_s: float | None = None
+) -> float:
     """Commanded altitude change (integral of :func:`climb_rate_command`), metres above the hover point."""
+    if climb_end_s is not None:
+        return (climb_altitude_profile(t_s, climb_start_s, climb_rate_mps, ramp_s)
+                - climb_altitude_profile(t_s, climb_end_s, climb_rate_mps, ramp_s))
     if t_s < climb_start_s:
         return 0.0
     tau = t_s - climb_start_s

@@ -324,7 +324,7 @@ class MonitorService:
         t = command.t_s
         m = self.options.manoeuvre
         ramp = self.model.spec.controller.climb_ramp_s
-        climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp)
+        climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp, m.climb_end_s)
         weights = self.pipeline.imm.controller_weights()
         u = ftc.step(self.pipeline.estimate(), climb, weights, t_s=t)
         self.outputs.control(t, self.model.actuators.normalise(u))

@@ -104,10 +104,14 @@ class Manoeuvre:
         Scenario time at which the vertical-rate command steps from 0 to ``climb_rate_mps``, s.
     climb_rate_mps
         Commanded climb rate after the step, m/s (positive up).
+    climb_end_s
+        Scenario time at which the command returns to 0 (level flight again); ``None``: the climb lasts
+        to the end. Set by the benchmarks (scenario files have no such key).
     """
 
     climb_start_s: float
     climb_rate_mps: float
+    climb_end_s: float | None = None
 
     def __post_init__(self) -> None:
         _require(
@@ -121,6 +125,12 @@ class Manoeuvre:
             "Manoeuvre.climb_rate_mps",
             f"a finite number with |value| <= {MAX_CLIMB_RATE_MPS:g}",
             self.climb_rate_mps,
+        )
+        _require(
+            self.climb_end_s is None or (math.isfinite(self.climb_end_s) and self.climb_end_s > self.climb_start_s),
+            "Manoeuvre.climb_end_s",
+            "None or a finite number > climb_start_s",
+            self.climb_end_s,
         )
 
 

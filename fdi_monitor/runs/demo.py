@@ -146,7 +146,7 @@ async def run_demo_async(
     m = scenario.manoeuvre
     trace = service.driver.trace(scenario.faults, controller="mm-ftc (live)")
     trace.events = list(service.events)
-    trace.climb_rate_cmd_mps = np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp)
+    trace.climb_rate_cmd_mps = np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp, m.climb_end_s)
                                          for x in trace.t_s])
     info: dict[str, object] = {
         "sitl_pid": proc.pid, "sitl_returncode": proc.returncode, "monitor_counters": dict(service.counters),

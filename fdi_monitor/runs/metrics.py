@@ -34,7 +34,8 @@ def control_metrics(model: VehicleModel, trace: RunTrace, manoeuvre: Manoeuvre) 
     after = trace.t_s >= onset
     ramp = model.spec.controller.climb_ramp_s
     profile = np.array([
-        climb_altitude_profile(t, manoeuvre.climb_start_s, manoeuvre.climb_rate_mps, ramp) for t in trace.t_s
+        climb_altitude_profile(t, manoeuvre.climb_start_s, manoeuvre.climb_rate_mps, ramp, manoeuvre.climb_end_s)
+        for t in trace.t_s
     ])
     attitude = float(np.degrees(np.max(np.abs(trace.x_true[:, [ix("phi"), ix("theta")]]))))
     speed = float(np.max(np.abs(trace.x_true[:, [ix("u"), ix("v"), ix("w")]])))
