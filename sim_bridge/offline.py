@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_monitor.control.reference import climb_altitude_profile
+from fdi_monitor.control.reference import manoeuvre_altitude
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.model.vehicle import FloatArray
@@ -55,8 +55,7 @@ def summary(sim: Simulation, rec: RunRecord) -> str:
     speed = np.abs(rec.x_true[:, [ix("u"), ix("v"), ix("w")]]).max()
     m = sim.scenario.manoeuvre
     ramp = model.spec.controller.climb_ramp_s
-    h_ref = np.array([climb_altitude_profile(t, m.climb_start_s, m.climb_rate_mps, ramp, m.climb_end_s)
-                      for t in rec.t_s])
+    h_ref = np.array([manoeuvre_altitude(m, t, ramp) for t in rec.t_s])
     h_err = np.abs(rec.x_true[:, ix("h")] - h_ref).max()
     climb = -rec.x_true[:, ix("w")]
     tail = rec.t_s >= rec.t_s[-1] - 2.0

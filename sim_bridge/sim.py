@@ -25,7 +25,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from fdi_monitor.control.lqr import design_lqr, lqr_control
-from fdi_monitor.control.reference import climb_rate_command
+from fdi_monitor.control.reference import manoeuvre_climb_rate
 from fdi_monitor.errors import ConfigError
 from fdi_monitor.fdi.samples import Sample
 from fdi_monitor.model.scenario import FaultSpec, Scenario
@@ -142,10 +142,7 @@ class Simulation:
     def climb_rate_cmd_mps(self, t_s: float | None = None) -> float:
         """The hover-to-climb command at ``t_s`` (default: now)."""
         m = self.scenario.manoeuvre
-        return climb_rate_command(
-            self.t_s if t_s is None else t_s, m.climb_start_s, m.climb_rate_mps, self._ctrl.climb_ramp_s,
-            m.climb_end_s
-        )
+        return manoeuvre_climb_rate(m, self.t_s if t_s is None else t_s, self._ctrl.climb_ramp_s)
 
     def actuate(
         self, external_command_rad: FloatArray | None = None, samples: tuple[Sample, ...] = ()

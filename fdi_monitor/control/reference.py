@@ -5,12 +5,15 @@ at ``climb_rate_mps`` reached along a linear ramp of ``ramp_s`` (the vehicle fil
 ``[controller] climb_ramp_s``, so that the command is one an FCS can follow without saturating).
 A manoeuvre with a ``climb_end_s`` (set by the benchmarks; scenario files have no such key) levels off
 there along the same ramp. The SITL's FCS, the MM-FTC (offline and live) and the control metrics all
-call these two functions.
+call these functions, through :func:`manoeuvre_climb_rate` and :func:`manoeuvre_altitude` where they hold
+a :class:`~fdi_monitor.model.scenario.Manoeuvre` (so that a field the manoeuvre gains reaches every one).
 """
 
 from __future__ import annotations
 
-__all__ = ["climb_altitude_profile", "climb_rate_command"]
+from fdi_monitor.model.scenario import Manoeuvre
+
+__all__ = ["climb_altitude_profile", "climb_rate_command", "manoeuvre_altitude", "manoeuvre_climb_rate"]
 
 
 def climb_rate_command(
@@ -43,3 +46,13 @@ def climb_altitude_profile(
     if tau < ramp_s:
         return 0.5 * climb_rate_mps * tau * tau / ramp_s
     return climb_rate_mps * (0.5 * ramp_s + (tau - ramp_s))
+
+
+def manoeuvre_climb_rate(m: Manoeuvre, t_s: float, ramp_s: float) -> float:
+    """:func:`climb_rate_command` of manoeuvre ``m`` at ``t_s``."""
+    return climb_rate_command(t_s, m.climb_start_s, m.climb_rate_mps, ramp_s, m.climb_end_s)
+
+
+def manoeuvre_altitude(m: Manoeuvre, t_s: float, ramp_s: float) -> float:
+    """:func:`climb_altitude_profile` of manoeuvre ``m`` at ``t_s``."""
+    return climb_altitude_profile(t_s, m.climb_start_s, m.climb_rate_mps, ramp_s, m.climb_end_s)

@@ -40,7 +40,7 @@ from typing import Any
 
 from fdi_monitor.control.ftc import MultipleModelController, design_gains
 from fdi_monitor.control.probe import DEFAULT_PROBE, make_probe
-from fdi_monitor.control.reference import climb_rate_command
+from fdi_monitor.control.reference import manoeuvre_climb_rate
 from fdi_monitor.errors import InputError
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.pipeline import FdiPipeline, warm_up
@@ -324,7 +324,7 @@ class MonitorService:
         t = command.t_s
         m = self.options.manoeuvre
         ramp = self.model.spec.controller.climb_ramp_s
-        climb = 0.0 if m is None else climb_rate_command(t, m.climb_start_s, m.climb_rate_mps, ramp, m.climb_end_s)
+        climb = 0.0 if m is None else manoeuvre_climb_rate(m, t, ramp)
         weights = self.pipeline.imm.controller_weights()
         u = ftc.step(self.pipeline.estimate(), climb, weights, t_s=t)
         self.outputs.control(t, self.model.actuators.normalise(u))

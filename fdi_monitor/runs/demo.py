@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fdi_monitor.control.reference import climb_rate_command
+from fdi_monitor.control.reference import manoeuvre_climb_rate
 from fdi_monitor.errors import ConfigError, LinkError
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.live.service import MonitorService, ServiceOptions
@@ -146,8 +146,7 @@ async def run_demo_async(
     m = scenario.manoeuvre
     trace = service.driver.trace(scenario.faults, controller="mm-ftc (live)")
     trace.events = list(service.events)
-    trace.climb_rate_cmd_mps = np.array([climb_rate_command(x, m.climb_start_s, m.climb_rate_mps, ramp, m.climb_end_s)
-                                         for x in trace.t_s])
+    trace.climb_rate_cmd_mps = np.array([manoeuvre_climb_rate(m, x, ramp) for x in trace.t_s])
     info: dict[str, object] = {
         "sitl_pid": proc.pid, "sitl_returncode": proc.returncode, "monitor_counters": dict(service.counters),
         "decoder_counters": dict(service.decoder.counters), "control_sent": service.counters["control_sent"],

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from fdi_monitor.control.reference import climb_altitude_profile
+from fdi_monitor.control.reference import manoeuvre_altitude
 from fdi_monitor.model.scenario import Manoeuvre
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.trace import RunTrace
@@ -33,10 +33,7 @@ def control_metrics(model: VehicleModel, trace: RunTrace, manoeuvre: Manoeuvre) 
     onset = min((f.start_s for f in trace.faults), default=0.0)
     after = trace.t_s >= onset
     ramp = model.spec.controller.climb_ramp_s
-    profile = np.array([
-        climb_altitude_profile(t, manoeuvre.climb_start_s, manoeuvre.climb_rate_mps, ramp, manoeuvre.climb_end_s)
-        for t in trace.t_s
-    ])
+    profile = np.array([manoeuvre_altitude(manoeuvre, t, ramp) for t in trace.t_s])
     attitude = float(np.degrees(np.max(np.abs(trace.x_true[:, [ix("phi"), ix("theta")]]))))
     speed = float(np.max(np.abs(trace.x_true[:, [ix("u"), ix("v"), ix("w")]])))
     return {
