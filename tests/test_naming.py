@@ -4,6 +4,7 @@ data can resolve while the mode is named counts as floating (fdi_monitor.fdi.dec
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -200,9 +201,83 @@ def test_the_hold_lasts_the_grace_after_the_bias_is_cleared(model: VehicleModel,
     pipe._drift_cleared_s[gyro] = pipe.t_s - 1.01 * grace
     pipe._refresh_explanations()
     assert not pipe._explained(ahrs)
-    # a declared failure that is not a bias (a dead gyro) explains no drift
+    # a declared failure that is not a drift (a dead gyro) explains the drifts only with "any-failure"
     _declare(pipe, "gyro", "no_signal")
-    assert not pipe._explained(ahrs)
+    assert pipe._explained(ahrs)
+    strict = FdiPipeline(model, replace(config, decision=replace(config.decision, drift_explained_by="sensor-drift")))
+    _declare(strict, "gyro", "no_signal")
+    assert not strict._explained(ahrs)
+
+
+def _declare_actuator(pipe: FdiPipeline, actuator: str, mode: str) -> None:
+    d = pipe.decisions[-1]
+    d.declared = [h.column for h in d.bank.hypotheses].index(f"actuator:{actuator}:{mode}")
+    d.mode = mode
+    pipe._refresh_explanations()
+
+
+def _hold_mass(pipe: FdiPipeline, bank: int, masses: dict[int, float]) -> None:
+    mu = np.full(pipe.imm.sensor_banks[bank].size, 1e-9)
+    for i, m in masses.items():
+        mu[i] = m
+    mu[0] = 1.0 - (mu.sum() - mu[0])
+    pipe.imm.log_mu[bank][:] = np.log(mu)
+
+
+@pytest.mark.parametrize("explained_by", ["sensor-drift", "any-failure"])
+def test_a_declared_actuator_failure_bars_the_sensors_drift_modes(
+        model: VehicleModel, config: MonitorConfig, explained_by: str) -> None:
+    """A stuck collective's model error drifts the air data (the soak's ``noisy`` mid-fault): with
+    "any-failure" its declaration, and the grace after it clears, bar every sensor's drift modes from
+    being declared, while the target's mass still counts (a silent sensor, whose onset first splits its
+    mass with the drift modes, is declared as soon as ``no_signal`` leads); with "sensor-drift" nothing
+    an actuator does explains a sensor's drift."""
+    pipe = FdiPipeline(model, replace(config, decision=replace(config.decision, drift_explained_by=explained_by)))
+    pipe.imm.learning = True  # past the warm-up
+    names = [b.name for b in pipe.imm.sensor_banks]
+    air = names.index("sensor:air_data")
+    labels = [h.label for h in pipe.imm.sensor_banks[air].hypotheses]
+    noisy, dead = labels.index("noisy"), labels.index("no_signal")
+    pipe.k = 1000  # 10 s
+    assert not pipe._explained(air)
+    _declare_actuator(pipe, "coll_R", "stuck")
+    bars = explained_by == "any-failure"
+    assert all(pipe._explained(i) is bars for i in range(len(names)))
+    # noisy holds 0.95 for twice the weak confirmation: declared only when nothing explains it
+    _hold_mass(pipe, air, {noisy: 0.95})
+    steps = round(2 * config.decision.declare_weak_confirm_s / model.dt_s)
+    for _ in range(steps):
+        pipe.k += 1
+        events = pipe._evaluate(air, pipe.t_s)
+        if events:
+            break
+    if bars:
+        assert events == [] and pipe.decisions[air].declared is None
+        # the same mass, now with no_signal leading: declared at once (the target has waited long enough)
+        _hold_mass(pipe, air, {noisy: 0.15, dead: 0.8})
+        pipe.k += 1
+        events = pipe._evaluate(air, pipe.t_s)
+        assert [(e.action, e.mode) for e in events] == [("declared", "no_signal")]
+    else:
+        assert [(e.action, e.target, e.mode) for e in events] == [("declared", "sensor:air_data", "noisy")]
+        return
+    # the actuator cleared through its bank's own decision: the bar lasts the grace from that event
+    ab = pipe.imm.log_mu[-1]
+    ab[:] = math.log(1e-12)
+    ab[0] = 0.0
+    grace = config.decision.bias_recovery_grace_s
+    t0 = pipe.t_s
+    for _ in range(round(config.decision.clear_confirm_s / model.dt_s) + 1):
+        pipe.k += 1
+        pipe._evaluate(len(pipe.decisions) - 1, pipe.t_s)
+    assert pipe.decisions[-1].declared is None and pipe.decisions[-1].last_cleared_s >= t0
+    gps = names.index("sensor:gps")
+    assert pipe._explained(gps)  # the air data's declared failure bars the others' drift modes too
+    pipe.decisions[air].declared, pipe.decisions[air].mode = None, None
+    pipe._refresh_explanations()
+    assert pipe._explained(gps)  # the actuator's grace
+    pipe.k += round(1.01 * grace / model.dt_s)
+    assert not pipe._explained(gps)
 
 
 def test_a_whole_gyro_bias_is_not_blamed_on_the_ahrs() -> None:

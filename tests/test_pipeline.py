@@ -16,7 +16,7 @@ from fdi_monitor.config import load_monitor_config, load_scenario
 from fdi_monitor.errors import FdiError, InputError
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
-from fdi_monitor.model.monitor_config import FdiConfig, MonitorConfig
+from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig, MonitorConfig
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.simulate import run_simulation
@@ -463,12 +463,16 @@ def test_partial_failures_are_named_on_time_and_nothing_else(
         assert declared[0].as_dict()["effectiveness"] == pytest.approx(declared[0].effectiveness, abs=1e-6)
 
 
-def test_a_declared_dead_channel_explains_another_sensors_drift(model: VehicleModel) -> None:
+@pytest.mark.parametrize("explained_by", ["sensor-drift", "any-failure"])
+def test_a_declared_dead_channel_explains_another_sensors_drift(model: VehicleModel, explained_by: str) -> None:
     """A declared gyro ``channel:q`` (a drift mode: its wrong q readings drift the shared pitch) makes the
     AHRS bank's drift modes (``channel:theta``, ``bias``, ``noisy``) count as its nominal for the
-    decisions, while a frozen or silent AHRS (``stuck``, ``no_signal``) still shows; a gyro declared
-    ``stuck`` (not a drift mode) explains nothing."""
-    pipe = FdiPipeline(model, MonitorConfig())
+    decisions, while a frozen or silent AHRS (``stuck``, ``no_signal``) still shows. A gyro declared
+    ``stuck`` (not a drift mode) leaves the view as it is; with ``drift_explained_by = "any-failure"`` it
+    bars the AHRS's drift modes from being declared instead (tests/test_naming.py)."""
+    from fdi_monitor.fdi.pipeline import _BY_DRIFT, _BY_FAILURE, _UNEXPLAINED
+
+    pipe = FdiPipeline(model, MonitorConfig(decision=DecisionConfig(drift_explained_by=explained_by)))
     names = [b.name for b in pipe.imm.sensor_banks]
     gyro, ahrs = names.index("sensor:gyro"), names.index("sensor:ahrs")
     ahrs_labels = [h.label for h in pipe.imm.sensor_banks[ahrs].hypotheses]
@@ -477,15 +481,17 @@ def test_a_declared_dead_channel_explains_another_sensors_drift(model: VehicleMo
     log_mu[theta] = math.log(0.95)
     log_mu[0] = math.log(0.05)
     pipe.imm.log_mu[ahrs][:] = log_mu
-    assert not pipe._explained(ahrs, 0.0)
-    for mode, explains in (("channel:q", True), ("stuck", False)):
+    assert pipe._explanation(ahrs, 0.0) == _UNEXPLAINED and not pipe._explained(ahrs, 0.0)
+    by_stuck = _BY_FAILURE if explained_by == "any-failure" else _UNEXPLAINED
+    for mode, explanation in (("channel:q", _BY_DRIFT), ("stuck", by_stuck)):
         d = pipe.decisions[gyro]
         d.declared = [h.label for h in pipe.imm.sensor_banks[gyro].hypotheses].index(mode)
         d.mode = mode
         pipe._refresh_explanations()
-        assert pipe._explained(ahrs, 0.0) is explains, mode
+        assert pipe._explanation(ahrs, 0.0) == explanation, mode
+        assert pipe._explained(ahrs, 0.0) is (explanation != _UNEXPLAINED)
         view = pipe._decision_view(ahrs, 0.0)
-        if explains:
+        if explanation == _BY_DRIFT:
             assert view is not None and view[theta] == 0.0 and view[0] == pytest.approx(1.0, abs=1e-6)
             assert view[dead] > 0.0  # a silent AHRS is no drift: still its own
         else:

@@ -205,16 +205,20 @@ class BankDecision:
         confirmation: the bank already believes the failure has ended."""
         return self.declared is not None and self._clear_since is not None
 
-    def evaluate_log(self, t_s: float, log_mu: NDArray[np.float64], *, hold: bool = False) -> list[Event]:
+    def evaluate_log(self, t_s: float, log_mu: NDArray[np.float64], *, hold: bool = False,
+                     barred: NDArray[np.bool_] | None = None) -> list[Event]:
         """:meth:`evaluate` on log-probabilities, without the exponentials in the common case."""
         if self.declared is None and log_mu[0] > self._log_quiet:
             self._candidate = None
             return []
-        return self.evaluate(t_s, np.exp(log_mu), hold=hold)
+        return self.evaluate(t_s, np.exp(log_mu), hold=hold, barred=barred)
 
-    def evaluate(self, t_s: float, mu: NDArray[np.float64], *, hold: bool = False) -> list[Event]:
+    def evaluate(self, t_s: float, mu: NDArray[np.float64], *, hold: bool = False,
+                 barred: NDArray[np.bool_] | None = None) -> list[Event]:
         """The events of this evaluation. With ``hold``, no new target is declared and none is being
-        confirmed (a candidate starts afresh once the hold ends); clearing and mode changes go on."""
+        confirmed (a candidate starts afresh once the hold ends); clearing and mode changes go on. With
+        ``barred`` (one flag per hypothesis), a new target whose leading mode is barred is not declared
+        meanwhile (its mass still counts: it is declared as soon as an unbarred mode leads)."""
         cfg = self.config
         eps = _EPS
         if self.declared is None and 1.0 - float(mu[0]) < cfg.declare_probability - eps:
@@ -240,7 +244,7 @@ class BankDecision:
                              else cfg.declare_confirm_s)
                 if mass < cfg.declare_strong_probability - eps:
                     confirm_s = max(confirm_s, cfg.declare_weak_confirm_s)
-                if waited >= confirm_s - eps and settled:
+                if waited >= confirm_s - eps and settled and (barred is None or not barred[member]):
                     if declared is not None:
                         events.append(self._event(t_s, "cleared", declared, self.group_mass(mu, declared), mu))
                     events.append(self._event(t_s, "declared", member, mass, mu))

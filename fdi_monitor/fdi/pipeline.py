@@ -49,6 +49,10 @@ class _SensorTrack:
     stale: bool = False
 
 
+#: :meth:`FdiPipeline._explanation`'s answers
+_UNEXPLAINED, _BY_DRIFT, _BY_FAILURE = 0, 1, 2
+
+
 def _drifts(mode: str) -> bool:
     """A sensor failure mode whose wrong readings drift the shared states, so that the other sensors'
     readings disagree with them: ``bias``, ``bias:<c>``, ``channel:<c>``, ``noisy`` (not ``stuck``,
@@ -121,6 +125,9 @@ class FdiPipeline:
         # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
         self._drift_modes = [np.array([_drifts(h.label) for h in b.hypotheses]) for b in self.imm.sensor_banks]
         self._drift_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
+        # with decision.drift_explained_by "any-failure": when each bank's latest failure ended
+        self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
+        self._failure_cleared_s = [-math.inf] * len(self.decisions)
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
                             for b in self.imm.sensor_banks]
@@ -257,58 +264,94 @@ class FdiPipeline:
         # comes back)
         hold = bank_index < len(self.decisions) - 1 and self.decisions[-1].recovering
         # (the views only move mass to nominal or within a target, so the quiet shortcut stays exact)
-        mu = self._decision_view(bank_index, t)
-        events = (decision.evaluate(t, mu, hold=hold) if mu is not None
-                  else decision.evaluate_log(t, log_mu, hold=hold))
-        if bank_index < len(self._drift_cleared_s) and events:
+        sensor = bank_index < len(self._drift_cleared_s)
+        explanation = self._explanation(bank_index, t) if sensor else _UNEXPLAINED
+        mu = self._decision_view(bank_index, t, explanation)
+        barred = self._drift_modes[bank_index] if explanation == _BY_FAILURE else None
+        events = (decision.evaluate(t, mu, hold=hold, barred=barred) if mu is not None
+                  else decision.evaluate_log(t, log_mu, hold=hold, barred=barred))
+        if events:
             for e in events:
-                if e.action == "cleared" and _drifts(e.mode):
+                if e.action != "cleared":
+                    continue
+                if sensor and _drifts(e.mode):
                     self._drift_cleared_s[bank_index] = e.t_s
+                self._failure_cleared_s[bank_index] = e.t_s
             self._refresh_explanations()
         self.events.extend(events)
         return events
 
     def _explained(self, sensor: int, t_s: float | None = None) -> bool:
-        """Whether another sensor's declared drift failure (bias, dead channel, noisy: :func:`_drifts`)
-        explains drifts in ``sensor``'s readings (a dead gyro q channel drifts the pitch the AHRS is
-        compared with: the AHRS's channel:theta was declared 0.03 s after the gyro's channel:q in the
-        soak), while it is declared and for ``decision.bias_recovery_grace_s`` after. A bias estimate (learnt
-        against the other sensors, so never exact) leaves a residual that the shared states integrate
-        (a gyro's rate residual drifts the attitude the AHRS is compared with), and that drift is its
-        sensor's failure, not this one's: this sensor's bias, dead-channel and noisy hypotheses (the
-        ones a drift mimics; a frozen or silent sensor still shows) count as its nominal for the
-        decisions (:meth:`_decision_view`), and its bias hypotheses do not learn (``bias_allowed``).
-        Only the decisions are held, not the bank's belief: flooring the AHRS bank's drift modes made
-        its nominal trust the AHRS against the drifting rates, which then ruled out the gyro's own
-        (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade").
-        ``t_s``: the current tick's time, if the caller has it."""
+        """Whether another target's declared failure explains drifts in ``sensor``'s readings
+        (:meth:`_explanation`). ``t_s``: the current tick's time, if the caller has it."""
+        return self._explanation(sensor, t_s) != _UNEXPLAINED
+
+    def _explanation(self, sensor: int, t_s: float | None = None) -> int:
+        """What explains drifts in ``sensor``'s readings, while it is declared and for
+        ``decision.bias_recovery_grace_s`` after: ``_BY_DRIFT``, ``_BY_FAILURE`` or ``_UNEXPLAINED``.
+
+        * ``_BY_DRIFT``: another sensor's declared drift failure (bias, dead channel, noisy:
+          :func:`_drifts`). A dead gyro q channel drifts the pitch the AHRS is compared with (the AHRS's
+          channel:theta was declared 0.03 s after the gyro's channel:q in the soak). A bias estimate (learnt
+          against the other sensors, so never exact) leaves a residual that the shared states integrate
+          (a gyro's rate residual drifts the attitude the AHRS is compared with), and that drift is its
+          sensor's failure, not this one's: this sensor's bias, dead-channel and noisy hypotheses (the
+          ones a drift mimics; a frozen or silent sensor still shows) count as its nominal for the
+          decisions (:meth:`_decision_view`), and its bias hypotheses do not learn (``bias_allowed``).
+          Only the decisions are held, not the bank's belief: flooring the AHRS bank's drift modes made
+          its nominal trust the AHRS against the drifting rates, which then ruled out the gyro's own
+          (imperfect) bias estimate (benchmarks/results/partial_failures.md, "The bias cascade").
+        * ``_BY_FAILURE`` (with ``decision.drift_explained_by = "any-failure"``, the default): only some
+          other failure, an actuator's or a sensor's frozen or silent one. A stuck or weakened
+          collective's model error drifted the air data and GPS (declared ``noisy``, ``channel:ve``
+          mid-fault in the soak), and without the gyro's rates a roll that sits about zero made the
+          AHRS's dead roll channel a close rival of its nominal (``channel:phi`` during a frozen or dead
+          gyro). This sensor's drift modes are then not declared (they still count in its target's mass,
+          so a silent GPS whose onset first looks like a dead channel is declared as soon as
+          ``no_signal`` leads: paper-combined's GPS, half a second after the lon_L, on time), and its bias
+          hypotheses do not learn.
+
+        The price of both: a second, simultaneous drift failure is not declared while the first failure
+        is (a frozen or silent sensor still is)."""
         t = self.t_s if t_s is None else t_s
         if t >= self._explain_until_s - _TICK_EPS:
-            return False  # the common case: no sensor is, or lately was, declared with a drift failure
+            return _UNEXPLAINED  # the common case: no target is, or lately was, declared
         grace = self.config.decision.bias_recovery_grace_s
-        for other, d in enumerate(self.decisions[:-1]):
+        found = _UNEXPLAINED
+        n_sensors = len(self._drift_cleared_s)
+        for other, d in enumerate(self.decisions):
             if other == sensor:
                 continue
-            if d.declared is not None and _drifts(d.mode or ""):
-                return True
-            if t - self._drift_cleared_s[other] < grace - _TICK_EPS:
-                return True
-        return False
+            if other < n_sensors and ((d.declared is not None and _drifts(d.mode or ""))
+                                      or t - self._drift_cleared_s[other] < grace - _TICK_EPS):
+                return _BY_DRIFT
+            if self._any_failure_explains and (d.declared is not None
+                                               or t - self._failure_cleared_s[other] < grace - _TICK_EPS):
+                found = _BY_FAILURE
+        return found
 
     def _refresh_explanations(self) -> None:
-        """:meth:`_explained`'s shortcut, after a sensor's events: until when some sensor is declared with
-        a drift failure (for ever while one is) or within ``bias_recovery_grace_s`` of one's clearing."""
+        """:meth:`_explanation`'s shortcut, after a bank's events: until when some target is declared with a
+        failure that explains drifts (for ever while one is) or within ``bias_recovery_grace_s`` of one's
+        clearing."""
         grace = self.config.decision.bias_recovery_grace_s
         until = max(self._drift_cleared_s) + grace
         if any(d.declared is not None and _drifts(d.mode or "") for d in self.decisions[:-1]):
             until = math.inf
+        if self._any_failure_explains:
+            until = max(until, max(self._failure_cleared_s) + grace)
+            if any(d.declared is not None for d in self.decisions):
+                until = math.inf
         self._explain_until_s = until
 
-    def _decision_view(self, bank_index: int, t_s: float | None = None) -> FloatArray | None:
+    def _decision_view(self, bank_index: int, t_s: float | None = None,
+                       explanation: int | None = None) -> FloatArray | None:
         """The bank's posteriors as the decisions see them, or None when that is the posteriors
         themselves: a bias hypothesis whose bias is small (< ``bias_min_sigma``), or a loss whose
         grid effectiveness is above ``loss_max_effectiveness``, is within model error, not a failure,
-        and its mass counts as the nominal's. ``t_s``: the current tick's time, if the caller has it."""
+        and its mass counts as the nominal's; so do a sensor's drift modes that another sensor's drift
+        failure explains (:meth:`_explanation`). ``t_s``: the current tick's time, if the caller has it;
+        ``explanation``: :meth:`_explanation`'s, if the caller has it."""
         if bank_index == len(self.decisions) - 1:
             mu = np.exp(self.imm.log_mu[bank_index])
             # a stuck actuator held near its floating position (its trim, unless the vehicle file gives
@@ -333,7 +376,9 @@ class FdiPipeline:
                 mu[self._loss_rows[fold]] = 0.0
             return mu
         tolerated = self.imm.small_biases(bank_index, self.config.decision.bias_min_sigma)
-        if self._explained(bank_index, t_s):
+        if explanation is None:
+            explanation = self._explanation(bank_index, t_s)
+        if explanation == _BY_DRIFT:
             # another sensor's declared bias explains this sensor's drift (a frozen or silent sensor
             # still shows: no drift explains those)
             tolerated = tolerated | self._drift_modes[bank_index]

@@ -96,6 +96,10 @@ class FdiConfig:
         return dict(self.actuator_recovery_rates_per_h).get(actuator, self.actuator_recovery_rate_per_h)
 
 
+#: :attr:`DecisionConfig.drift_explained_by`'s values
+DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift")
+
+
 @dataclass(frozen=True)
 class DecisionConfig:
     declare_probability: float = 0.9
@@ -136,6 +140,11 @@ class DecisionConfig:
     #: (strong evidence decides fast, a brief excursion does not)
     declare_strong_probability: float = 0.99
     declare_weak_confirm_s: float = 0.2
+    #: which other declared failures explain a sensor's drift modes (bias, dead channel, noisy), which then
+    #: count as its nominal for the decisions: ``"any-failure"`` (any other sensor's or actuator's declared
+    #: failure, and for ``bias_recovery_grace_s`` after it clears) or ``"sensor-drift"`` (only another
+    #: sensor's declared drift failure)
+    drift_explained_by: str = "any-failure"
 
 
 @dataclass(frozen=True)
@@ -272,6 +281,8 @@ def _numbers(
         if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
                    "frozen_resolution", "actuator_recovery_rates_per_h", "cross_likelihoods",
                    "failed_variance_scale") and section == "fdi":
+            continue
+        if key == "drift_explained_by" and section == "decision":
             continue
         if key not in rules:
             problems.lines.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
@@ -447,6 +458,15 @@ def parse_monitor_config(
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _channel_scales(raw_fdi["measurement_variance_scale"], source, sensors, problems)
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
+    explained_by = DecisionConfig.drift_explained_by
+    raw_decision = data.get("decision")
+    if isinstance(raw_decision, Mapping) and "drift_explained_by" in raw_decision:
+        value = raw_decision["drift_explained_by"]
+        if value in DRIFT_EXPLANATIONS:
+            explained_by = value
+        else:
+            problems.lines.append(f"{source}: decision.drift_explained_by: expected one of "
+                                  f"{', '.join(repr(v) for v in DRIFT_EXPLANATIONS)}, got {value!r}")
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     probe = _numbers(data.get("probe"), "probe", _PROBE_RULES, source, problems)
@@ -466,7 +486,7 @@ def parse_monitor_config(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
                       frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross,
                       failed_variance_scale=failed),
-        decision=DecisionConfig(**decision),
+        decision=DecisionConfig(**decision, drift_explained_by=explained_by),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
         probe=ProbeConfig(**probe),
