@@ -128,10 +128,10 @@ class FdiPipeline:
         # with decision.drift_explained_by "any-failure": when each bank's latest failure ended
         self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
         self._failure_cleared_s = [-math.inf] * len(self.decisions)
+        self._refresh_explanations()  # nothing explains anything yet
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
                             for b in self.imm.sensor_banks]
-        self._explain_until_s = -math.inf  # no sensor explains another's drift from this time on
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -316,33 +316,26 @@ class FdiPipeline:
         t = self.t_s if t_s is None else t_s
         if t >= self._explain_until_s - _TICK_EPS:
             return _UNEXPLAINED  # the common case: no target is, or lately was, declared
-        grace = self.config.decision.bias_recovery_grace_s
-        found = _UNEXPLAINED
-        n_sensors = len(self._drift_cleared_s)
-        for other, d in enumerate(self.decisions):
-            if other == sensor:
-                continue
-            if other < n_sensors and ((d.declared is not None and _drifts(d.mode or ""))
-                                      or t - self._drift_cleared_s[other] < grace - _TICK_EPS):
-                return _BY_DRIFT
-            if self._any_failure_explains and (d.declared is not None
-                                               or t - self._failure_cleared_s[other] < grace - _TICK_EPS):
-                found = _BY_FAILURE
-        return found
+        if t < self._by_drift_until[sensor] - _TICK_EPS:
+            return _BY_DRIFT
+        if t < self._by_failure_until[sensor] - _TICK_EPS:
+            return _BY_FAILURE
+        return _UNEXPLAINED
 
     def _refresh_explanations(self) -> None:
-        """:meth:`_explanation`'s shortcut, after a bank's events: until when some target is declared with a
-        failure that explains drifts (for ever while one is) or within ``bias_recovery_grace_s`` of one's
-        clearing."""
+        """What :meth:`_explanation` reads, after a bank's events: per sensor, until when another sensor's
+        drift failure, or another target's failure, explains its drifts (for ever while one is declared,
+        else ``bias_recovery_grace_s`` after one's clearing), and until when any sensor's is."""
         grace = self.config.decision.bias_recovery_grace_s
-        until = max(self._drift_cleared_s) + grace
-        if any(d.declared is not None and _drifts(d.mode or "") for d in self.decisions[:-1]):
-            until = math.inf
-        if self._any_failure_explains:
-            until = max(until, max(self._failure_cleared_s) + grace)
-            if any(d.declared is not None for d in self.decisions):
-                until = math.inf
-        self._explain_until_s = until
+        drift = [math.inf if d.declared is not None and _drifts(d.mode or "") else cleared + grace
+                 for d, cleared in zip(self.decisions, self._drift_cleared_s, strict=False)]
+        failure = ([math.inf if d.declared is not None else cleared + grace
+                    for d, cleared in zip(self.decisions, self._failure_cleared_s, strict=True)]
+                   if self._any_failure_explains else [-math.inf] * len(self.decisions))
+        n = len(drift)
+        self._by_drift_until = [max((drift[o] for o in range(n) if o != s), default=-math.inf) for s in range(n)]
+        self._by_failure_until = [max(failure[o] for o in range(len(failure)) if o != s) for s in range(n)]
+        self._explain_until_s = max(max(drift), max(failure))
 
     def _decision_view(self, bank_index: int, t_s: float | None = None,
                        explanation: int | None = None) -> FloatArray | None:
