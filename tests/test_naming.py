@@ -315,38 +315,3 @@ def test_no_fold_once_the_bank_has_told_stuck_from_floating(model: VehicleModel,
         view = pipe._decision_view(len(pipe.decisions) - 1)
         assert view is not None
         assert bool(view[stuck] == 0.0) is folded, ratio
-
-
-# ------------------------------------------------------------------- a dead channel reading about zero
-
-
-def test_a_dead_channel_is_declared_only_away_from_the_zero_it_reads(
-        model: VehicleModel, config: MonitorConfig) -> None:
-    """The AHRS's pitch channel held at 0.995 ``channel:theta``: while the dead-channel model's own pitch
-    (the reading a healthy channel would give) sits within ``dead_channel_min_sigma`` of zero, the
-    readings cannot tell it from a healthy channel and it is not declared; 10 sigma away it is, at once.
-    With ``dead_channel_min_sigma = 0`` it is declared either way."""
-    for k, declared_near_zero in ((config.decision.dead_channel_min_sigma, False), (0.0, True)):
-        pipe = FdiPipeline(model, replace(config, decision=replace(config.decision, dead_channel_min_sigma=k)))
-        pipe.imm.learning = True
-        pipe.k = 1000
-        ahrs = next(i for i, b in enumerate(pipe.imm.sensor_banks) if b.name == "sensor:ahrs")
-        bank = pipe.imm.sensor_banks[ahrs]
-        theta = [h.label for h in bank.hypotheses].index("channel:theta")
-        m = bank.first + theta
-        _hold_mass(pipe, ahrs, {theta: 0.995})
-        state = model.state_index("theta")
-        sigma = math.sqrt(pipe.imm.P[m][state, state] + model.sensor("ahrs").sigma[1] ** 2)
-        pipe.imm.x[m][state] = 0.5 * sigma
-        assert pipe.imm.reading_separation(ahrs, np.array([theta]), np.array([1]))[0] == pytest.approx(0.5, rel=1e-9)
-        events = []
-        for _ in range(round(2 * config.decision.declare_weak_confirm_s / model.dt_s)):
-            pipe.k += 1
-            events += pipe._evaluate(ahrs, pipe.t_s)
-        assert bool(events) is declared_near_zero, k
-        if declared_near_zero:
-            continue
-        pipe.imm.x[m][state] = -10.0 * sigma
-        pipe.k += 1
-        events = pipe._evaluate(ahrs, pipe.t_s)
-        assert [(e.action, e.target, e.mode) for e in events] == [("declared", "sensor:ahrs", "channel:theta")]

@@ -266,23 +266,6 @@ class CoupledImm:
         w[0] = 1.0 - w[1:].sum()
         return w
 
-    def reading_separation(self, sensor: int, models: NDArray[np.intp], channels: NDArray[np.intp]) -> FloatArray:
-        """For each pair ``(models[k], channels[k])`` (``models`` bank-relative, of ``sensor``'s bank): how far
-        the channel's healthy reading, as that model predicts it, lies from zero (the reading of a dead
-        channel), in sigmas of that prediction: ``|c0 + C x + D u| / sqrt(C P C' + r)`` with the model's
-        own state and effective input (``P``'s upper triangle, as the kernels keep it)."""
-        first = self.sensor_banks[sensor].first
-        out = np.empty(len(models))
-        C, c0, D, r = self._C[sensor], self._c0[sensor], self._D[sensor], self._r[sensor]
-        for k, (mb, c) in enumerate(zip(models, channels, strict=True)):
-            m = int(self.alias[first + int(mb)])
-            row = C[c]
-            P = np.triu(self._Ps[:, :, m])
-            P = P + P.T - np.diag(np.diag(P))
-            y = float(c0[c] + row @ self._xs[:, m] + D[c] @ self._u_eff_s[:, m])
-            out[k] = abs(y) / math.sqrt(float(row @ P @ row) + float(r[c]))
-        return out
-
     def small_biases(self, sensor: int, min_sigma: float) -> NDArray[np.bool_]:
         """Which of the sensor's bank hypotheses are bias hypotheses whose every estimated bias is below
         ``min_sigma`` of its channel's (filter) sigma: an offset too small to call a failure."""

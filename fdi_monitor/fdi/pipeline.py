@@ -129,20 +129,9 @@ class FdiPipeline:
         self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
         self._failure_cleared_s = [-math.inf] * len(self.decisions)
         self._refresh_explanations()  # nothing explains anything yet
-        # per sensor bank: its dead-channel hypotheses (bank-relative) and their channels, for the
-        # separation bar (decision.dead_channel_min_sigma)
-        self._dead_rows: list[NDArray[np.intp]] = []
-        self._dead_channels: list[NDArray[np.intp]] = []
-        for b in self.imm.sensor_banks:
-            names = model.sensors[b.sensor_index or 0].channels
-            rows = [k for k, h in enumerate(b.hypotheses) if h.label.startswith("channel:")]
-            self._dead_rows.append(np.array(rows, dtype=np.intp))
-            self._dead_channels.append(np.array([names.index(b.hypotheses[k].label.partition(":")[2]) for k in rows],
-                                                dtype=np.intp))
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
                             for b in self.imm.sensor_banks]
-        self._log_bias_half = [math.log(0.5 / max(int(m.sum()), 1)) - 1e-9 for m in self._bias_modes]
         self._t0: float | None = None
         self.k = 0
         self._u = np.zeros(model.n_actuators)       # applied over the period that ended at the current tick
@@ -279,8 +268,6 @@ class FdiPipeline:
         explanation = self._explanation(bank_index, t) if sensor else _UNEXPLAINED
         mu = self._decision_view(bank_index, t, explanation)
         barred = self._drift_modes[bank_index] if explanation == _BY_FAILURE else None
-        if sensor and decision.declared is None:
-            barred = self._weakly_separated(bank_index, barred)
         events = (decision.evaluate(t, mu, hold=hold, barred=barred) if mu is not None
                   else decision.evaluate_log(t, log_mu, hold=hold, barred=barred))
         if events:
@@ -293,24 +280,6 @@ class FdiPipeline:
             self._refresh_explanations()
         self.events.extend(events)
         return events
-
-    def _weakly_separated(self, sensor: int, barred: NDArray[np.bool_] | None) -> NDArray[np.bool_] | None:
-        """``barred`` with the sensor's dead channels whose healthy reading, as their own model predicts
-        it, lies within ``decision.dead_channel_min_sigma`` of the zero a dead channel reads: the data
-        cannot tell such a channel from a healthy one that reads about zero, and the IMM's prior re-arms
-        its hypothesis every tick, so it gathers chance evidence (seed 6 of the soak: the AHRS's pitch
-        channel declared dead while the true pitch sat 1.4 sigma from zero and four of thirteen readings
-        fell 2.7-3.1 sigma low)."""
-        k = self.config.decision.dead_channel_min_sigma
-        rows = self._dead_rows[sensor]
-        if k <= 0.0 or rows.size == 0:
-            return barred
-        weak = self.imm.reading_separation(sensor, rows, self._dead_channels[sensor]) < k
-        if not weak.any():
-            return barred
-        out = np.zeros(self.imm.sensor_banks[sensor].size, dtype=bool) if barred is None else barred.copy()
-        out[rows[weak]] = True
-        return out
 
     def _explained(self, sensor: int, t_s: float | None = None) -> bool:
         """Whether another target's declared failure explains drifts in ``sensor``'s readings
@@ -489,12 +458,7 @@ class FdiPipeline:
         whatever the actuator bank believes (held on the floor mid-fault, a gyro bias's readings went to
         the nominal model, whose drifting attitude the AHRS bank then explained as its own failure)."""
         modes = self._bias_modes[bank_index]
-        log_mu = self.imm.log_mu[bank_index]
-        # the common case, exactly: no bias mode above 0.5 / (their number) (the margin far above exp's
-        # rounding), so that their sum cannot reach 0.5
-        if float(log_mu.max(where=modes, initial=-math.inf)) < self._log_bias_half[bank_index]:
-            return False
-        return bool(np.exp(log_mu[modes]).sum() >= 0.5)
+        return bool(np.exp(self.imm.log_mu[bank_index][modes]).sum() >= 0.5)
 
     def on_samples(self, samples: Sequence[Sample]) -> list[Event]:
         out: list[Event] = []

@@ -145,10 +145,6 @@ class DecisionConfig:
     #: failure, and for ``bias_recovery_grace_s`` after it clears) or ``"sensor-drift"`` (only another
     #: sensor's declared drift failure)
     drift_explained_by: str = "any-failure"
-    #: a dead channel (``channel:<c>``) is newly declared only while its healthy reading, as the dead-channel
-    #: model predicts it, lies at least this many of that prediction's sigmas from the zero a dead channel
-    #: reads (0: always)
-    dead_channel_min_sigma: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -236,7 +232,6 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "frozen_confirm_samples": (0.0, 1000.0, True),
     "declare_strong_probability": (0.0, 1.0, True),
     "declare_weak_confirm_s": (0.0, math.inf, True),
-    "dead_channel_min_sigma": (0.0, math.inf, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
