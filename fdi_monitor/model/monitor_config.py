@@ -140,10 +140,11 @@ class DecisionConfig:
     #: (strong evidence decides fast, a brief excursion does not)
     declare_strong_probability: float = 0.99
     declare_weak_confirm_s: float = 0.2
-    #: which other declared failures explain a sensor's drift modes (bias, dead channel, noisy), which then
-    #: count as its nominal for the decisions: ``"any-failure"`` (any other sensor's or actuator's declared
-    #: failure, and for ``bias_recovery_grace_s`` after it clears) or ``"sensor-drift"`` (only another
-    #: sensor's declared drift failure)
+    #: which other declared failures (and for ``bias_recovery_grace_s`` after they clear) keep a sensor's
+    #: drift modes (bias, dead channel, noisy) from being declared: ``"any-failure"`` (any other sensor's or
+    #: actuator's) or ``"sensor-drift"`` (only another sensor's drift failure, as before this key existed).
+    #: Another sensor's drift failure folds them into the nominal; any other failure bars them
+    #: (:meth:`fdi_monitor.fdi.pipeline.FdiPipeline._explanation`)
     drift_explained_by: str = "any-failure"
 
 
