@@ -52,6 +52,7 @@ VEHICLE = ROOT / "config" / "vehicles" / "c172x.toml"
 MONITOR = ROOT / "config" / "vehicles" / "c172x-monitor.toml"
 #: the states whose estimation error during failures is scored (as benchmarks/results/fdi_montecarlo.md)
 ERROR_STATES = ("h", "phi", "theta", "psi")
+NOMINAL_CLIMB_END_S = 40.0  # the nominal runs climb from 10 s to this, then level off
 
 
 @dataclass(frozen=True)
@@ -147,7 +148,7 @@ def _pct(values: list[float], q: float) -> str:
 
 
 def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_run_s: float, wall_s: float,
-           nominal_climb_end_s: float = 40.0) -> str:
+           nominal_climb_end_s: float = NOMINAL_CLIMB_END_S) -> str:
     lines = ["# JSBSim c172x: FDI Monte-Carlo (measured)", "",
              f"`.venv/bin/python -m benchmarks.jsbsim_montecarlo --seeds {seeds}` ({wall_s:.0f} s wall). Plant: JSBSim "
              "c172x, 100 kt / 3000 ft cruise then a 2 m/s climb command from 3 s, built-in FCS flying; "
@@ -238,7 +239,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=float, default=15.0)
     p.add_argument("--nominal-runs", type=int, default=15)
     p.add_argument("--nominal-run-s", type=float, default=120.0)
-    p.add_argument("--nominal-climb-end-s", type=float, default=40.0,
+    p.add_argument("--nominal-climb-end-s", type=float, default=NOMINAL_CLIMB_END_S,
                    help="end of the nominal runs' climb (from 10 s); a value past --nominal-run-s climbs to the end")
     p.add_argument("--turbulence", nargs="+", default=["light", "moderate"])
     p.add_argument("--jobs", type=int, default=2)

@@ -125,9 +125,9 @@ class FdiPipeline:
         # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
         self._drift_modes = [np.array([_drifts(h.label) for h in b.hypotheses]) for b in self.imm.sensor_banks]
         self._drift_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
-        # with decision.drift_explained_by "any-failure": when each bank's latest failure ended
+        # with decision.drift_explained_by "any-failure", any bank's failure explains them too (until
+        # bias_recovery_grace_s after its decision's last_cleared_s)
         self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
-        self._failure_cleared_s = [-math.inf] * len(self.decisions)
         self._refresh_explanations()  # nothing explains anything yet
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
@@ -272,11 +272,8 @@ class FdiPipeline:
                   else decision.evaluate_log(t, log_mu, hold=hold, barred=barred))
         if events:
             for e in events:
-                if e.action != "cleared":
-                    continue
-                if sensor and _drifts(e.mode):
+                if sensor and e.action == "cleared" and _drifts(e.mode):
                     self._drift_cleared_s[bank_index] = e.t_s
-                self._failure_cleared_s[bank_index] = e.t_s
             self._refresh_explanations()
         self.events.extend(events)
         return events
@@ -314,8 +311,6 @@ class FdiPipeline:
         The price of both: a second, simultaneous drift failure is not declared while the first failure
         is (a frozen or silent sensor still is)."""
         t = self.t_s if t_s is None else t_s
-        if t >= self._explain_until_s - _TICK_EPS:
-            return _UNEXPLAINED  # the common case: no target is, or lately was, declared
         if t < self._by_drift_until[sensor] - _TICK_EPS:
             return _BY_DRIFT
         if t < self._by_failure_until[sensor] - _TICK_EPS:
@@ -325,17 +320,15 @@ class FdiPipeline:
     def _refresh_explanations(self) -> None:
         """What :meth:`_explanation` reads, after a bank's events: per sensor, until when another sensor's
         drift failure, or another target's failure, explains its drifts (for ever while one is declared,
-        else ``bias_recovery_grace_s`` after one's clearing), and until when any sensor's is."""
+        else ``bias_recovery_grace_s`` after one's clearing)."""
         grace = self.config.decision.bias_recovery_grace_s
         drift = [math.inf if d.declared is not None and _drifts(d.mode or "") else cleared + grace
                  for d, cleared in zip(self.decisions, self._drift_cleared_s, strict=False)]
-        failure = ([math.inf if d.declared is not None else cleared + grace
-                    for d, cleared in zip(self.decisions, self._failure_cleared_s, strict=True)]
+        failure = ([math.inf if d.declared is not None else d.last_cleared_s + grace for d in self.decisions]
                    if self._any_failure_explains else [-math.inf] * len(self.decisions))
         n = len(drift)
         self._by_drift_until = [max((drift[o] for o in range(n) if o != s), default=-math.inf) for s in range(n)]
         self._by_failure_until = [max(failure[o] for o in range(len(failure)) if o != s) for s in range(n)]
-        self._explain_until_s = max(max(drift), max(failure))
 
     def _decision_view(self, bank_index: int, t_s: float | None = None,
                        explanation: int | None = None) -> FloatArray | None:
