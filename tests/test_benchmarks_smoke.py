@@ -222,3 +222,30 @@ def test_offline_soak_flies_the_schedule_and_scores_it(tmp_path: Path) -> None:
     assert soak_offline.main(["--vehicles", "1", "--vehicle-hours-each", "0.02", "--out", str(out)]) == 0
     assert out.read_text().startswith("# Offline soak: 1 vehicles x 0.02 h")
     assert soak_offline.main(["--vehicles", "0", "--out", "-"]) == 2
+
+
+def test_dead_channel_evidence_measures_every_dead_hypothesis(tmp_path: Path) -> None:
+    """benchmarks/dead_channel_evidence.py on one short nominal run: a row per dead-sensor hypothesis, every
+    sample past the warm-up counted, and a dead channel whose healthy reading is far from zero (the
+    accelerometer's az reads -g at trim) losing about the innovation gate's 0.5 x 30^2 nats per sample."""
+    from benchmarks import dead_channel_evidence
+
+    out = tmp_path / "dce.md"
+    text = dead_channel_evidence.main(["--runs", "1", "--duration-s", "12", "--out", str(out)])
+    assert out.read_text() == text
+    lines = [line for line in text.splitlines() if line.startswith("| ")]
+    headers = [c.strip() for c in lines[0].split("|")[2:-1]]
+    rows = {line.split("|")[1].strip(): dict(zip(headers, (c.strip() for c in line.split("|")[2:-1]), strict=True))
+            for line in lines if line.startswith("| sensor:")}
+    # no_signal per sensor and channel:<c> per channel of the five multi-channel sensors
+    assert len(rows) == 5 + (3 + 2 + 3 + 2 + 3)
+    samples = {name: int(cells["samples"]) for name, cells in rows.items()}
+    # 10 s past the 2 s warm-up: 1000 gyro samples, 125 GPS samples, 30 air-data samples (+-1 at the edges)
+    assert abs(samples["sensor:gyro channel:p"] - 1000) <= 2
+    assert abs(samples["sensor:gps channel:vn"] - 125) <= 2
+    assert abs(samples["sensor:air_data no_signal"] - 30) <= 2
+    az_mean = float(rows["sensor:accel channel:az"]["mean nats / sample"])
+    assert -460.0 < az_mean < -440.0
+    # the filter's innovations are consistent where its R is the sensor's (the gyro, the AHRS: NIS about 1)
+    for channel in ("sensor:gyro channel:p", "sensor:ahrs channel:theta"):
+        assert 0.7 < float(rows[channel]["NIS (mean)"]) < 1.4, rows[channel]

@@ -691,6 +691,13 @@ def test_update_is_the_hand_computed_imm_cycle(model: VehicleModel) -> None:
     imm.update(ahrs.index, t_s, z, u)
 
     np.testing.assert_allclose(imm.probabilities(ahrs.index), mu_post, rtol=1e-8, atol=1e-15)
+    # the diagnostic accessor reads each model's own log-likelihood of this sample (less a common constant;
+    # a channel beyond the innovation gate scores as one at the gate, never worse than the hand's)
+    ll, hand = imm.own_log_likelihoods(ahrs.index), np.array(post_ll)
+    inside = hand - hand[0] > -100.0
+    assert inside.sum() >= 8 and (~inside).sum() >= 4
+    np.testing.assert_allclose((ll - ll[0])[inside], (hand - hand[0])[inside], rtol=1e-9, atol=1e-9)
+    assert np.all((ll - ll[0])[~inside] > (hand - hand[0])[~inside])
     np.testing.assert_allclose(imm.x[sl][own], np.array(post_x)[own], rtol=1e-9, atol=1e-11)
     np.testing.assert_array_equal(imm.z_prev[ahrs.index], z)  # the next frozen prediction
     # 3. the posterior-expected model for everybody else (with the kernel's posterior bias estimates)

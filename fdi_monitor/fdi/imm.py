@@ -243,6 +243,14 @@ class CoupledImm:
         out: FloatArray = np.exp(self.log_mu[bank_index])
         return out
 
+    def own_log_likelihoods(self, sensor: int) -> FloatArray:
+        """A copy of the log-likelihoods that sensor ``sensor``'s bank models gave its last sample, in
+        bank order (valid only until the next :meth:`update` of any sensor, which reuses the buffer; a
+        bias model barred from learning reads -1e300). For diagnostics: ``benchmarks/dead_channel_evidence.py``."""
+        bank = self.sensor_banks[sensor]
+        out: FloatArray = self._loglik[bank.first : bank.stop].copy()
+        return out
+
     def all_probabilities(self) -> FloatArray:
         """Every hypothesis's posterior, in bank order (the indicators.csv columns)."""
         out: FloatArray = np.exp(self._log_mu_all)
