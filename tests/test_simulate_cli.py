@@ -56,7 +56,9 @@ def test_double_sensor_failure_contract_and_paper_targets(tmp_path: Path) -> Non
     assert len(header) == 1 + 100 and len(rows) == 1 + 2001  # 64 sensor and 36 actuator hypotheses
     values = [float(v) for v in rows[1500][1:]]
     assert all(0.0 <= v <= 1.0 for v in values)
-    assert abs(sum(values) - 6.0) < 1e-6  # six banks, each sums to one
+    # six banks, each sums to one; each value is written to 6 significant digits (%.6g), off by at most
+    # 5e-6 of itself, so the six banks' sum is off by at most 6 x 5e-6
+    assert abs(sum(values) - 6.0) <= 6 * 5e-6
     assert not list((tmp_path / "paper-double-sensor").glob("*.png"))
 
 

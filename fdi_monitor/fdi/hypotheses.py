@@ -145,7 +145,7 @@ def _generator(n_failures: int, failure_rate_per_h: float, recovery_rate_per_h: 
 
 
 def _sensor_row(
-    m: int, config: FdiConfig, *, dead: FloatArray | None = None, factor: float = 1.0,
+    m: int, config: FdiConfig, *, dead: FloatArray | None = None, factor: float | FloatArray = 1.0,
     frozen: FloatArray | None = None, biased: FloatArray | None = None, frozen_factor: FloatArray | None = None,
     dead_factor: FloatArray | None = None,
 ) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
@@ -198,7 +198,13 @@ def build_banks(model: VehicleModel, config: FdiConfig) -> tuple[Bank, ...]:
         if per_channel:
             rows.extend((f"channel:{c}", *_sensor_row(m, config, dead=one[i], dead_factor=df))
                         for i, c in enumerate(sensor.channels))
-        rows.append(("noisy", *_sensor_row(m, config, factor=config.noisy_variance_factor)))
+        # noisy: the reading's own noise grown by noisy_variance_factor, on top of the filter's model-error
+        # allowance (measurement_variance_scale), not the allowance grown with it ("filter"): the Eagle-Eye's
+        # accelerometer, R = 16 sigma^2, read a 10-sigma noise as a dead ay channel (soak: 8 of 20 vehicles)
+        # against a noisy hypothesis 40 sigmas wide. As a factor on R, which the kernels scale:
+        noisy = (1.0 + (config.noisy_variance_factor - 1.0) * sigma2 / r if config.noisy_variance_of == "sensor"
+                 else config.noisy_variance_factor)
+        rows.append(("noisy", *_sensor_row(m, config, factor=noisy)))
         # a frozen channel repeats its previous reading: its variance is frozen_variance_factor of the
         # sensor's own noise sigma^2, not of the filter's R (measurement_variance_scale widens R for the
         # model's error, which a repeated reading does not involve: against sigma^2 x 1000, the c172x

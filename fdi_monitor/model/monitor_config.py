@@ -31,6 +31,11 @@ class FdiConfig:
     actuator_failure_rate_per_h: float = 36.0
     actuator_recovery_rate_per_h: float = 360.0
     noisy_variance_factor: float = 100.0
+    #: what ``noisy_variance_factor`` multiplies: ``"sensor"``, the sensor's own noise (the hypothesis's
+    #: variance is ``R + (factor - 1) sigma^2``: the reading's noise grown, the model-error allowance kept
+    #: as it is), or ``"filter"``, the filter's R (``factor x R``, as before); the two differ only where
+    #: ``measurement_variance_scale`` widens R (:data:`NOISY_VARIANCE_OF`)
+    noisy_variance_of: str = "sensor"
     failed_variance_factor: float = 1.0
     process_noise_scale: float = 2.0
     probability_floor: float = 1e-9
@@ -98,6 +103,8 @@ class FdiConfig:
 
 #: :attr:`DecisionConfig.drift_explained_by`'s values
 DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift")
+#: :attr:`FdiConfig.noisy_variance_of`'s values
+NOISY_VARIANCE_OF = ("sensor", "filter")
 
 
 @dataclass(frozen=True)
@@ -261,6 +268,19 @@ _RESERVED_SECTIONS: dict[str, str] = {
 }
 
 
+def _choice(table: object, section: str, key: str, choices: tuple[str, ...], default: str, source: str,
+            problems: Problems) -> str:
+    """``section.key`` of the file, one of ``choices`` (``default`` when absent; a problem when neither)."""
+    if not isinstance(table, Mapping) or key not in table:
+        return default
+    value = table[key]
+    if value in choices:
+        return str(value)
+    problems.lines.append(f"{source}: {section}.{key}: expected one of {', '.join(repr(v) for v in choices)}, "
+                          f"got {value!r}")
+    return default
+
+
 def _bounds(lo: float, hi: float, inclusive: bool) -> str:
     """``in [0, 1]``, ``>= 0``, ``> 1``: how a rule reads to a user."""
     if math.isinf(hi):
@@ -281,7 +301,7 @@ def _numbers(
         path = f"{source}: {section}.{key}"
         if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
                    "frozen_resolution", "actuator_recovery_rates_per_h", "cross_likelihoods",
-                   "failed_variance_scale") and section == "fdi":
+                   "failed_variance_scale", "noisy_variance_of") and section == "fdi":
             continue
         if key == "drift_explained_by" and section == "decision":
             continue
@@ -459,15 +479,10 @@ def parse_monitor_config(
     if isinstance(raw_fdi, Mapping) and "measurement_variance_scale" in raw_fdi:
         scales = _channel_scales(raw_fdi["measurement_variance_scale"], source, sensors, problems)
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
-    explained_by = DecisionConfig.drift_explained_by
-    raw_decision = data.get("decision")
-    if isinstance(raw_decision, Mapping) and "drift_explained_by" in raw_decision:
-        value = raw_decision["drift_explained_by"]
-        if value in DRIFT_EXPLANATIONS:
-            explained_by = value
-        else:
-            problems.lines.append(f"{source}: decision.drift_explained_by: expected one of "
-                                  f"{', '.join(repr(v) for v in DRIFT_EXPLANATIONS)}, got {value!r}")
+    explained_by = _choice(data.get("decision"), "decision", "drift_explained_by", DRIFT_EXPLANATIONS,
+                           DecisionConfig.drift_explained_by, source, problems)
+    noisy_of = _choice(raw_fdi, "fdi", "noisy_variance_of", NOISY_VARIANCE_OF, FdiConfig.noisy_variance_of,
+                       source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     probe = _numbers(data.get("probe"), "probe", _PROBE_RULES, source, problems)
@@ -486,7 +501,7 @@ def parse_monitor_config(
     return MonitorConfig(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
                       frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross,
-                      failed_variance_scale=failed),
+                      failed_variance_scale=failed, noisy_variance_of=noisy_of),
         decision=DecisionConfig(**decision, drift_explained_by=explained_by),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
