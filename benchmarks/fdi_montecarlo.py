@@ -658,7 +658,7 @@ def _config_summary(config: MonitorConfig, monitor_path: str) -> str:
         f"monitor config `{shown}` (sha256 {digest}): sensor/actuator failure rate "
         f"{f.sensor_failure_rate_per_h:g}/{f.actuator_failure_rate_per_h:g} per h, recovery "
         f"{f.sensor_recovery_rate_per_h:g}/{f.actuator_recovery_rate_per_h:g} per h, "
-        f"noisy x{f.noisy_variance_factor:g}, "
+        f"noisy x{f.noisy_variance_factor:g} (of the {f.noisy_variance_of}'s noise), "
         f"Q scale {f.process_noise_scale:g}; declare p >= {d.declare_probability:g} for {d.declare_confirm_s:g} s "
         f"if then >= {d.declare_strong_probability:g}, else for {d.declare_weak_confirm_s:g} s; "
         f"clear p < {d.clear_probability:g} for {d.clear_confirm_s:g} s"
