@@ -10,17 +10,17 @@ reads zero" is the *sharper* explanation of such a reading: the hypothesis then 
 data. Whether it does is a property of the data and the model, not of the decision thresholds; this
 measures it.
 
-Flown: the Monte-Carlo's nominal runs (:mod:`benchmarks.fdi_montecarlo`: the same seeds, the hover-to-climb
-at 2.5 m/s alternating with a pure hover, 5 % plant derivative scatter), ``--runs`` of ``--duration-s``.
-After every sample past the filter's warm-up, each dead-sensor hypothesis's log-likelihood of the sample
-less its bank's nominal model's (:meth:`fdi_monitor.fdi.imm.CoupledImm.own_log_likelihoods`: each model
-with its own state, as the IMM weighs them). Per hypothesis: the mean per sample and per second (positive:
-healthy flight drifts toward it), the share of samples that favour it, and the largest gain within any 2 s
-(a declaration from the prior needs about 7-9 nats in a few samples). Also, per channel, the nominal model's
-predictive spread at the sample (``S / R`` with ``S = C P C' + R``, median) against the dead channel's
-modelled noise (``x R``), and whether that spread is honest (the mean normalised innovation squared,
-``(z - z_hat)^2 / S``: 1 for a consistent filter). At a true value of zero, a dead channel modelled at ``f``
-R beats a healthy prediction of spread ``s`` R on average when ``ln f + 1/f < ln s + 1``.
+Flown: the Monte-Carlo's nominal runs (:mod:`benchmarks.fdi_montecarlo`: the same seeds, the hover-to-climb at
+2.5 m/s alternating with a pure hover, 5 % plant derivative scatter), ``--runs`` of ``--duration-s``. After
+every sample past the filter's warm-up, each dead-sensor hypothesis's log-likelihood of the sample less its
+bank's nominal model's (:meth:`fdi_monitor.fdi.imm.CoupledImm.own_log_likelihoods`: each model with its own
+state, as the IMM weighs them). Per hypothesis: the mean per sample and per second (positive: healthy flight
+drifts toward it), the share of samples that favour it, and the largest gain within any 2 s (from its prior,
+about 1e-3 per mode, a hypothesis needs about 9 nats to reach the declaring 0.9). Also, per channel, the
+nominal model's predictive spread at the sample (``S / R`` with ``S = C P C' + R``, median) against the dead
+channel's modelled noise (``x R``), and whether that spread is honest (the mean normalised innovation squared,
+``(z - z_hat)^2 / S``: 1 for a consistent filter). At a true value of zero, a dead channel modelled at ``f`` R
+beats a healthy prediction of spread ``s`` R on average when ``ln f + 1/f < ln s + 1``.
 
 Results: ``benchmarks/results/dead_channel_evidence.md``.
 """
@@ -57,7 +57,7 @@ from sim_bridge.sim import Simulation
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "dead_channel_evidence.md"
 WINDOW_S = 2.0
-#: a 2-s gain this large takes a hypothesis from its prior to a declaration's neighbourhood
+#: a 2-s gain this large takes a hypothesis from its prior (about 1e-3) to about 0.13 (9 nats reach 0.9)
 GAIN_NATS = 5.0
 
 
