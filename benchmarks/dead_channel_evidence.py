@@ -48,6 +48,7 @@ from benchmarks.fdi_montecarlo import (
     md_table,
 )
 from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_vehicle
+from fdi_monitor.fdi.hypotheses import build_banks
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.fdi.samples import ActuatorCommand
 from fdi_monitor.model.monitor_config import MonitorConfig
@@ -68,7 +69,7 @@ class Evidence:
     sensor: str
     label: str
     rate_hz: float
-    dead_factor: float                       # the dead channel's modelled noise, x R (one channel) or min
+    dead_factor: float                       # its dead channels' modelled noise, x R (the smallest)
     llr: list[float]
     best_window: float = -np.inf             # largest sum over any WINDOW_S of one run
     crossings: int = 0                       # times the WINDOW_S sum rose to GAIN_NATS or above
@@ -129,15 +130,18 @@ def fly(model: VehicleModel, config: MonitorConfig, run: int, duration_s: float,
 
 
 def dead_hypotheses(model: VehicleModel, config: MonitorConfig) -> dict[tuple[str, str], Evidence]:
+    """Every sensor bank's ``no_signal`` and ``channel:<c>`` hypotheses, with their dead channels' noise as
+    the banks model it (the variance factor on R of the channels they zero)."""
     out: dict[tuple[str, str], Evidence] = {}
-    for s in model.sensors:
-        scale = config.fdi.channel_variance_scale(s.name, s.size)
-        failed = config.fdi.failed_channel_scale(s.name, s.size)
-        factor = config.fdi.failed_variance_factor * failed / scale   # the dead channel's noise, x R
-        out[(s.name, "no_signal")] = Evidence(s.name, "no_signal", s.rate_hz, float(np.min(factor)), [])
-        if s.size > 1:
-            for c, name in enumerate(s.channels):
-                out[(s.name, f"channel:{name}")] = Evidence(s.name, f"channel:{name}", s.rate_hz, float(factor[c]), [])
+    for bank in build_banks(model, config.fdi):
+        if bank.sensor_index is None or bank.channel_health is None or bank.channel_variance is None:
+            continue  # the actuator bank
+        s = model.sensors[bank.sensor_index]
+        for row, h in enumerate(bank.hypotheses):
+            if h.label == "no_signal" or h.label.startswith("channel:"):
+                dead = bank.channel_health[row] == 0.0
+                factor = float(np.min(bank.channel_variance[row][dead]))
+                out[(s.name, h.label)] = Evidence(s.name, h.label, s.rate_hz, factor, [])
     return out
 
 

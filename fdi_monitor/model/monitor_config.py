@@ -268,6 +268,15 @@ _RESERVED_SECTIONS: dict[str, str] = {
 }
 
 
+#: Keys of a section that are not plain numbers: parse_monitor_config reads each on its own.
+_NON_NUMERIC: dict[str, frozenset[str]] = {
+    "fdi": frozenset({"initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid", "frozen_resolution",
+                      "actuator_recovery_rates_per_h", "cross_likelihoods", "failed_variance_scale",
+                      "noisy_variance_of"}),
+    "decision": frozenset({"drift_explained_by"}),
+}
+
+
 def _choice(table: object, section: str, key: str, choices: tuple[str, ...], default: str, source: str,
             problems: Problems) -> str:
     """``section.key`` of the file, one of ``choices`` (``default`` when absent; a problem when neither)."""
@@ -299,12 +308,8 @@ def _numbers(
         return out
     for key, value in table.items():
         path = f"{source}: {section}.{key}"
-        if key in ("initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid",
-                   "frozen_resolution", "actuator_recovery_rates_per_h", "cross_likelihoods",
-                   "failed_variance_scale", "noisy_variance_of") and section == "fdi":
-            continue
-        if key == "drift_explained_by" and section == "decision":
-            continue
+        if key in _NON_NUMERIC.get(section, ()):
+            continue  # parsed on its own
         if key not in rules:
             problems.lines.append(f"{path}: unknown key; expected one of {', '.join(rules)}")
             continue
