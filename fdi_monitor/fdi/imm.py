@@ -154,6 +154,10 @@ class CoupledImm:
         self._C = [s.C for s in model.sensors]
         self._D = [s.D for s in model.sensors]
         self._r = [np.square(s.sigma) * config.channel_variance_scale(s.name, s.size) for s in model.sensors]
+        # the variance whose sigma a bias is counted in (its prior's width, and the size below which it is
+        # model error: :meth:`small_biases`): the sensor's own noise, or the filter's R
+        self._bias_unit = [np.square(s.sigma) * np.ones(s.size) if config.bias_sigma_of == "sensor" else r
+                           for s, r in zip(model.sensors, self._r, strict=True)]
         # False: mode probabilities frozen (warm-up) and no validation gate, so the states converge to the
         # measurements however far from trim the vehicle is when the filter (re)starts
         self.learning = True
@@ -201,7 +205,7 @@ class CoupledImm:
                     or bank.channel_biased is None):
                 raise RuntimeError(f"sensor bank {bank.name} without channel health")  # build_banks sets them
             m = model.sensors[i].size
-            prior_var = np.square(config.bias_prior_sigma_factor) * self._r[i]
+            prior_var = np.square(config.bias_prior_sigma_factor) * self._bias_unit[i]
             self._bias_mask_s[:m, bank.first : bank.stop] = bank.channel_biased.T
             self.bias.append(self._bias_s[:m, bank.first : bank.stop].T)
             self._update_args.append(_SensorArgs(
@@ -276,12 +280,12 @@ class CoupledImm:
 
     def small_biases(self, sensor: int, min_sigma: float) -> NDArray[np.bool_]:
         """Which of the sensor's bank hypotheses are bias hypotheses whose every estimated bias is below
-        ``min_sigma`` of its channel's (filter) sigma: an offset too small to call a failure."""
+        ``min_sigma`` of its channel's sigma (``fdi.bias_sigma_of``'s): an offset too small to call a failure."""
         bank = self.sensor_banks[sensor]
         biased = bank.channel_biased
         if biased is None:  # build_banks sets it
             raise RuntimeError(f"sensor bank {bank.name} without channel bias flags")
-        size = np.abs(self.bias[sensor]) / np.sqrt(self._r[sensor])[None, :]
+        size = np.abs(self.bias[sensor]) / np.sqrt(self._bias_unit[sensor])[None, :]
         out: NDArray[np.bool_] = np.asarray(biased.any(axis=1) & ~((size >= min_sigma) & (biased > 0)).any(axis=1))
         return out
 

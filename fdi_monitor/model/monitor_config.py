@@ -55,8 +55,14 @@ class FdiConfig:
     innovation_gate_sigma: float = 30.0
     #: a frozen channel's prediction ``z_{k-1}`` has this variance factor on ``r`` (sigma x 1e-3)
     frozen_variance_factor: float = 1e-6
-    #: a bias hypothesis's prior on a new bias: zero mean, this many of the channel's (filter) sigma
+    #: a bias hypothesis's prior on a new bias: zero mean, this many of the channel's sigma (the sigma
+    #: ``bias_sigma_of`` names)
     bias_prior_sigma_factor: float = 30.0
+    #: the sigma that ``bias_prior_sigma_factor`` and ``decision.bias_min_sigma`` count in: ``"sensor"``,
+    #: the sensor's own noise sigma, or ``"filter"``, the filter's (``measurement_variance_scale`` widens
+    #: it: the accelerometer's is 4x the sensor's, so a 10-sigma bias was 2.5 of the filter's, below the
+    #: minimum, and a fresh bias's prior 120 sensor sigma wide lost to ``noisy``) (:data:`NOISY_VARIANCE_OF`)
+    bias_sigma_of: str = "sensor"
     #: sensor name -> resolution of its readings on the link (same unit): a frozen hypothesis's variance
     #: is at least resolution^2 / (2 pi), the probability of a healthy quantised reading repeating
     frozen_resolution: tuple[tuple[str, float], ...] = ()
@@ -103,7 +109,7 @@ class FdiConfig:
 
 #: :attr:`DecisionConfig.drift_explained_by`'s values
 DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift")
-#: :attr:`FdiConfig.noisy_variance_of`'s values
+#: :attr:`FdiConfig.noisy_variance_of`'s and :attr:`FdiConfig.bias_sigma_of`'s values
 NOISY_VARIANCE_OF = ("sensor", "filter")
 
 
@@ -127,7 +133,7 @@ class DecisionConfig:
     #: sensor banks' states, predicted with the actuator failed, catch up meanwhile)
     bias_recovery_grace_s: float = 1.0
     #: a bias hypothesis is a failure only while its estimated bias is at least this many of the
-    #: channel's (filter) sigma; below, its mass counts as the nominal's for the decisions
+    #: channel's sigma (``fdi.bias_sigma_of``'s); below, its mass counts as the nominal's for the decisions
     bias_min_sigma: float = 5.0
     #: the sensor banks' bias hypotheses learn only while the actuator bank's nominal holds at least this
     #: probability, no actuator failure is declared and none was cleared within ``bias_recovery_grace_s``
@@ -272,7 +278,7 @@ _RESERVED_SECTIONS: dict[str, str] = {
 _NON_NUMERIC: dict[str, frozenset[str]] = {
     "fdi": frozenset({"initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid", "frozen_resolution",
                       "actuator_recovery_rates_per_h", "cross_likelihoods", "failed_variance_scale",
-                      "noisy_variance_of"}),
+                      "noisy_variance_of", "bias_sigma_of"}),
     "decision": frozenset({"drift_explained_by"}),
 }
 
@@ -488,6 +494,7 @@ def parse_monitor_config(
                            DecisionConfig.drift_explained_by, source, problems)
     noisy_of = _choice(raw_fdi, "fdi", "noisy_variance_of", NOISY_VARIANCE_OF, FdiConfig.noisy_variance_of,
                        source, problems)
+    bias_of = _choice(raw_fdi, "fdi", "bias_sigma_of", NOISY_VARIANCE_OF, FdiConfig.bias_sigma_of, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     probe = _numbers(data.get("probe"), "probe", _PROBE_RULES, source, problems)
@@ -506,7 +513,8 @@ def parse_monitor_config(
     return MonitorConfig(
         fdi=FdiConfig(**fdi, initial_sigma=sigma, measurement_variance_scale=scales, loss_effectiveness_grid=grid,
                       frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross,
-                      failed_variance_scale=failed, noisy_variance_of=noisy_of),
+                      failed_variance_scale=failed, noisy_variance_of=noisy_of,
+                      bias_sigma_of=bias_of),
         decision=DecisionConfig(**decision, drift_explained_by=explained_by),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
