@@ -86,31 +86,3 @@ def test_a_ten_sigma_accelerometer_bias_is_named_bias(model: VehicleModel, chann
         first = declared[0]
         assert (first.target, first.mode) == ("sensor:accel", mode), (seed, declared)
         assert first.t_s < 4.5, (seed, first)
-
-
-@pytest.mark.parametrize("barred", [True, False])
-def test_a_collectives_onset_is_not_blamed_on_the_accelerometer(model: VehicleModel, barred: bool) -> None:
-    """A floating coll_R in a 2.5 m/s climb (the Monte-Carlo's run of seed 34001): the accelerometer's bias:az
-    explains the thrust step one sample before the actuator bank does. With
-    ``decision.drift_barred_while_actuators_unsettled`` (the default) it is not declared meanwhile."""
-    onset = 3.9388174533316738
-    scenario = Scenario(
-        name="coll_R-floating", duration_s=5.0, seed=34001,
-        manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5),
-        plant=PlantOptions(derivative_scatter=0.05),
-        faults=(FaultSpec("actuator:coll_R", "floating", onset),),
-    )
-    config = _config(model, "sensor")
-    assert config.decision.drift_barred_while_actuators_unsettled
-    config = replace(config, decision=replace(config.decision, drift_barred_while_actuators_unsettled=barred))
-    sim = Simulation(model, scenario)
-    pipe = FdiPipeline(model, config)
-    for _ in range(round((onset + 0.5) * model.spec.base_rate_hz)):
-        out = sim.tick()
-        pipe.on_samples(out.samples)
-        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
-    declared = [(e.target, e.mode) for e in pipe.events if e.action == "declared"]
-    assert ("actuator:coll_R", "loss") in declared or ("actuator:coll_R", "floating") in declared, declared
-    blamed = ("sensor:accel", "bias:az") in declared
-    assert blamed is not barred, declared
-    assert all(target.startswith("actuator:") for target, _ in declared) is barred, declared

@@ -128,10 +128,6 @@ class FdiPipeline:
         # with decision.drift_explained_by "any-failure", any bank's failure explains them too (until
         # bias_recovery_grace_s after its decision's last_cleared_s)
         self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
-        # with decision.drift_barred_while_actuators_unsettled, drift modes are barred while the actuator
-        # bank is not confidently nominal (as the latest sensor sample found it: on_sample)
-        self._bar_unsettled = config.decision.drift_barred_while_actuators_unsettled
-        self._actuators_settled = True
         self._refresh_explanations()  # nothing explains anything yet
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
@@ -271,11 +267,7 @@ class FdiPipeline:
         sensor = bank_index < len(self._drift_cleared_s)
         explanation = self._explanation(bank_index, t) if sensor else _UNEXPLAINED
         mu = self._decision_view(bank_index, t, explanation)
-        # ... and, with decision.drift_barred_while_actuators_unsettled, while the actuator bank is not
-        # confidently nominal (an actuator failure's first samples, before it is declared)
-        barred = (self._drift_modes[bank_index]
-                  if explanation == _BY_FAILURE or (sensor and self._bar_unsettled and not self._actuators_settled)
-                  else None)
+        barred = self._drift_modes[bank_index] if explanation == _BY_FAILURE else None
         events = (decision.evaluate(t, mu, hold=hold, barred=barred) if mu is not None
                   else decision.evaluate_log(t, log_mu, hold=hold, barred=barred))
         if events:
@@ -450,7 +442,6 @@ class FdiPipeline:
         # hypothesis with wider predictions (noisy) explained the lag in the other sensors' samples (the
         # air data declared noisy 0.9 s after a c172x's engine out): only the own samples count then
         self.imm.cross_allowed = actuators_settled
-        self._actuators_settled = actuators_settled
         self.imm.update(track.index, max(sample.t_s, t - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index, t))
         return events

@@ -159,11 +159,6 @@ class DecisionConfig:
     #: Another sensor's drift failure folds them into the nominal; any other failure bars them
     #: (:meth:`fdi_monitor.fdi.pipeline.FdiPipeline._explanation`)
     drift_explained_by: str = "any-failure"
-    #: a sensor's drift modes are not declared either while the actuator bank is not confidently nominal
-    #: (``bias_nominal_probability``, the rule under which the bias hypotheses do not learn): at a floating
-    #: collective's onset the accelerometer's bias:az explained the thrust step one sample before the
-    #: actuator bank did (false: the rule before this key existed)
-    drift_barred_while_actuators_unsettled: bool = True
 
 
 @dataclass(frozen=True)
@@ -284,7 +279,7 @@ _NON_NUMERIC: dict[str, frozenset[str]] = {
     "fdi": frozenset({"initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid", "frozen_resolution",
                       "actuator_recovery_rates_per_h", "cross_likelihoods", "failed_variance_scale",
                       "noisy_variance_of", "bias_sigma_of"}),
-    "decision": frozenset({"drift_explained_by", "drift_barred_while_actuators_unsettled"}),
+    "decision": frozenset({"drift_explained_by"}),
 }
 
 
@@ -298,17 +293,6 @@ def _choice(table: object, section: str, key: str, choices: tuple[str, ...], def
         return str(value)
     problems.lines.append(f"{source}: {section}.{key}: expected one of {', '.join(repr(v) for v in choices)}, "
                           f"got {value!r}")
-    return default
-
-
-def _flag(table: object, section: str, key: str, default: bool, source: str, problems: Problems) -> bool:
-    """``section.key`` of the file, true or false (``default`` when absent; a problem when neither)."""
-    if not isinstance(table, Mapping) or key not in table:
-        return default
-    value = table[key]
-    if isinstance(value, bool):
-        return value
-    problems.lines.append(f"{source}: {section}.{key}: expected true or false, got {value!r}")
     return default
 
 
@@ -491,7 +475,13 @@ def parse_monitor_config(
     rates: tuple[tuple[str, float], ...] = ()
     if isinstance(raw_fdi, Mapping) and "actuator_recovery_rates_per_h" in raw_fdi:
         rates = _actuator_rates(raw_fdi["actuator_recovery_rates_per_h"], source, actuators, problems)
-    cross = _flag(raw_fdi, "fdi", "cross_likelihoods", FdiConfig.cross_likelihoods, source, problems)
+    cross = FdiConfig.cross_likelihoods
+    if isinstance(raw_fdi, Mapping) and "cross_likelihoods" in raw_fdi:
+        value = raw_fdi["cross_likelihoods"]
+        if isinstance(value, bool):
+            cross = value
+        else:
+            problems.lines.append(f"{source}: fdi.cross_likelihoods: expected true or false, got {value!r}")
     failed: tuple[tuple[str, float | tuple[float, ...]], ...] = ()
     if isinstance(raw_fdi, Mapping) and "failed_variance_scale" in raw_fdi:
         failed = _channel_scales(raw_fdi["failed_variance_scale"], source, sensors, problems,
@@ -505,8 +495,6 @@ def parse_monitor_config(
     noisy_of = _choice(raw_fdi, "fdi", "noisy_variance_of", NOISY_VARIANCE_OF, FdiConfig.noisy_variance_of,
                        source, problems)
     bias_of = _choice(raw_fdi, "fdi", "bias_sigma_of", NOISY_VARIANCE_OF, FdiConfig.bias_sigma_of, source, problems)
-    barred_unsettled = _flag(data.get("decision"), "decision", "drift_barred_while_actuators_unsettled",
-                             DecisionConfig.drift_barred_while_actuators_unsettled, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     probe = _numbers(data.get("probe"), "probe", _PROBE_RULES, source, problems)
@@ -527,8 +515,7 @@ def parse_monitor_config(
                       frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross,
                       failed_variance_scale=failed, noisy_variance_of=noisy_of,
                       bias_sigma_of=bias_of),
-        decision=DecisionConfig(**decision, drift_explained_by=explained_by,
-                                drift_barred_while_actuators_unsettled=barred_unsettled),
+        decision=DecisionConfig(**decision, drift_explained_by=explained_by),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
         probe=ProbeConfig(**probe),
