@@ -14,12 +14,10 @@ import pytest
 from fdi_monitor.config import load_monitor_config
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.imm import CoupledImm
-from fdi_monitor.fdi.pipeline import FdiPipeline
-from fdi_monitor.fdi.samples import ActuatorCommand
 from fdi_monitor.model.monitor_config import MonitorConfig
-from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.model.vehicle import VehicleModel
-from sim_bridge.sim import Simulation
+from tests.flights import climb_declarations
 
 
 def _config(model: VehicleModel, bias_sigma_of: str) -> MonitorConfig:
@@ -40,8 +38,9 @@ def test_the_bias_prior_is_counted_in_the_chosen_sigma(model: VehicleModel, bias
 
 def test_a_bias_is_model_error_below_the_minimum_in_the_chosen_sigma(model: VehicleModel) -> None:
     accel = model.sensor("accel")
-    assert np.all(load_monitor_config(n_states=model.n_states).fdi.channel_variance_scale("accel", 2) == 16.0)
-    minimum = load_monitor_config(n_states=model.n_states).decision.bias_min_sigma
+    bundled = load_monitor_config(n_states=model.n_states)
+    assert np.all(bundled.fdi.channel_variance_scale("accel", 2) == 16.0)
+    minimum = bundled.decision.bias_min_sigma
     imms = {of: CoupledImm(model, _config(model, of).fdi) for of in ("sensor", "filter")}
     row = [h.label for h in imms["sensor"].sensor_banks[accel.index].hypotheses].index("bias:ay")
     sigma = accel.sigma[0]
@@ -59,21 +58,8 @@ def test_a_bias_is_model_error_below_the_minimum_in_the_chosen_sigma(model: Vehi
 def _accel_events(model: VehicleModel, seed: int, bias_sigma_of: str, channel: str | None) -> list[Event]:
     """A 10-sigma accelerometer bias (0.5 m/s^2) from 4 s in a slow climb, the bundled FCS, 5 % derivative
     scatter: the declarations."""
-    scenario = Scenario(
-        name="accel-bias", duration_s=6.0, seed=seed,
-        manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=0.5),
-        plant=PlantOptions(derivative_scatter=0.05),
-        faults=(FaultSpec("sensor:accel", "bias", 4.0, channel=channel, value=0.5),),
-    )
-    sim = Simulation(model, scenario)
-    pipe = FdiPipeline(model, _config(model, bias_sigma_of))
-    for _ in range(601):
-        out = sim.tick()
-        pipe.on_samples(out.samples)
-        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
-    declared = [e for e in pipe.events if e.action == "declared"]
-    assert all(e.t_s >= 4.0 for e in declared), declared
-    return declared
+    fault = FaultSpec("sensor:accel", "bias", 4.0, channel=channel, value=0.5)
+    return climb_declarations(model, _config(model, bias_sigma_of), fault, seed)
 
 
 @pytest.mark.parametrize(("channel", "mode"), [("ay", "bias:ay"), (None, "bias")])

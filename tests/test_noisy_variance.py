@@ -10,11 +10,9 @@ import numpy as np
 from fdi_monitor.config import load_monitor_config
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.hypotheses import build_banks
-from fdi_monitor.fdi.pipeline import FdiPipeline
-from fdi_monitor.fdi.samples import ActuatorCommand
-from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
+from fdi_monitor.model.scenario import FaultSpec
 from fdi_monitor.model.vehicle import VehicleModel
-from sim_bridge.sim import Simulation
+from tests.flights import climb_declarations
 
 
 def test_the_noisy_row_grows_the_sensor_noise_not_the_model_error_allowance(model: VehicleModel) -> None:
@@ -44,22 +42,10 @@ def test_the_noisy_row_grows_the_sensor_noise_not_the_model_error_allowance(mode
 
 def _first_accel_event(model: VehicleModel, seed: int, noisy_variance_of: str = "sensor") -> Event:
     """A 10-sigma accelerometer noise from 4 s in a slow climb with the bundled FCS and 5 % derivative scatter."""
-    scenario = Scenario(
-        name="accel-noisy", duration_s=6.0, seed=seed,
-        manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=0.5),
-        plant=PlantOptions(derivative_scatter=0.05),
-        faults=(FaultSpec("sensor:accel", "noisy", 4.0, scale=10.0),),
-    )
-    sim = Simulation(model, scenario)
     config = load_monitor_config(n_states=model.n_states)
-    pipe = FdiPipeline(model, replace(config, fdi=replace(config.fdi, noisy_variance_of=noisy_variance_of)))
-    for _ in range(601):
-        out = sim.tick()
-        pipe.on_samples(out.samples)
-        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
-    declared = [e for e in pipe.events if e.action == "declared"]
+    config = replace(config, fdi=replace(config.fdi, noisy_variance_of=noisy_variance_of))
+    declared = climb_declarations(model, config, FaultSpec("sensor:accel", "noisy", 4.0, scale=10.0), seed)
     assert declared, "nothing declared"
-    assert all(e.t_s >= 4.0 for e in declared), declared
     return declared[0]
 
 

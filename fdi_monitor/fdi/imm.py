@@ -156,7 +156,7 @@ class CoupledImm:
         self._r = [np.square(s.sigma) * config.channel_variance_scale(s.name, s.size) for s in model.sensors]
         # the variance whose sigma a bias is counted in (its prior's width, and the size below which it is
         # model error: :meth:`small_biases`): the sensor's own noise, or the filter's R
-        self._bias_unit = [np.square(s.sigma) * np.ones(s.size) if config.bias_sigma_of == "sensor" else r
+        self._bias_unit = [np.square(s.sigma) if config.bias_sigma_of == "sensor" else r
                            for s, r in zip(model.sensors, self._r, strict=True)]
         # False: mode probabilities frozen (warm-up) and no validation gate, so the states converge to the
         # measurements however far from trim the vehicle is when the filter (re)starts

@@ -34,7 +34,7 @@ class FdiConfig:
     #: what ``noisy_variance_factor`` multiplies: ``"sensor"``, the sensor's own noise (the hypothesis's
     #: variance is ``R + (factor - 1) sigma^2``: the reading's noise grown, the model-error allowance kept
     #: as it is), or ``"filter"``, the filter's R (``factor x R``, as before); the two differ only where
-    #: ``measurement_variance_scale`` widens R (:data:`NOISY_VARIANCE_OF`)
+    #: ``measurement_variance_scale`` widens R (:data:`SIGMA_BASES`)
     noisy_variance_of: str = "sensor"
     failed_variance_factor: float = 1.0
     process_noise_scale: float = 2.0
@@ -61,7 +61,7 @@ class FdiConfig:
     #: the sigma that ``bias_prior_sigma_factor`` and ``decision.bias_min_sigma`` count in: ``"sensor"``,
     #: the sensor's own noise sigma, or ``"filter"``, the filter's (``measurement_variance_scale`` widens
     #: it: the accelerometer's is 4x the sensor's, so a 10-sigma bias was 2.5 of the filter's, below the
-    #: minimum, and a fresh bias's prior 120 sensor sigma wide lost to ``noisy``) (:data:`NOISY_VARIANCE_OF`)
+    #: minimum, and a fresh bias's prior 120 sensor sigma wide lost to ``noisy``) (:data:`SIGMA_BASES`)
     bias_sigma_of: str = "sensor"
     #: sensor name -> resolution of its readings on the link (same unit): a frozen hypothesis's variance
     #: is at least resolution^2 / (2 pi), the probability of a healthy quantised reading repeating
@@ -110,7 +110,7 @@ class FdiConfig:
 #: :attr:`DecisionConfig.drift_explained_by`'s values
 DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift")
 #: :attr:`FdiConfig.noisy_variance_of`'s and :attr:`FdiConfig.bias_sigma_of`'s values
-NOISY_VARIANCE_OF = ("sensor", "filter")
+SIGMA_BASES = ("sensor", "filter")
 
 
 @dataclass(frozen=True)
@@ -492,9 +492,9 @@ def parse_monitor_config(
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     explained_by = _choice(data.get("decision"), "decision", "drift_explained_by", DRIFT_EXPLANATIONS,
                            DecisionConfig.drift_explained_by, source, problems)
-    noisy_of = _choice(raw_fdi, "fdi", "noisy_variance_of", NOISY_VARIANCE_OF, FdiConfig.noisy_variance_of,
+    noisy_of = _choice(raw_fdi, "fdi", "noisy_variance_of", SIGMA_BASES, FdiConfig.noisy_variance_of,
                        source, problems)
-    bias_of = _choice(raw_fdi, "fdi", "bias_sigma_of", NOISY_VARIANCE_OF, FdiConfig.bias_sigma_of, source, problems)
+    bias_of = _choice(raw_fdi, "fdi", "bias_sigma_of", SIGMA_BASES, FdiConfig.bias_sigma_of, source, problems)
     stale = _numbers(data.get("stale"), "stale", _STALE_RULES, source, problems)
     ftc = _numbers(data.get("ftc"), "ftc", _FTC_RULES, source, problems)
     probe = _numbers(data.get("probe"), "probe", _PROBE_RULES, source, problems)
