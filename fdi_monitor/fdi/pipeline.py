@@ -129,6 +129,10 @@ class FdiPipeline:
         # bias_recovery_grace_s after its decision's last_cleared_s)
         self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
         self._refresh_explanations()  # nothing explains anything yet
+        # the actuator bank confidently nominal at the latest sensor sample (on_sample), and since when it
+        # is not: for decision.drift_bar_unsettled_s
+        self._actuators_settled = True
+        self._unsettled_since = -math.inf
         #: per sensor bank: its bias modes (bias, bias:<c>), for _bias_established
         self._bias_modes = [np.array([h.label.startswith("bias") for h in b.hypotheses])
                             for b in self.imm.sensor_banks]
@@ -267,7 +271,13 @@ class FdiPipeline:
         sensor = bank_index < len(self._drift_cleared_s)
         explanation = self._explanation(bank_index, t) if sensor else _UNEXPLAINED
         mu = self._decision_view(bank_index, t, explanation)
-        barred = self._drift_modes[bank_index] if explanation == _BY_FAILURE else None
+        # ... and for the first decision.drift_bar_unsettled_s after the actuator bank stops being confidently
+        # nominal (an actuator failure's first samples, before it is declared)
+        barred = (self._drift_modes[bank_index]
+                  if explanation == _BY_FAILURE or (sensor and not self._actuators_settled
+                                                    and t - self._unsettled_since
+                                                    < self.config.decision.drift_bar_unsettled_s - _TICK_EPS)
+                  else None)
         events = (decision.evaluate(t, mu, hold=hold, barred=barred) if mu is not None
                   else decision.evaluate_log(t, log_mu, hold=hold, barred=barred))
         if events:
@@ -442,6 +452,9 @@ class FdiPipeline:
         # hypothesis with wider predictions (noisy) explained the lag in the other sensors' samples (the
         # air data declared noisy 0.9 s after a c172x's engine out): only the own samples count then
         self.imm.cross_allowed = actuators_settled
+        if self._actuators_settled and not actuators_settled:
+            self._unsettled_since = t
+        self._actuators_settled = actuators_settled
         self.imm.update(track.index, max(sample.t_s, t - self._dt), sample.z, self._u)
         events.extend(self._evaluate(track.index, t))
         return events

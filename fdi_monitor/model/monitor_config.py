@@ -159,6 +159,11 @@ class DecisionConfig:
     #: Another sensor's drift failure folds them into the nominal; any other failure bars them
     #: (:meth:`fdi_monitor.fdi.pipeline.FdiPipeline._explanation`)
     drift_explained_by: str = "any-failure"
+    #: a sensor's drift modes are not declared either for this long after the actuator bank stops being
+    #: confidently nominal (``bias_nominal_probability``, the rule under which the bias hypotheses do not
+    #: learn), while it is not: at a floating collective's onset the accelerometer's bias:az explained the
+    #: thrust step one sample before the actuator bank did. 0: no such bar (the rule before this key)
+    drift_bar_unsettled_s: float = 0.2
 
 
 @dataclass(frozen=True)
@@ -246,6 +251,7 @@ _DECISION_RULES: dict[str, tuple[float, float, bool]] = {
     "frozen_confirm_samples": (0.0, 1000.0, True),
     "declare_strong_probability": (0.0, 1.0, True),
     "declare_weak_confirm_s": (0.0, math.inf, True),
+    "drift_bar_unsettled_s": (0.0, math.inf, True),
 }
 _STALE_RULES: dict[str, tuple[float, float, bool]] = {
     "periods": (1.0, math.inf, True),
