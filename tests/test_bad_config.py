@@ -281,7 +281,7 @@ MONITOR_CASES = [
                  ["fdi.bias_sigma_of", "expected one of 'sensor', 'filter', got 4"],
                  id="bias-sigma-of-not-a-name"),
     pytest.param([('drift_explained_by = "any-failure"', 'drift_explained_by = "all"')],
-                 ["decision.drift_explained_by", "expected one of 'any-failure', 'sensor-drift', got 'all'"],
+                 ["decision.drift_explained_by", "expected one of 'any-failure', 'sensor-drift', 'coupled', got 'all'"],
                  id="drift-explained-by-unknown"),
     pytest.param([("drift_bar_unsettled_s = 0.2", "drift_bar_unsettled_s = -0.2")],
                  ["decision.drift_bar_unsettled_s", "expected a number >= 0, got -0.2"],

@@ -249,3 +249,28 @@ def test_dead_channel_evidence_measures_every_dead_hypothesis(tmp_path: Path) ->
     # the filter's innovations are consistent where its R is the sensor's (the gyro, the AHRS: NIS about 1)
     for channel in ("sensor:gyro channel:p", "sensor:ahrs channel:theta"):
         assert 0.7 < float(rows[channel]["NIS (mean)"]) < 1.4, rows[channel]
+
+
+def test_second_failure_benchmark_shows_the_price_of_one_failure_at_a_time(tmp_path: Path) -> None:
+    """benchmarks/second_failure.py --quick: an air-data bias:h alone, and 3 s after the AHRS froze, under each
+    ``drift_explained_by`` rule. The AHRS is named first; under "any-failure" the bias that follows is barred
+    for as long as the AHRS stays failed; under "sensor-drift" and "coupled" (a frozen AHRS leaves the air
+    data's predictions as they were: fdi/coupling.py) it is named."""
+    from benchmarks import second_failure
+
+    out = tmp_path / "second.md"
+    text = second_failure.main(["--quick", "--out", str(out)])
+    assert out.read_text() == text
+    lines = [line for line in text.splitlines() if line.startswith("| ")]
+    headers = [c.strip() for c in lines[0].split("|")[1:-1]]
+    rows = [dict(zip(headers, (c.strip() for c in line.split("|")[1:-1]), strict=True)) for line in lines[2:]]
+    assert [(r["first failure"], r["rule"]) for r in rows] == [("(none: alone)", "n/a")] + [
+        ("sensor:ahrs stuck", rule) for rule in ("any-failure", "sensor-drift", "coupled")]
+    assert all(r["second failure"] == "sensor:air_data bias:h" and r["runs"] == "1" for r in rows)
+    alone, barred, folded, coupled = rows
+    assert alone["second named"] == "1.00" and alone["others /run"] == "0.00"
+    assert barred["first named"] == "1.00" and barred["second named"] == "0.00" and barred["second's target"] == "0.00"
+    for row in (folded, coupled):
+        assert row["first named"] == "1.00" and row["second named"] == "1.00" and row["its first modes"] == "bias:h x1"
+    # the chi-square peer, which has no such rule, alarms on the air data in every row
+    assert [r["baseline: second's target"] for r in rows] == ["1.00"] * 4

@@ -27,6 +27,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from fdi_monitor.errors import InputError
+from fdi_monitor.fdi.coupling import sensor_coupling
 from fdi_monitor.fdi.decision import BankDecision, Event, offset_information, settled_odds, stuck_fold_rad
 from fdi_monitor.fdi.imm import CoupledImm
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
@@ -127,7 +128,10 @@ class FdiPipeline:
         self._drift_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
         # with decision.drift_explained_by "any-failure", any bank's failure explains them too (until
         # bias_recovery_grace_s after its decision's last_cleared_s)
-        self._any_failure_explains = config.decision.drift_explained_by == "any-failure"
+        self._any_failure_explains = config.decision.drift_explained_by in ("any-failure", "coupled")
+        # with "coupled", only a sensor coupled to this one (fdi/coupling.py) or an actuator explains them
+        self._coupled = (sensor_coupling(model, config.fdi) if config.decision.drift_explained_by == "coupled"
+                         else None)
         self._refresh_explanations()  # nothing explains anything yet
         # the actuator bank confidently nominal at the latest sensor sample (on_sample), and since when it
         # is not: for decision.drift_bar_unsettled_s
@@ -318,8 +322,11 @@ class FdiPipeline:
           ``no_signal`` leads: paper-combined's GPS, half a second after the lon_L, on time), and its bias
           hypotheses do not learn.
 
+        With ``"coupled"``, both take only the sensors coupled to this one (:mod:`fdi_monitor.fdi.coupling`:
+        whose loss widens its predictions, the gyro for the AHRS) and the actuators.
+
         The price of both: a second, simultaneous drift failure is not declared while the first failure
-        is (a frozen or silent sensor still is)."""
+        is (a frozen or silent sensor still is): benchmarks/results/second_failure.md."""
         t = self.t_s if t_s is None else t_s
         if t < self._by_drift_until[sensor] - _TICK_EPS:
             return _BY_DRIFT
@@ -337,8 +344,15 @@ class FdiPipeline:
         failure = ([math.inf if d.declared is not None else d.last_cleared_s + grace for d in self.decisions]
                    if self._any_failure_explains else [-math.inf] * len(self.decisions))
         n = len(drift)
-        self._by_drift_until = [max((drift[o] for o in range(n) if o != s), default=-math.inf) for s in range(n)]
-        self._by_failure_until = [max(failure[o] for o in range(len(failure)) if o != s) for s in range(n)]
+        coupled = self._coupled
+
+        def explains(other: int, s: int) -> bool:
+            return other != s and (coupled is None or other >= n or bool(coupled[other, s]))
+
+        self._by_drift_until = [max((drift[o] for o in range(n) if explains(o, s)), default=-math.inf)
+                                for s in range(n)]
+        self._by_failure_until = [max((failure[o] for o in range(len(failure)) if explains(o, s)), default=-math.inf)
+                                  for s in range(n)]
 
     def _decision_view(self, bank_index: int, t_s: float | None = None,
                        explanation: int | None = None) -> FloatArray | None:

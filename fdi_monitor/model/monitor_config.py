@@ -108,7 +108,7 @@ class FdiConfig:
 
 
 #: :attr:`DecisionConfig.drift_explained_by`'s values
-DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift")
+DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift", "coupled")
 #: :attr:`FdiConfig.noisy_variance_of`'s and :attr:`FdiConfig.bias_sigma_of`'s values
 SIGMA_BASES = ("sensor", "filter")
 
