@@ -18,10 +18,11 @@ then 2.5 m/s climb, 5 % derivative scatter, seeds and sensor noise as the Monte-
 flown under each ``drift_explained_by`` rule, and every second failure alone (the reference). The
 chi-square-gated Kalman filter (:mod:`benchmarks.baselines`) gets the same samples.
 
-Columns: *first named* = the first failure declared on its target with its mode (before the second's onset:
+Columns (every rate over the row's runs): *first named* = the first failure declared on its target with its mode (before the second's onset:
 else the pair was not "one after the other"); *second named* = a declaration on the second's target with its
 mode at or after its onset, its delay from that onset; *second's target* = any declaration on it (*its first
-modes*: the first mode declared on it in each such run); *others* =
+modes*: the first mode declared on it in each such run); *seen* = its bank's nominal fell to 1 - the declare
+probability at some time after its onset (the IMM sees the failure, whatever the decisions make of it); *others* =
 declarations on neither target, per run. The baseline cannot name a mode: its column counts the runs in which
 the second's target was declared after the second's onset or was still declared then (an actuator's failure
 alarms it on sensors); its delay, over the runs with a new declaration.
@@ -102,6 +103,9 @@ class PairOutcome:
     baseline: tuple[tuple[float, str, str], ...]
     #: the baseline's declarations still standing at the second failure's onset (target names)
     baseline_standing: tuple[str, ...]
+    #: first time at or after the second's onset at which its bank's nominal fell to ``1 - declare_probability``
+    #: (the IMM sees it, whatever the decisions do), or None
+    seen_t_s: float | None
 
 
 _STATE: tuple[VehicleModel, MonitorConfig] | None = None
@@ -123,6 +127,8 @@ def fly(run: PairRun) -> PairOutcome:
     pipe = FdiPipeline(model, config)
     drive = PipelineDriver(pipe, record=False)
     base = ChiSquareGatedKf(model, config.fdi, GateConfig())
+    bank = model.sensor(run.second.target.partition(":")[2]).index
+    seen: float | None = None
     for _ in range(round(run.duration_s * model.spec.base_rate_hz) + 1):
         out = sim.tick()
         for sample in out.samples:
@@ -131,6 +137,9 @@ def fly(run: PairRun) -> PairOutcome:
         command = ActuatorCommand(out.t_s, out.command_rad)
         drive.feed(command)
         base.on_command(command)
+        if (seen is None and out.t_s >= run.second_onset_s - _T_EPS
+                and pipe.imm.probabilities(bank)[0] <= 1.0 - config.decision.declare_probability):
+            seen = out.t_s
 
     def declared(events: Sequence[Event]) -> tuple[tuple[float, str, str], ...]:
         return tuple((float(e.t_s), e.target, e.mode) for e in events if e.action == "declared")
@@ -140,7 +149,7 @@ def fly(run: PairRun) -> PairOutcome:
         if e.t_s < run.second_onset_s - _T_EPS:
             standing[e.target] = e.action == "declared"
     return PairOutcome(run, declared(pipe.events), declared(base.events),
-                       tuple(sorted(t for t, on in standing.items() if on)))
+                       tuple(sorted(t for t, on in standing.items() if on)), seen)
 
 
 def make_runs(model: VehicleModel, seeds: int, gap_s: float, after_s: float,
@@ -167,7 +176,7 @@ def make_runs(model: VehicleModel, seeds: int, gap_s: float, after_s: float,
 
 
 HEADERS = ("first failure", "second failure", "rule", "runs", "first named", "second named",
-           "second named delay med / p90 (s)", "second's target", "its first modes", "others /run",
+           "second named delay med / p90 (s)", "second's target", "its first modes", "seen", "others /run",
            "baseline: second's target", "baseline delay med (s)")
 
 
@@ -180,7 +189,7 @@ def table(outcomes: Sequence[PairOutcome]) -> str:
     rows = []
     for (first, second, rule), group in groups.items():
         n = len(group)
-        first_named = second_named = second_target = base_hits = others = 0
+        first_named = second_named = second_target = base_hits = others = seen = 0
         delays: list[float] = []
         modes: Counter[str] = Counter()
         base_delays: list[float] = []
@@ -198,6 +207,7 @@ def table(outcomes: Sequence[PairOutcome]) -> str:
             second_target += bool(on_second)
             if on_second:
                 modes[on_second[0]] += 1
+            seen += o.seen_t_s is not None
             targets = {r.second.target} | ({r.first.target} if r.first else set())
             others += sum(tg not in targets for _, tg, _ in o.imm)
             hits = [t for t, tg, _ in o.baseline if t >= t2 and tg == r.second.target]
@@ -207,7 +217,7 @@ def table(outcomes: Sequence[PairOutcome]) -> str:
         med, p90 = _quantiles(delays)
         rows.append([first, second, rule or NA, n, _rate(first_named, n) if first != "(none: alone)" else NA,
                      _rate(second_named, n), f"{med} / {p90}", _rate(second_target, n),
-                     ", ".join(f"{m} x{k}" for m, k in modes.most_common()) or NA, f"{others / n:.2f}",
+                     ", ".join(f"{m} x{k}" for m, k in modes.most_common()) or NA, _rate(seen, n), f"{others / n:.2f}",
                      _rate(base_hits, n), _quantiles(base_delays)[0]])
     rows.sort(key=lambda row: (SECONDS.index(row[1]) if row[1] in SECONDS else 99, row[0] != "(none: alone)"))
     return md_table(HEADERS, rows)

@@ -270,6 +270,8 @@ def test_second_failure_benchmark_shows_the_price_of_one_failure_at_a_time(tmp_p
     alone, barred, folded, coupled = rows
     assert alone["second named"] == "1.00" and alone["others /run"] == "0.00"
     assert barred["first named"] == "1.00" and barred["second named"] == "0.00" and barred["second's target"] == "0.00"
+    # ... though the IMM sees it: the air data's bank leaves its nominal; only the decisions hold it
+    assert barred["seen"] == "1.00" and alone["seen"] == "1.00"
     for row in (folded, coupled):
         assert row["first named"] == "1.00" and row["second named"] == "1.00" and row["its first modes"] == "bias:h x1"
     # the chi-square peer, which has no such rule, alarms on the air data in every row
