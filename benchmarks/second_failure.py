@@ -18,14 +18,15 @@ then 2.5 m/s climb, 5 % derivative scatter, seeds and sensor noise as the Monte-
 flown under each ``drift_explained_by`` rule, and every second failure alone (the reference). The
 chi-square-gated Kalman filter (:mod:`benchmarks.baselines`) gets the same samples.
 
-Columns (every rate over the row's runs): *first named* = the first failure declared on its target with its mode (before the second's onset:
-else the pair was not "one after the other"); *second named* = a declaration on the second's target with its
-mode at or after its onset, its delay from that onset; *second's target* = any declaration on it (*its first
-modes*: the first mode declared on it in each such run); *seen* = its bank's nominal fell to 1 - the declare
-probability at some time after its onset (the IMM sees the failure, whatever the decisions make of it); *others* =
-declarations on neither target, per run. The baseline cannot name a mode: its column counts the runs in which
-the second's target was declared after the second's onset or was still declared then (an actuator's failure
-alarms it on sensors); its delay, over the runs with a new declaration.
+Columns (every rate over the row's runs): *first named* = the first failure declared on its target with its
+mode before the second's onset (else the pair was not "one after the other"); *second named* = a declaration
+on the second's target with its mode at or after its onset, its delay from that onset; *second's target* = any
+declaration on it (*its first modes*: the first mode declared on it in each such run); *seen* = its bank's
+nominal fell to 1 - the declare probability at some time after its onset (the IMM sees the failure, whatever
+the decisions make of it); *others* = declarations on neither target, per run. The baseline cannot name a
+mode: its column counts the runs in which the second's target was declared after the second's onset or was
+still declared then (an actuator's failure alarms it on sensors); its delay, over the runs with a new
+declaration.
 
 Results go to stdout in Markdown and to ``benchmarks/results/second_failure.md`` (``--out``).
 """
