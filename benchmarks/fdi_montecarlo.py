@@ -68,7 +68,7 @@ from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scena
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.campaign import Campaign
 from fdi_monitor.runs.trace import PipelineDriver
-from sim_bridge.sim import Simulation
+from sim_bridge.sim import Simulation, TickOutput
 
 FloatArray = NDArray[np.float64]
 Estimator = Literal["imm", "baseline"]
@@ -261,6 +261,16 @@ def _init_worker(vehicle_path: str, monitor_path: str, gate: GateConfig) -> None
     _WORKER = _WorkerState(model, load_monitor_config(monitor_path, n_states=model.n_states), gate)
 
 
+def feed_both(out: TickOutput, drive: PipelineDriver, base: ChiSquareGatedKf) -> None:
+    """One simulated tick's samples, then its command, to the IMM pipeline's drive step and to the baseline."""
+    for sample in out.samples:
+        drive.feed(sample)
+    base.on_samples(out.samples)
+    command = ActuatorCommand(out.t_s, out.command_rad)
+    drive.feed(command)
+    base.on_command(command)
+
+
 def run_one(spec: RunSpec) -> RunResult:
     """Fly one run; the same samples and commands go to the IMM pipeline and the baseline."""
     if _WORKER is None:
@@ -283,12 +293,7 @@ def run_one(spec: RunSpec) -> RunResult:
     p_nominal = np.ones(n_ticks)
     for k in range(n_ticks):
         out = sim.tick()
-        for sample in out.samples:
-            drive.feed(sample)
-        base.on_samples(out.samples)
-        command = ActuatorCommand(out.t_s, out.command_rad)
-        drive.feed(command)
-        base.on_command(command)
+        feed_both(out, drive, base)
         est_imm[k] = pipe.estimate()[idx]
         est_base[k] = base.estimate()[idx]
         truth[k] = out.x_true[idx]

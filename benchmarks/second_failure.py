@@ -54,12 +54,12 @@ from benchmarks.fdi_montecarlo import (
     _quantiles,
     _rate,
     failure_cases,
+    feed_both,
     md_table,
 )
 from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_vehicle
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.pipeline import FdiPipeline
-from fdi_monitor.fdi.samples import ActuatorCommand
 from fdi_monitor.model.monitor_config import DRIFT_EXPLANATIONS, MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
@@ -132,12 +132,7 @@ def fly(run: PairRun) -> PairOutcome:
     seen: float | None = None
     for _ in range(round(run.duration_s * model.spec.base_rate_hz) + 1):
         out = sim.tick()
-        for sample in out.samples:
-            drive.feed(sample)
-        base.on_samples(out.samples)
-        command = ActuatorCommand(out.t_s, out.command_rad)
-        drive.feed(command)
-        base.on_command(command)
+        feed_both(out, drive, base)
         if (seen is None and out.t_s >= run.second_onset_s - _T_EPS
                 and pipe.imm.probabilities(bank)[0] <= 1.0 - config.decision.declare_probability):
             seen = out.t_s
