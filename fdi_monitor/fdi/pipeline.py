@@ -126,7 +126,7 @@ class FdiPipeline:
         # channel:<c>, noisy), and when the bank's latest bias declaration ended (_explained)
         self._drift_modes = [np.array([_drifts(h.label) for h in b.hypotheses]) for b in self.imm.sensor_banks]
         self._drift_cleared_s = [-math.inf] * len(self.imm.sensor_banks)
-        # with decision.drift_explained_by "any-failure", any bank's failure explains them too (until
+        # with decision.drift_explained_by "any-failure" (or "coupled"), any bank's failure explains them too (until
         # bias_recovery_grace_s after its decision's last_cleared_s)
         self._any_failure_explains = config.decision.drift_explained_by in ("any-failure", "coupled")
         # with "coupled", only a sensor coupled to this one (fdi/coupling.py) or an actuator explains them
