@@ -46,6 +46,16 @@ def test_the_c172xs_couplings() -> None:
     assert _couplings(c172x, monitor) == {("gyro", "ahrs"), ("accel", "air_data")}
 
 
+def test_a_fleets_pipelines_share_one_computation(model: VehicleModel) -> None:
+    """The same model and configuration give the same (read-only) array; another configuration object its own."""
+    config = load_monitor_config(n_states=model.n_states)
+    first = sensor_coupling(model, config.fdi)
+    assert sensor_coupling(model, config.fdi) is first and not first.flags.writeable
+    other = replace(config.fdi, process_noise_scale=config.fdi.process_noise_scale)
+    again = sensor_coupling(model, other)
+    assert again is not first and np.array_equal(again, first)
+
+
 def test_the_factor_is_what_decides(model: VehicleModel) -> None:
     config = load_monitor_config(n_states=model.n_states)
     ratios = prediction_sigma_ratios(model, config.fdi)

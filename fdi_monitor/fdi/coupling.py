@@ -58,10 +58,26 @@ def prediction_sigma_ratios(model: VehicleModel, config: FdiConfig) -> list[list
              for b in model.sensors] for a in range(n_sensors)]
 
 
+#: the latest couplings computed, by the identity of their model and configuration (each entry keeps both
+#: alive, so an id is not reused while it is here): a fleet's pipelines share one model and configuration,
+#: and the computation takes a few tenths of a second
+_CACHE: dict[tuple[int, int], tuple[VehicleModel, FdiConfig, NDArray[np.bool_]]] = {}
+_CACHE_SIZE = 8
+
+
 def sensor_coupling(model: VehicleModel, config: FdiConfig) -> NDArray[np.bool_]:
     """``coupled[a, b]``: whether sensor ``a``'s failure widens a prediction of sensor ``b``'s readings by
-    :data:`COUPLING_SIGMA_FACTOR` or more (the diagonal is False)."""
+    :data:`COUPLING_SIGMA_FACTOR` or more (the diagonal is False). A read-only array."""
+    key = (id(model), id(config))
+    hit = _CACHE.get(key)
+    if hit is not None and hit[0] is model and hit[1] is config:
+        return hit[2]
     ratios = prediction_sigma_ratios(model, config)
     n = len(model.sensors)
-    return np.array([[a != b and bool(np.max(ratios[a][b]) >= COUPLING_SIGMA_FACTOR) for b in range(n)]
-                     for a in range(n)])
+    coupled = np.array([[a != b and bool(np.max(ratios[a][b]) >= COUPLING_SIGMA_FACTOR) for b in range(n)]
+                        for a in range(n)])
+    coupled.flags.writeable = False
+    if len(_CACHE) >= _CACHE_SIZE:
+        _CACHE.pop(next(iter(_CACHE)))
+    _CACHE[key] = (model, config, coupled)
+    return coupled
