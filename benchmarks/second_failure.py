@@ -43,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from benchmarks import fdi_montecarlo
 from benchmarks.baselines import ChiSquareGatedKf, GateConfig
 from benchmarks.fdi_montecarlo import (
     CLIMB_RATE_MPS,
@@ -50,6 +51,7 @@ from benchmarks.fdi_montecarlo import (
     DERIVATIVE_SCATTER,
     NA,
     FailureCase,
+    _bank_of,
     _config_summary,
     _quantiles,
     _rate,
@@ -60,7 +62,7 @@ from benchmarks.fdi_montecarlo import (
 from fdi_monitor.config import DEFAULT_MONITOR, DEFAULT_VEHICLE, load_monitor_config, load_vehicle
 from fdi_monitor.fdi.decision import Event
 from fdi_monitor.fdi.pipeline import FdiPipeline
-from fdi_monitor.model.monitor_config import DRIFT_EXPLANATIONS, MonitorConfig
+from fdi_monitor.model.monitor_config import DRIFT_EXPLANATIONS
 from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
 from fdi_monitor.runs.campaign import Campaign
@@ -109,26 +111,18 @@ class PairOutcome:
     seen_t_s: float | None
 
 
-_STATE: tuple[VehicleModel, MonitorConfig] | None = None
-
-
-def _init(vehicle: str, monitor: str) -> None:
-    global _STATE
-    model = load_vehicle(vehicle)
-    _STATE = (model, load_monitor_config(monitor, n_states=model.n_states))
-
-
 def fly(run: PairRun) -> PairOutcome:
     """One run, the same samples and commands to the IMM pipeline (under ``run.rule``) and the baseline."""
-    if _STATE is None:
-        raise RuntimeError("fly called before _init")
-    model, config = _STATE
+    worker = fdi_montecarlo._WORKER  # the Monte-Carlo's worker state: model, configuration, the peer's gate
+    if worker is None:
+        raise RuntimeError("fly called before the Monte-Carlo's _init_worker")
+    model, config = worker.model, worker.config
     config = replace(config, decision=replace(config.decision, drift_explained_by=run.rule))
     sim = Simulation(model, run.scenario())
     pipe = FdiPipeline(model, config)
     drive = PipelineDriver(pipe, record=False)
-    base = ChiSquareGatedKf(model, config.fdi, GateConfig())
-    bank = model.sensor(run.second.target.partition(":")[2]).index
+    base = ChiSquareGatedKf(model, config.fdi, worker.gate)
+    bank = _bank_of(model, run.second.target)
     seen: float | None = None
     for _ in range(round(run.duration_s * model.spec.base_rate_hz) + 1):
         out = sim.tick()
@@ -243,8 +237,8 @@ def main(argv: Sequence[str] | None = None) -> str:
     model = load_vehicle(args.vehicle)
     firsts, seconds = (FIRSTS[:1], SECONDS[:1]) if args.quick else (FIRSTS, SECONDS)
     runs = make_runs(model, args.seeds, args.gap, args.after, firsts, seconds)
-    with Campaign(scheduler=args.scheduler, jobs=args.jobs, init=_init,
-                  init_args=(args.vehicle, args.monitor)) as campaign:
+    with Campaign(scheduler=args.scheduler, jobs=args.jobs, init=fdi_montecarlo._init_worker,
+                  init_args=(args.vehicle, args.monitor, GateConfig())) as campaign:
         outcomes = campaign.map(fly, runs)
     wall = time.perf_counter() - wall0
     shown = " ".join(["python -m benchmarks.second_failure", *(sys.argv[1:] if argv is None else argv)])

@@ -1,4 +1,4 @@
-"""Helper for the tests that fly a short scenario through the FDI pipeline in-process: the bundled SITL
+"""Helpers for the tests that fly a short scenario through the FDI pipeline in-process: the bundled SITL
 plant and FCS, every sample and command fed to a fresh :class:`FdiPipeline`."""
 
 from __future__ import annotations
@@ -12,6 +12,17 @@ from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.sim import Simulation
 
 
+def declarations(model: VehicleModel, config: MonitorConfig, scenario: Scenario, ticks: int) -> list[Event]:
+    """``scenario`` flown ``ticks`` base ticks, every sample and command to a fresh pipeline: its declarations."""
+    sim = Simulation(model, scenario)
+    pipe = FdiPipeline(model, config)
+    for _ in range(ticks):
+        out = sim.tick()
+        pipe.on_samples(out.samples)
+        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
+    return [e for e in pipe.events if e.action == "declared"]
+
+
 def climb_declarations(model: VehicleModel, config: MonitorConfig, fault: FaultSpec, seed: int) -> list[Event]:
     """``fault`` in a slow climb (0.5 m/s from 2 s, 5 % derivative scatter), 601 ticks (6 s): the declarations,
     every one checked to fall at or after the fault's onset."""
@@ -21,12 +32,6 @@ def climb_declarations(model: VehicleModel, config: MonitorConfig, fault: FaultS
         plant=PlantOptions(derivative_scatter=0.05),
         faults=(fault,),
     )
-    sim = Simulation(model, scenario)
-    pipe = FdiPipeline(model, config)
-    for _ in range(601):
-        out = sim.tick()
-        pipe.on_samples(out.samples)
-        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
-    declared = [e for e in pipe.events if e.action == "declared"]
+    declared = declarations(model, config, scenario, 601)
     assert all(e.t_s >= fault.start_s for e in declared), declared
     return declared

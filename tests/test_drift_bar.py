@@ -10,11 +10,9 @@ from dataclasses import replace
 import pytest
 
 from fdi_monitor.config import load_monitor_config
-from fdi_monitor.fdi.pipeline import FdiPipeline
-from fdi_monitor.fdi.samples import ActuatorCommand
 from fdi_monitor.model.scenario import FaultSpec, Manoeuvre, PlantOptions, Scenario
 from fdi_monitor.model.vehicle import VehicleModel
-from sim_bridge.sim import Simulation
+from tests.flights import declarations
 
 #: the Monte-Carlo's floating-coll_R run of seed 34001: its onset, drawn by the campaign
 _ONSET_S = 3.9388174533316738
@@ -29,13 +27,8 @@ def _declared(model: VehicleModel, bar_s: float) -> list[tuple[str, str]]:
     )
     config = load_monitor_config(n_states=model.n_states)
     config = replace(config, decision=replace(config.decision, drift_bar_unsettled_s=bar_s))
-    sim = Simulation(model, scenario)
-    pipe = FdiPipeline(model, config)
-    for _ in range(round((_ONSET_S + 0.5) * model.spec.base_rate_hz)):
-        out = sim.tick()
-        pipe.on_samples(out.samples)
-        pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
-    return [(e.target, e.mode) for e in pipe.events if e.action == "declared"]
+    ticks = round((_ONSET_S + 0.5) * model.spec.base_rate_hz)
+    return [(e.target, e.mode) for e in declarations(model, config, scenario, ticks)]
 
 
 def test_the_bundled_bar_is_two_tenths_of_a_second(model: VehicleModel) -> None:
