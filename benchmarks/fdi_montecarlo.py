@@ -234,6 +234,8 @@ class EstimatorOutcome:
     #: IMM only: first time at or after onset at which the failed target's bank put at least
     #: ``declare_probability`` on its failure hypotheses together (the failure is "seen", whichever mode).
     seen_t_s: float | None = None
+    #: IMM only: its held events (decision.held_events), as declarations
+    held: tuple[Declaration, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -304,7 +306,9 @@ def run_one(spec: RunSpec) -> RunResult:
     seen_t = float(seen[0] / model.spec.base_rate_hz) if seen.size and bank is not None else None
 
     def outcome(events: Iterable[Event], est: FloatArray, seen_t_s: float | None) -> EstimatorOutcome:
-        decls = tuple(Declaration(float(e.t_s), e.target, e.mode) for e in events if e.action == "declared")
+        events = tuple(events)
+        decls, held = (tuple(Declaration(float(e.t_s), e.target, e.mode) for e in events if e.action == action)
+                       for action in ("declared", "held"))
         err = est[in_window] - truth[in_window]
         return EstimatorOutcome(
             decls,
@@ -312,6 +316,7 @@ def run_one(spec: RunSpec) -> RunResult:
             tuple(float(v) for v in np.max(np.abs(err), axis=0)),
             int(err.shape[0]),
             seen_t_s,
+            held,
         )
 
     return RunResult(
@@ -803,6 +808,10 @@ def main(argv: Sequence[str] | None = None) -> str:
         "",
         nominal_breakdown(results),
         "",
+        "## Held events (IMM): sensor failures another declared failure keeps from being declared",
+        "",
+        held_table(results),
+        "",
         "## RMS estimation error during the failure windows (onset to end of run)",
         "",
         rms_table(results),
@@ -821,6 +830,36 @@ def main(argv: Sequence[str] | None = None) -> str:
     args.out.write_text(report)
     print(f"Wall time {wall:.1f} s; written to {args.out}", file=sys.stderr)
     return report
+
+
+def held_table(results: Sequence[RunResult]) -> str:
+    """The IMM's held events (decision.held_events) per failure, the rows that have any: a held event names a
+    sensor failure that another declared failure keeps from being declared, so in these single-failure runs
+    every one on another target is that failure's effect, not a second failure."""
+    groups: dict[str, list[RunResult]] = {}
+    for r in results:
+        groups.setdefault("(nominal)" if r.spec.case is None else r.spec.case.name, []).append(r)
+    rows = []
+    total = 0
+    for name, group in groups.items():
+        held = [(r, d) for r in group for d in r.outcomes["imm"].held]
+        total += len(held)
+        if not held:
+            continue
+        own = sum(any(r.spec.case is not None and d.target == r.spec.case.target for d in r.outcomes["imm"].held)
+                  for r in group)
+        other = [d for r, d in held if r.spec.case is None or d.target != r.spec.case.target]
+        modes = Counter(f"{d.target.removeprefix('sensor:')} {d.mode}" for d in other)
+        rows.append([name, len(group), _rate(own, len(group)),
+                     _rate(sum(any(r.spec.case is None or d.target != r.spec.case.target
+                                   for d in r.outcomes["imm"].held) for r in group), len(group)),
+                     f"{len(other) / len(group):.2f}", ", ".join(f"{m} x{k}" for m, k in modes.most_common(3))])
+    hours = sum(r.spec.duration_s for r in results) / 3600.0
+    if not rows:
+        return f"No held events in {hours:.2f} h of flight."
+    return "\n".join([md_table(("failure", "runs", "held on its target", "runs held on another",
+                                 "held on another /run", "most held"), rows), "",
+                      f"Held events in all: {total} in {hours:.2f} h of flight."])
 
 
 def base_windows(model: VehicleModel, gate: GateConfig) -> str:

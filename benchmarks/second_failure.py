@@ -18,15 +18,17 @@ then 2.5 m/s climb, 5 % derivative scatter, seeds and sensor noise as the Monte-
 flown under each ``drift_explained_by`` rule, and every second failure alone (the reference). The
 chi-square-gated Kalman filter (:mod:`benchmarks.baselines`) gets the same samples.
 
-Columns (every rate over the row's runs): *first named* = the first failure declared on its target with its
-mode before the second's onset (else the pair was not "one after the other"); *second named* = a declaration
-on the second's target with its mode at or after its onset, its delay from that onset; *second's target* = any
+Columns (every rate over the row's runs): *first named* = the first failure declared on its target with its mode
+before the second's onset (else the pair was not "one after the other"); *second named* = a declaration on the
+second's target with its mode at or after its onset, its delay from that onset; *second's target* = any
 declaration on it (*its first modes*: the first mode declared on it in each such run); *seen* = its bank's
-nominal fell to 1 - the declare probability at some time after its onset (the IMM sees the failure, whatever
-the decisions make of it); *others* = declarations on neither target, per run. The baseline cannot name a
-mode: its column counts the runs in which the second's target was declared after the second's onset or was
-still declared then (an actuator's failure alarms it on sensors); its delay, over the runs with a new
-declaration.
+nominal fell to 1 - the declare probability at some time after its onset (the IMM sees the failure, whatever the
+decisions make of it); *second held* = a ``held`` event on the second's target at or after its onset
+(``decision.held_events``: what the bank saw that the rule kept from being declared), its delay from that onset
+and the mode it named; *others* = declarations on neither target, per run (*others held*: held events). The
+baseline cannot name a mode: its column counts the runs in which the second's target was declared after the
+second's onset or was still declared then (an actuator's failure alarms it on sensors); its delay, over the runs
+with a new declaration.
 
 Results go to stdout in Markdown and to ``benchmarks/results/second_failure.md`` (``--out``).
 """
@@ -109,6 +111,8 @@ class PairOutcome:
     #: first time at or after the second's onset at which its bank's nominal fell to ``1 - declare_probability``
     #: (the IMM sees it, whatever the decisions do), or None
     seen_t_s: float | None
+    #: (t, target, mode) of every held event (decision.held_events)
+    held: tuple[tuple[float, str, str], ...] = ()
 
 
 def fly(run: PairRun) -> PairOutcome:
@@ -131,15 +135,15 @@ def fly(run: PairRun) -> PairOutcome:
                 and pipe.imm.probabilities(bank)[0] <= 1.0 - config.decision.declare_probability):
             seen = out.t_s
 
-    def declared(events: Sequence[Event]) -> tuple[tuple[float, str, str], ...]:
-        return tuple((float(e.t_s), e.target, e.mode) for e in events if e.action == "declared")
+    def declared(events: Sequence[Event], action: str = "declared") -> tuple[tuple[float, str, str], ...]:
+        return tuple((float(e.t_s), e.target, e.mode) for e in events if e.action == action)
 
     standing: dict[str, bool] = {}
     for e in base.events:
         if e.t_s < run.second_onset_s - _T_EPS:
             standing[e.target] = e.action == "declared"
     return PairOutcome(run, declared(pipe.events), declared(base.events),
-                       tuple(sorted(t for t, on in standing.items() if on)), seen)
+                       tuple(sorted(t for t, on in standing.items() if on)), seen, declared(pipe.events, "held"))
 
 
 def make_runs(model: VehicleModel, seeds: int, gap_s: float, after_s: float,
@@ -166,7 +170,9 @@ def make_runs(model: VehicleModel, seeds: int, gap_s: float, after_s: float,
 
 
 HEADERS = ("first failure", "second failure", "rule", "runs", "first named", "second named",
-           "second named delay med / p90 (s)", "second's target", "its first modes", "seen", "others /run",
+           "second named delay med / p90 (s)", "second's target", "its first modes", "seen",
+           "second held", "held delay med (s)", "held modes",
+           "others /run", "others held /run",
            "baseline: second's target", "baseline delay med (s)")
 
 
@@ -179,8 +185,10 @@ def table(outcomes: Sequence[PairOutcome]) -> str:
     rows = []
     for (first, second, rule), group in groups.items():
         n = len(group)
-        first_named = second_named = second_target = base_hits = others = seen = 0
+        first_named = second_named = second_target = base_hits = others = seen = held = others_held = 0
         delays: list[float] = []
+        held_delays: list[float] = []
+        held_modes: Counter[str] = Counter()
         modes: Counter[str] = Counter()
         base_delays: list[float] = []
         for o in group:
@@ -200,6 +208,12 @@ def table(outcomes: Sequence[PairOutcome]) -> str:
             seen += o.seen_t_s is not None
             targets = {r.second.target} | ({r.first.target} if r.first else set())
             others += sum(tg not in targets for _, tg, _ in o.imm)
+            held_t = [(t, m) for t, tg, m in o.held if t >= t2 and tg == r.second.target]
+            held += bool(held_t)
+            if held_t:
+                held_delays.append(held_t[0][0] - r.second_onset_s)
+                held_modes[held_t[0][1]] += 1
+            others_held += sum(tg not in targets for _, tg, _ in o.held)
             hits = [t for t, tg, _ in o.baseline if t >= t2 and tg == r.second.target]
             base_hits += bool(hits) or r.second.target in o.baseline_standing
             if hits:
@@ -207,7 +221,9 @@ def table(outcomes: Sequence[PairOutcome]) -> str:
         med, p90 = _quantiles(delays)
         rows.append([first, second, rule or NA, n, _rate(first_named, n) if first != "(none: alone)" else NA,
                      _rate(second_named, n), f"{med} / {p90}", _rate(second_target, n),
-                     ", ".join(f"{m} x{k}" for m, k in modes.most_common()) or NA, _rate(seen, n), f"{others / n:.2f}",
+                     ", ".join(f"{m} x{k}" for m, k in modes.most_common()) or NA, _rate(seen, n), _rate(held, n),
+                     _quantiles(held_delays)[0], ", ".join(f"{m} x{k}" for m, k in held_modes.most_common()) or NA,
+                     f"{others / n:.2f}", f"{others_held / n:.2f}",
                      _rate(base_hits, n), _quantiles(base_delays)[0]])
     rows.sort(key=lambda row: (SECONDS.index(row[1]) if row[1] in SECONDS else 99, row[0] != "(none: alone)"))
     return md_table(HEADERS, rows)

@@ -652,6 +652,7 @@ class Score:
 
 
 def score(faults: Sequence[PlannedFault], events: Sequence[Ev], opts: SoakOptions) -> Score:
+    events = [e for e in events if e.action != "held"]  # advisories (decision.held_events), not declarations
     declared = [e for e in events if e.action == "declared"]
     cleared = [e for e in events if e.action == "cleared"]
 

@@ -12,15 +12,20 @@ from fdi_monitor.model.vehicle import VehicleModel
 from sim_bridge.sim import Simulation
 
 
-def declarations(model: VehicleModel, config: MonitorConfig, scenario: Scenario, ticks: int) -> list[Event]:
-    """``scenario`` flown ``ticks`` base ticks, every sample and command to a fresh pipeline: its declarations."""
+def events(model: VehicleModel, config: MonitorConfig, scenario: Scenario, ticks: int) -> list[Event]:
+    """``scenario`` flown ``ticks`` base ticks, every sample and command to a fresh pipeline: its events."""
     sim = Simulation(model, scenario)
     pipe = FdiPipeline(model, config)
     for _ in range(ticks):
         out = sim.tick()
         pipe.on_samples(out.samples)
         pipe.on_command(ActuatorCommand(out.t_s, out.command_rad))
-    return [e for e in pipe.events if e.action == "declared"]
+    return pipe.events
+
+
+def declarations(model: VehicleModel, config: MonitorConfig, scenario: Scenario, ticks: int) -> list[Event]:
+    """:func:`events`' declarations."""
+    return [e for e in events(model, config, scenario, ticks) if e.action == "declared"]
 
 
 def climb_declarations(model: VehicleModel, config: MonitorConfig, fault: FaultSpec, seed: int) -> list[Event]:

@@ -272,6 +272,9 @@ def test_second_failure_benchmark_shows_the_price_of_one_failure_at_a_time(tmp_p
     assert barred["first named"] == "1.00" and barred["second named"] == "0.00" and barred["second's target"] == "0.00"
     # ... though the IMM sees it: the air data's bank leaves its nominal; only the decisions hold it
     assert barred["seen"] == "1.00" and alone["seen"] == "1.00"
+    # ... and says so: a held event on the air data (decision.held_events), in that row only
+    assert barred["second held"] == "1.00" and barred["others held /run"] == "0.00"
+    assert [r["second held"] for r in (alone, folded, coupled)] == ["0.00"] * 3
     for row in (folded, coupled):
         assert row["first named"] == "1.00" and row["second named"] == "1.00" and row["its first modes"] == "bias:h x1"
     # the chi-square peer, which has no such rule, alarms on the air data in every row

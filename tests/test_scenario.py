@@ -65,6 +65,7 @@ def test_every_shipped_scenario_is_tested() -> None:
         "nominal.toml",
         "paper-combined.toml",
         "paper-double-sensor.toml",
+        "second-failure.toml",    # tests/test_held.py
     ]
 
 

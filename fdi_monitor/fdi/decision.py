@@ -20,7 +20,7 @@ from fdi_monitor.fdi.hypotheses import Bank
 from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig
 from fdi_monitor.model.vehicle import VehicleModel
 
-Action = Literal["declared", "cleared"]
+Action = Literal["declared", "cleared", "held"]
 _EPS = 1e-9  # times and probabilities within this of a threshold count as reaching it
 
 
@@ -52,8 +52,8 @@ class Event:
     @property
     def text(self) -> str:
         """The STATUSTEXT line: ``FDI sensor:ahrs no_signal p=0.99``, ``FDI actuator:lon_L loss p=0.97
-        eff=0.50``, ``FDI sensor:ahrs no_signal cleared p=0.00``."""
-        verb = "" if self.action == "declared" else " cleared"
+        eff=0.50``, ``FDI sensor:ahrs no_signal cleared p=0.00``, ``FDI sensor:air_data bias:h held p=0.97``."""
+        verb = "" if self.action == "declared" else f" {self.action}"
         eff = "" if self.effectiveness is None else f" eff={self.effectiveness:.2f}"
         return f"FDI {self.target} {self.mode}{verb} p={self.probability:.2f}{eff}"
 
@@ -290,3 +290,62 @@ class BankDecision:
         h = self.bank.hypotheses[index]
         mode = self.mode if action == "cleared" and self.mode is not None and index == self.declared else h.mode
         return Event(t_s, action, h.target, mode, probability, self.effectiveness(mu, index))
+
+
+class HeldWatch:
+    """What a sensor bank sees that its decision may not declare: a ``held`` event.
+
+    While another target's declared failure explains a sensor's drifts
+    (:meth:`fdi_monitor.fdi.pipeline.FdiPipeline._explanation`), its drift modes are not declared; a
+    second, real failure of that sensor then waits for the first to clear
+    (benchmarks/results/second_failure.md). The bank still sees it: its failure mass (the
+    ``<sensor>_fail`` indicator, less the biases below ``bias_min_sigma``) reaches
+    ``declare_probability``. This reports that once, as an advisory event with action ``held``: the target,
+    the leading mode at that moment (not a settled identification) and the mass, confirmed as a declaration
+    is (``declare_confirm_s`` at the strong probability, else ``declare_weak_confirm_s``) and only while a
+    drift mode leads (a frozen or silent sensor is declared anyway). It cannot tell a second failure from
+    the first one's effect on this sensor: both are held. The episode ends, silently, once the mass has
+    stayed below ``clear_probability`` for ``clear_confirm_s``, or when the bank declares.
+    """
+
+    def __init__(self, decision: BankDecision, drift_modes: NDArray[np.bool_]) -> None:
+        self._decision = decision
+        self._drift = drift_modes
+        self._since: float | None = None        # the mass at or above declare_probability since
+        self._clear_since: float | None = None
+        #: a held event was sent and its episode is not over
+        self.held = False
+
+    @property
+    def busy(self) -> bool:
+        """Whether :meth:`watch` must see every evaluation (a confirmation or an episode is under way)."""
+        return self.held or self._since is not None
+
+    def reset(self) -> None:
+        self._since = self._clear_since = None
+        self.held = False
+
+    def watch(self, t_s: float, mu: NDArray[np.float64]) -> list[Event]:
+        """The held event of this evaluation of the bank's posteriors ``mu``, if any."""
+        cfg = self._decision.config
+        mass = 1.0 - float(mu[0])
+        if self.held:
+            if mass >= cfg.clear_probability:
+                self._clear_since = None
+            elif self._clear_since is None:
+                self._clear_since = t_s
+            elif t_s - self._clear_since >= cfg.clear_confirm_s - _EPS:
+                self.reset()
+            return []
+        if mass < cfg.declare_probability - _EPS:
+            self._since = None
+            return []
+        if self._since is None:
+            self._since = t_s
+        confirm_s = (cfg.declare_confirm_s if mass >= cfg.declare_strong_probability - _EPS
+                     else max(cfg.declare_confirm_s, cfg.declare_weak_confirm_s))
+        mode, _, member = self._decision._leading_mode(mu, 1)
+        if t_s - self._since < confirm_s - _EPS or not self._drift[member]:
+            return []
+        self.held, self._since = True, None
+        return [Event(t_s, "held", self._decision.bank.hypotheses[member].target, mode, mass)]

@@ -28,7 +28,7 @@ from numpy.typing import NDArray
 
 from fdi_monitor.errors import InputError
 from fdi_monitor.fdi.coupling import sensor_coupling
-from fdi_monitor.fdi.decision import BankDecision, Event, offset_information, settled_odds, stuck_fold_rad
+from fdi_monitor.fdi.decision import BankDecision, Event, HeldWatch, offset_information, settled_odds, stuck_fold_rad
 from fdi_monitor.fdi.imm import CoupledImm
 from fdi_monitor.fdi.samples import ActuatorCommand, Sample
 from fdi_monitor.model.monitor_config import MonitorConfig
@@ -133,6 +133,10 @@ class FdiPipeline:
         self._coupled = (sensor_coupling(model, config.fdi) if config.decision.drift_explained_by == "coupled"
                          else None)
         self._refresh_explanations()  # nothing explains anything yet
+        # per sensor bank: its held events (decision.held_events), None when off
+        self._held_any = config.decision.held_events == "any"
+        self._watches = [None if config.decision.held_events == "off" else HeldWatch(d, modes)
+                         for d, modes in zip(self.decisions, self._drift_modes, strict=False)] + [None]
         # the actuator bank confidently nominal at the latest sensor sample (on_sample), and since when it
         # is not: for decision.drift_bar_unsettled_s
         self._actuators_settled = True
@@ -262,7 +266,8 @@ class FdiPipeline:
             self.imm.restart_partial_estimates()
         log_mu = self.imm.log_mu[bank_index]
         decision = self.decisions[bank_index]
-        if decision.declared is None and log_mu[0] > decision.quiet:
+        watch = self._watches[bank_index]
+        if decision.declared is None and log_mu[0] > decision.quiet and (watch is None or not watch.busy):
             # the common case: nothing declared and no target near the threshold (evaluate_log's own
             # shortcut, which neither the hold nor the views below change)
             return decision.evaluate_log(t, log_mu)
@@ -284,6 +289,8 @@ class FdiPipeline:
                   else None)
         events = (decision.evaluate(t, mu, hold=hold, barred=barred) if mu is not None
                   else decision.evaluate_log(t, log_mu, hold=hold, barred=barred))
+        if watch is not None:  # (during the recovery hold a sensor's drift is the recovering actuator's)
+            events += self._held(watch, bank_index, t, _UNEXPLAINED if hold else explanation, mu)
         if events:
             for e in events:
                 if sensor and e.action == "cleared" and _drifts(e.mode):
@@ -291,6 +298,20 @@ class FdiPipeline:
             self._refresh_explanations()
         self.events.extend(events)
         return events
+
+    def _held(self, watch: HeldWatch, sensor: int, t: float, explanation: int, mu: FloatArray | None) -> list[Event]:
+        """Sensor ``sensor``'s held event (:class:`HeldWatch`) at ``t``: only while another target's failure
+        explains its drifts and it is not declared; ``mu``: the decisions' view (:meth:`_decision_view`)."""
+        if (self.decisions[sensor].declared is not None or explanation == _UNEXPLAINED
+                or (explanation == _BY_DRIFT and not self._held_any)):
+            watch.reset()
+            return []
+        if mu is None or explanation == _BY_DRIFT:  # the bank's own posteriors, less the small biases
+            mu = np.exp(self.imm.log_mu[sensor])
+            small = self.imm.small_biases(sensor, self.config.decision.bias_min_sigma)
+            mu[0] += mu[small].sum()
+            mu[small] = 0.0
+        return watch.watch(t, mu)
 
     def _explained(self, sensor: int, t_s: float | None = None) -> bool:
         """Whether another target's declared failure explains drifts in ``sensor``'s readings

@@ -55,6 +55,9 @@ ACTUATOR_INDICATORS = {a: actuator_indicator(a) for a in ("coll_L", "coll_R", "l
 DROPS_INDICATOR = "fdi_drops"
 INDICATOR_NAMES = (*SENSOR_INDICATORS.values(), *ACTUATOR_INDICATORS.values(), DROPS_INDICATOR)
 
+#: STATUSTEXT severity per event action (a cleared event: NOTICE)
+_SEVERITY = {"declared": mavlink2.MAV_SEVERITY_CRITICAL, "held": mavlink2.MAV_SEVERITY_WARNING}
+
 Send = Callable[[Sequence[Any], bool], None]
 """``send(messages, mirror)``: the node's fan-out (mirror False: to the vehicle's link only)."""
 
@@ -71,7 +74,7 @@ class MonitorOutputs:
         self.mqtt: Any = None   # fdi_monitor.live.mqtt.MqttPublisher, attached once it runs
 
     def event(self, e: Event, active: list[tuple[str, str]]) -> None:
-        severity = mavlink2.MAV_SEVERITY_CRITICAL if e.action == "declared" else mavlink2.MAV_SEVERITY_NOTICE
+        severity = _SEVERITY.get(e.action, mavlink2.MAV_SEVERITY_NOTICE)
         self._send(self._texts.encode(severity, e.text), True)
         if self.mqtt is not None:
             self.mqtt.publish_event(e.as_dict())

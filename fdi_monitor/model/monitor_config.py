@@ -109,6 +109,8 @@ class FdiConfig:
 
 #: :attr:`DecisionConfig.drift_explained_by`'s values
 DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift", "coupled")
+#: :attr:`DecisionConfig.held_events`'s values
+HELD_EVENTS = ("failure", "any", "off")
 #: :attr:`FdiConfig.noisy_variance_of`'s and :attr:`FdiConfig.bias_sigma_of`'s values
 SIGMA_BASES = ("sensor", "filter")
 
@@ -164,6 +166,10 @@ class DecisionConfig:
     #: learn), while it is not: at a floating collective's onset the accelerometer's bias:az explained the
     #: thrust step one sample before the actuator bank did. 0: no such bar (the rule before this key)
     drift_bar_unsettled_s: float = 0.2
+    #: which sensor failures that ``drift_explained_by`` keeps from being declared are reported as a
+    #: ``held`` event (:class:`fdi_monitor.fdi.decision.HeldWatch`): ``"failure"`` those another target's
+    #: failure bars, ``"any"`` also those another sensor's drift failure folds into the nominal, ``"off"`` none
+    held_events: str = "failure"
 
 
 @dataclass(frozen=True)
@@ -285,7 +291,7 @@ _NON_NUMERIC: dict[str, frozenset[str]] = {
     "fdi": frozenset({"initial_sigma", "measurement_variance_scale", "loss_effectiveness_grid", "frozen_resolution",
                       "actuator_recovery_rates_per_h", "cross_likelihoods", "failed_variance_scale",
                       "noisy_variance_of", "bias_sigma_of"}),
-    "decision": frozenset({"drift_explained_by"}),
+    "decision": frozenset({"drift_explained_by", "held_events"}),
 }
 
 
@@ -498,6 +504,8 @@ def parse_monitor_config(
     decision = _numbers(data.get("decision"), "decision", _DECISION_RULES, source, problems)
     explained_by = _choice(data.get("decision"), "decision", "drift_explained_by", DRIFT_EXPLANATIONS,
                            DecisionConfig.drift_explained_by, source, problems)
+    held = _choice(data.get("decision"), "decision", "held_events", HELD_EVENTS, DecisionConfig.held_events,
+                   source, problems)
     noisy_of = _choice(raw_fdi, "fdi", "noisy_variance_of", SIGMA_BASES, FdiConfig.noisy_variance_of,
                        source, problems)
     bias_of = _choice(raw_fdi, "fdi", "bias_sigma_of", SIGMA_BASES, FdiConfig.bias_sigma_of, source, problems)
@@ -521,7 +529,7 @@ def parse_monitor_config(
                       frozen_resolution=resolution, actuator_recovery_rates_per_h=rates, cross_likelihoods=cross,
                       failed_variance_scale=failed, noisy_variance_of=noisy_of,
                       bias_sigma_of=bias_of),
-        decision=DecisionConfig(**decision, drift_explained_by=explained_by),
+        decision=DecisionConfig(**decision, drift_explained_by=explained_by, held_events=held),
         stale=StaleConfig(**stale),
         ftc=FtcConfig(**ftc),
         probe=ProbeConfig(**probe),

@@ -56,7 +56,8 @@ class ConsoleView:
 
     def event(self, e: Event) -> None:
         self._clear()
-        mark = "--" if e.mode == "stale" else ("!!" if e.action == "declared" else "ok")  # silence is not failure
+        # silence is not failure; a held failure is one the monitor sees but does not declare
+        mark = "--" if e.mode == "stale" else {"declared": "!!", "held": "??"}.get(e.action, "ok")
         print(f"[{mark}] t={e.t_s:6.2f} s  {e.action:8s} {e.target} {e.mode} p={e.probability:.2f}", flush=True)
         self._lines = 0
 

@@ -104,6 +104,8 @@ def metrics(model: VehicleModel, trace: RunTrace, *, clear_within_s: float = 1.5
              if e.action == "declared" and i not in explained and e.mode != "stale"]
     out["false_declarations"] = false
     out["stale_reports"] = [e.as_dict() for e in trace.events if e.action == "declared" and e.mode == "stale"]
+    # what a declared failure kept from being declared (decision.held_events): not declarations
+    out["held"] = [e.as_dict() for e in trace.events if e.action == "held"]
     out["all_faults_identified"] = all(bool(d["detected"]) for d in detections)
     out["clear_within_s"] = clear_within_s
     return out

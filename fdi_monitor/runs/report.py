@@ -118,15 +118,15 @@ def write_figures(out_dir: Path, model: VehicleModel, trace: RunTrace, title: st
             if col.startswith(prefix) and not col.endswith(":nominal"):
                 ax.plot(t, trace.probabilities[:, j], lw=1.1, label=col[len(prefix):])
         for e in trace.events:
-            if e.target == f"sensor:{s.name}" and e.action == "declared":
-                ax.axvline(e.t_s, color="k", ls=":", lw=0.8)
+            if e.target == f"sensor:{s.name}" and e.action in ("declared", "held"):
+                ax.axvline(e.t_s, color="k" if e.action == "declared" else "tab:orange", ls=":", lw=0.8)
         _shade(ax, trace.faults, t_end, ("sensor",))
         ax.set_ylim(-0.05, 1.05)
         ax.set_ylabel(s.name)
         ax.grid(alpha=0.3)
         ax.legend(loc="center right", fontsize=7, ncol=2)
     axes[-1].set_xlabel("time [s]")
-    fig.suptitle(f"{title}: sensor failure indicators (posterior probabilities; dotted: declared)", fontsize=10)
+    fig.suptitle(f"{title}: sensor failure indicators (posteriors; dotted: declared, orange: held)", fontsize=10)
     paths.append(_save(fig, out_dir / "sensor_indicators.png"))
 
     # --- fig. 8: actuator failure indicators
