@@ -72,7 +72,7 @@ mode = "no_signal"
 start_s = {gps_start}
 end_s = {gps_end}
 """
-EVENT = re.compile(r"^(?:vehicle (\d+): )?t=\s*([0-9.]+) s\s+(declared|cleared)\s+\S+ (\S+)", re.M)
+EVENT = re.compile(r"^(?:vehicle (\d+): )?t=\s*([0-9.]+) s\s+(declared|cleared|held)\s+\S+ (\S+)", re.M)
 STOP = re.compile(r"fdi-monitor: vehicle (\d+) stopped .*?; \d+ events, (\d+) inputs dropped, \d+ restarts, "
                   r"(\d+) messages read")
 # MAVLink 2 message ids and where their vehicle time is (offset, format, units per second)

@@ -98,6 +98,8 @@ class Outcome:
     #: the IMM estimate's squared error of h, phi, theta, psi summed over the ticks from onset, and their count
     err_sq: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
     err_ticks: int = 0
+    #: (t, target, mode) of the IMM's held events (decision.held_events)
+    held: tuple[tuple[float, str, str], ...] = ()
 
 
 def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, duration_s: float,
@@ -130,11 +132,11 @@ def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, du
         command = ActuatorCommand(out.t_s, out.command_rad)
         drive.feed(command)
         base.on_command(command)
-    def declared(events):  # type: ignore[no-untyped-def]
-        return tuple((e.t_s, e.target, e.mode) for e in events if e.action == "declared" and e.mode != "stale")
+    def declared(events, action="declared"):  # type: ignore[no-untyped-def]
+        return tuple((e.t_s, e.target, e.mode) for e in events if e.action == action and e.mode != "stale")
     return Outcome(case, turbulence, seed, onset_s, duration_s, declared(pipe.events), declared(base_events),
                    time.perf_counter() - started, (float(err_sq[0]), float(err_sq[1]), float(err_sq[2]),
-                                                   float(err_sq[3])), err_ticks)
+                                                   float(err_sq[3])), err_ticks, declared(pipe.events, "held"))
 
 
 def _job(args: tuple) -> Outcome:  # type: ignore[type-arg]
@@ -161,8 +163,9 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
             continue
         lines += [f"## {turb} turbulence", "",
                   "| failure | IMM detect | IMM ident | ident delay median / p90 (s) | false decl. before onset / "
-                  "other targets after (runs) | peer detect | peer delay median (s) |",
-                  "|---|---|---|---|---|---|---|"]
+                  "other targets after (runs) | held: its target / others (runs) | peer detect | "
+                  "peer delay median (s) |",
+                  "|---|---|---|---|---|---|---|---|"]
         by_case: dict[str, list[Outcome]] = defaultdict(list)
         for o in rows:
             assert o.case is not None
@@ -170,7 +173,7 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
         for name, group in by_case.items():
             case = group[0].case
             assert case is not None
-            det = ident = before = other = pdet = as_floating = 0
+            det = ident = before = other = pdet = as_floating = held_own = held_other = 0
             delays, pdelays = [], []
             for o in group:
                 assert o.onset_s is not None
@@ -185,6 +188,8 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
                     ident += 1
                     delays.append(good[0][0] - o.onset_s)
                 other += any(d[1] != case.target for d in after)
+                held_own += any(d[1] == case.target for d in o.held)
+                held_other += any(d[1] != case.target for d in o.held)
                 # the peer can only name sensors: its detection of a sensor failure is a declaration on it
                 phit = [d for d in o.baseline if d[0] >= o.onset_s and d[1] == case.target]
                 pdet += bool(phit)
@@ -193,7 +198,8 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
             n = len(group)
             shown = name + (f" ({as_floating} of {n} as floating)" if as_floating else "")
             lines.append(f"| {shown} | {det / n:.2f} | {ident / n:.2f} | {_pct(delays, 50)} / {_pct(delays, 90)} | "
-                         f"{before} / {other} of {n} | {pdet / n:.2f} | {_pct(pdelays, 50)} |")
+                         f"{before} / {other} of {n} | {held_own} / {held_other} of {n} | {pdet / n:.2f} | "
+                         f"{_pct(pdelays, 50)} |")
         lines.append("")
     lines += ["## RMS estimation error during the failure windows (onset to end of run)", "",
               "IMM combined estimate minus JSBSim's true state (the vehicle model's perturbation states), over "
@@ -227,6 +233,7 @@ def report(outcomes: list[Outcome], *, seeds: int, duration_s: float, nominal_ru
             imm = sum(len(o.imm) for o in group)
             peer = sum(len(o.baseline) for o in group)
             targets = sorted({f"{d[1]} {d[2]}" for o in group for d in o.imm})
+            targets += [f"held: {d[1]} {d[2]}" for o in group for d in o.held]
             lines.append(f"| {turb} | {hours:.2f} | {imm} | {imm / hours:.1f} | {peer} | {peer / hours:.1f} | "
                          f"{', '.join(targets) or 'none'} |")
         lines.append("")

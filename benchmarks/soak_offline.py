@@ -92,6 +92,16 @@ def run(opts: SoakOptions, vehicles: int, jobs: int) -> tuple[list[PlannedFault]
     return faults, flights, time.monotonic() - wall0
 
 
+def _held_summary(held: list[Ev], faults: list[PlannedFault]) -> str:
+    """Held events counted by target and mode and by the fault they fell during or after."""
+    if not held:
+        return "none"
+    kinds = Counter(f"{e.target} {e.mode}" for e in held)
+    near = Counter(_near(e, faults) for e in held)
+    return ("; ".join(f"{k} {v}" for k, v in kinds.most_common()) + "; during or after: "
+            + ", ".join(f"{k} {v}" for k, v in near.most_common()))
+
+
 def report(opts: SoakOptions, faults: list[PlannedFault], flights: list[VehicleFlight], wall_s: float,
            command: str) -> str:
     n = len(flights)
@@ -101,6 +111,7 @@ def report(opts: SoakOptions, faults: list[PlannedFault], flights: list[VehicleF
     moded = sum(o.mode_as_documented for _, o in outcomes)
     false = sorted(((f.seed, e) for f in flights for e in f.score.false_declarations), key=lambda p: (p[0], p[1].t_s))
     between = sum(len(f.score.false_between) for f in flights)
+    held = [e for f in flights for e in f.events if e.action == "held"]
     when = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     out = [
         f"# Offline soak: {n} vehicles x {opts.vehicle_s / 3600:.2f} h = {hours:.1f} vehicle-hours",
@@ -117,6 +128,7 @@ def report(opts: SoakOptions, faults: list[PlannedFault], flights: list[VehicleF
         f"|   mode as injected or as documented | {moded} / {len(outcomes)} | |",
         f"| false declarations (all vehicles) | **{len(false)}** ({len(false) / hours:.1f} per vehicle-hour; "
         f"{between} between faults, {len(false) - between} on another target during a fault) | 0 |",
+        f"| held events (decision.held_events: seen, not declared) | {len(held)} ({_held_summary(held, faults)}) | |",
         "",
         "| seed | faults declared (right target) | mode as injected or documented | delay median / max | "
         "false between faults | on another target during a fault |",

@@ -21,7 +21,7 @@ from typing import IO, Any
 
 #: the monitor's printed event lines (``t=  4.04 s  declared sensor:ahrs no_signal p=1.00``), its stop
 #: line, and its final status log line: what the live tests read back
-MONITOR_EVENT = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared)\s+(\S+) (\S+) p=")
+MONITOR_EVENT = re.compile(r"t=\s*([0-9.]+) s\s+(declared|cleared|held)\s+(\S+) (\S+) p=")
 MONITOR_STOPPED = re.compile(r"fdi-monitor: stopped at vehicle t=([0-9.]+) s; (\d+) events, (\d+) inputs dropped")
 MONITOR_FINAL_STATUS = re.compile(r"monitor stopped: t=[0-9.]+ s, events \d+, drops (\d+) .*link bad_data (\d+) "
                                   r"unsigned (\d+) bad_signature (\d+)\)")

@@ -149,6 +149,54 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
     assert all(m.get_msgbuf()[0] == 0xFD for m in beats)  # MAVLink 2
 
 
+def test_a_second_failure_is_held_on_the_wire(tmp_path: Path) -> None:
+    """A ground station freezes the AHRS (MAG STUCK), then biases the barometer (BARO WRONG) 3 s later: the
+    monitor declares the AHRS and sends a held STATUSTEXT for the air data at WARNING severity (its
+    drift modes are barred while the AHRS is declared, decision.held_events); nothing declares the air data."""
+    p_mon, p_gcs, p_listen = free_udp_port(), free_udp_port(), free_udp_port()
+    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
+    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--out", f"udpout:127.0.0.1:{p_listen}")
+    _wait_ready(monitor)
+    sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
+    plan = [(4.0, mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_STUCK),
+            (7.0, mavutil.mavlink.FAILURE_UNIT_SENSOR_BARO, mavutil.mavlink.FAILURE_TYPE_WRONG)]
+    texts: list[tuple[str, int]] = []
+    try:
+        deadline, last_hb, vehicle_t = time.monotonic() + 40.0, 0.0, 0.0
+        while time.monotonic() < deadline and sitl.poll() is None:
+            if time.monotonic() - last_hb > 0.5:
+                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                last_hb = time.monotonic()
+            m = gcs.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.05)
+            if m is not None:
+                vehicle_t = m.time_usec * 1e-6
+            if plan and vehicle_t >= plan[0][0]:
+                _, unit, kind = plan.pop(0)
+                gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0, unit, kind, 0, 0, 0, 0, 0)
+            while (msg := listener.recv_match(type="STATUSTEXT", blocking=False)) is not None:
+                if msg.get_srcComponent() == 191:
+                    texts.append((msg.text, msg.severity))
+        _stop(sitl, within_s=10.0)
+        time.sleep(0.3)
+        while (msg := listener.recv_match(type="STATUSTEXT", blocking=False)) is not None:
+            if msg.get_srcComponent() == 191:
+                texts.append((msg.text, msg.severity))
+        mon_out, mon_err, _ = _stop(monitor)
+    finally:
+        kill_leftovers(sitl, monitor)
+        listener.close()
+        gcs.close()
+    assert not plan and monitor.returncode == 0, mon_err
+    assert ("FDI sensor:ahrs stuck p=1.00", mavutil.mavlink.MAV_SEVERITY_CRITICAL) in texts, texts
+    held = [(text, severity) for text, severity in texts   # (silent once the SITL stops: stale, not failed)
+            if text.startswith("FDI sensor:air_data") and " stale" not in text]
+    assert len(held) == 1 and " held p=" in held[0][0], texts
+    assert held[0][1] == mavutil.mavlink.MAV_SEVERITY_WARNING
+    assert [e[1:3] for e in monitor_events(mon_out) if e[2] == "sensor:air_data" and e[3] != "stale"] == [
+        ("held", "sensor:air_data")], mon_out
+
+
 @pytest.mark.skipif(shutil.which("mavproxy.py") is None and not (Path(sys.executable).parent / "mavproxy.py").exists(),
                     reason="MAVProxy (PyPI MAVProxy) is not installed")
 def test_through_mavproxy_and_replay_of_its_tlog(tmp_path: Path) -> None:
