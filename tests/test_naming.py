@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fdi_monitor.config import load_monitor_config, load_vehicle
-from fdi_monitor.fdi.decision import offset_information, stuck_fold_rad
+from fdi_monitor.fdi.decision import Event, offset_information, stuck_fold_rad
 from fdi_monitor.fdi.pipeline import FdiPipeline
 from fdi_monitor.model.monitor_config import MonitorConfig
 from fdi_monitor.model.vehicle import VehicleModel
@@ -246,13 +246,17 @@ def test_a_declared_actuator_failure_bars_the_sensors_drift_modes(
     # noisy holds 0.95 for twice the weak confirmation: declared only when nothing explains it
     _hold_mass(pipe, air, {noisy: 0.95})
     steps = round(2 * config.decision.declare_weak_confirm_s / model.dt_s)
+    seen: list[Event] = []
     for _ in range(steps):
         pipe.k += 1
-        events = pipe._evaluate(air, pipe.t_s)
-        if events:
+        seen += pipe._evaluate(air, pipe.t_s)
+        if any(e.action == "declared" for e in seen):
             break
+    events = [e for e in seen if e.action != "held"]
     if bars:
         assert events == [] and pipe.decisions[air].declared is None
+        # ... but reported, once: held (decision.held_events), after the weak confirmation
+        assert [(e.action, e.target, e.mode) for e in seen] == [("held", "sensor:air_data", "noisy")]
         # the same mass, now with no_signal leading: declared at once (the target has waited long enough)
         _hold_mass(pipe, air, {noisy: 0.15, dead: 0.8})
         pipe.k += 1
