@@ -179,7 +179,7 @@ class BankDecision:
         """The posterior mass of every failure mode of hypothesis ``index``'s target."""
         return float(mu[self._group[index]].sum())
 
-    def _leading_mode(self, mu: NDArray[np.float64], index: int) -> tuple[str, float, int]:
+    def leading_mode(self, mu: NDArray[np.float64], index: int) -> tuple[str, float, int]:
         """The most probable mode of ``index``'s target: its name, mass and most probable member."""
         best_name, best_mass, best_member = "", -1.0, index
         for name, members in self._modes[index]:
@@ -238,7 +238,7 @@ class BankDecision:
                 if self._candidate is None or hyps[self._candidate].target != hyps[best].target:
                     self._candidate, self._candidate_since = best, t_s
                 waited = t_s - self._candidate_since
-                mode, mode_mass, member = self._leading_mode(mu, best)
+                mode, mode_mass, member = self.leading_mode(mu, best)
                 settled = mode_mass >= cfg.mode_share * mass - eps or waited >= cfg.mode_wait_s - eps
                 confirm_s = (self._frozen_confirm_s if mode == "stuck" or mode.startswith("stuck:")
                              else cfg.declare_confirm_s)
@@ -257,7 +257,7 @@ class BankDecision:
             self._candidate = None
             # a mode change within the declared target
             mass = self.group_mass(mu, declared)
-            mode, mode_mass, member = self._leading_mode(mu, declared)
+            mode, mode_mass, member = self.leading_mode(mu, declared)
             if (mode != self.mode and self.mode_changes < cfg.max_mode_changes - eps
                     and mode_mass >= cfg.mode_switch_share * mass - eps and mass >= cfg.declare_probability - eps):
                 if self._switch != mode:
@@ -305,7 +305,8 @@ class HeldWatch:
     is (``declare_confirm_s`` at the strong probability, else ``declare_weak_confirm_s``) and only while a
     drift mode leads (a frozen or silent sensor is declared anyway). It cannot tell a second failure from
     the first one's effect on this sensor: both are held. The episode ends, silently, once the mass has
-    stayed below ``clear_probability`` for ``clear_confirm_s``, or when the bank declares.
+    stayed below ``clear_probability`` for ``clear_confirm_s``, or (the pipeline's :meth:`reset`) when the bank
+    declares or nothing explains its drifts any more; a new episode may then be held again.
     """
 
     def __init__(self, decision: BankDecision, drift_modes: NDArray[np.bool_]) -> None:
@@ -344,7 +345,7 @@ class HeldWatch:
             self._since = t_s
         confirm_s = (cfg.declare_confirm_s if mass >= cfg.declare_strong_probability - _EPS
                      else max(cfg.declare_confirm_s, cfg.declare_weak_confirm_s))
-        mode, _, member = self._decision._leading_mode(mu, 1)
+        mode, _, member = self._decision.leading_mode(mu, 1)
         if t_s - self._since < confirm_s - _EPS or not self._drift[member]:
             return []
         self.held, self._since = True, None
