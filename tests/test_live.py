@@ -17,7 +17,9 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import pytest
 from pymavlink import mavutil
@@ -84,39 +86,53 @@ def _stop(proc: subprocess.Popen[str], *, sig: int = signal.SIGINT, within_s: fl
     return out, err, time.monotonic() - started
 
 
+def _inject(conn: mavutil.mavfile, unit: int, kind: int) -> None:
+    conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0, unit, kind, 0, 0, 0, 0, 0)
+
+
 def _inject_mag_off(conn: mavutil.mavfile) -> None:
-    conn.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0,
-                               mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_OFF,
-                               0, 0, 0, 0, 0)
+    _inject(conn, mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_OFF)
 
 
-def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
-    """A fault injected from a ground station is detected; the monitor's STATUSTEXT, indicators and
-    heartbeat reach a pymavlink listener; SIGINT stops the monitor within 2 s."""
+def _fly(sitl: subprocess.Popen[str], gcs: mavutil.mavfile, listener: mavutil.mavfile,
+         plan: list[tuple[float, int, int]], keep: Callable[[Any], None]) -> None:
+    """Until the SITL ends (40 s at most): the ground station's heartbeats, each ``(vehicle time, failure
+    unit, failure type)`` of ``plan`` injected (MAV_CMD_INJECT_FAILURE) and removed from it once the
+    vehicle's clock reaches it, every message the listener hears handed to ``keep``."""
+    deadline, last_hb, vehicle_t = time.monotonic() + 40.0, 0.0, 0.0
+    while time.monotonic() < deadline and sitl.poll() is None:
+        if time.monotonic() - last_hb > 0.5:
+            gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            last_hb = time.monotonic()
+        m = gcs.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.05)
+        if m is not None:
+            vehicle_t = m.time_usec * 1e-6
+        if plan and vehicle_t >= plan[0][0]:
+            _inject(gcs, *plan.pop(0)[1:])
+        while (msg := listener.recv_match(blocking=False)) is not None:
+            keep(msg)
+
+
+def _start_udp(tmp_path: Path) -> tuple[mavutil.mavfile, mavutil.mavfile, subprocess.Popen[str], subprocess.Popen[str]]:
+    """A listener (the monitor's mirror), a ground station (the SITL's second link), the monitor (ready) and
+    the SITL, on UDP ports of 127.0.0.1."""
     p_mon, p_gcs, p_listen = free_udp_port(), free_udp_port(), free_udp_port()
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
     monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--out", f"udpout:127.0.0.1:{p_listen}")
     _wait_ready(monitor)
     sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
+    return listener, gcs, monitor, sitl
+
+
+def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
+    """A fault injected from a ground station is detected; the monitor's STATUSTEXT, indicators and
+    heartbeat reach a pymavlink listener; SIGINT stops the monitor within 2 s."""
+    listener, gcs, monitor, sitl = _start_udp(tmp_path)
     heard: dict[str, list[object]] = collections.defaultdict(list)
-    injected_at_wall = None
-    vehicle_t = 0.0
+    plan = [(INJECT_AT_S, mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_OFF)]
     try:
-        deadline = time.monotonic() + 40.0
-        last_hb = 0.0
-        while time.monotonic() < deadline and sitl.poll() is None:
-            if time.monotonic() - last_hb > 0.5:
-                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                last_hb = time.monotonic()
-            m = gcs.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.05)
-            if m is not None:
-                vehicle_t = m.time_usec * 1e-6
-            if injected_at_wall is None and vehicle_t >= INJECT_AT_S:
-                _inject_mag_off(gcs)
-                injected_at_wall = time.monotonic()
-            while (msg := listener.recv_match(blocking=False)) is not None:
-                heard[msg.get_type()].append(msg)
+        _fly(sitl, gcs, listener, plan, lambda msg: heard[msg.get_type()].append(msg))
         _, sitl_err, _ = _stop(sitl, within_s=10.0)
         time.sleep(0.3)
         while (msg := listener.recv_match(blocking=False)) is not None:
@@ -126,7 +142,7 @@ def test_sitl_and_monitor_over_udp(tmp_path: Path) -> None:
         kill_leftovers(sitl, monitor)
         listener.close()
         gcs.close()
-    assert injected_at_wall is not None, sitl_err
+    assert not plan, sitl_err
     assert monitor.returncode == 0, mon_err
     assert stop_s < 2.0
     events = monitor_events(mon_out)
@@ -153,35 +169,21 @@ def test_a_second_failure_is_held_on_the_wire(tmp_path: Path) -> None:
     """A ground station freezes the AHRS (MAG STUCK), then biases the barometer (BARO WRONG) 3 s later: the
     monitor declares the AHRS and sends a held STATUSTEXT for the air data at WARNING severity (its
     drift modes are barred while the AHRS is declared, decision.held_events); nothing declares the air data."""
-    p_mon, p_gcs, p_listen = free_udp_port(), free_udp_port(), free_udp_port()
-    listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{p_listen}", source_system=254)
-    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{p_gcs}", source_system=255, source_component=190)
-    monitor = _monitor(tmp_path, f"udpin:127.0.0.1:{p_mon}", "--out", f"udpout:127.0.0.1:{p_listen}")
-    _wait_ready(monitor)
-    sitl = _sitl(tmp_path, f"udpout:127.0.0.1:{p_mon}", f"udpin:127.0.0.1:{p_gcs}")
+    listener, gcs, monitor, sitl = _start_udp(tmp_path)
     plan = [(4.0, mavutil.mavlink.FAILURE_UNIT_SENSOR_MAG, mavutil.mavlink.FAILURE_TYPE_STUCK),
             (7.0, mavutil.mavlink.FAILURE_UNIT_SENSOR_BARO, mavutil.mavlink.FAILURE_TYPE_WRONG)]
     texts: list[tuple[str, int]] = []
+
+    def keep(msg: object) -> None:
+        if msg.get_type() == "STATUSTEXT" and msg.get_srcComponent() == 191:  # type: ignore[attr-defined]
+            texts.append((msg.text, msg.severity))  # type: ignore[attr-defined]
+
     try:
-        deadline, last_hb, vehicle_t = time.monotonic() + 40.0, 0.0, 0.0
-        while time.monotonic() < deadline and sitl.poll() is None:
-            if time.monotonic() - last_hb > 0.5:
-                gcs.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_GCS, mavutil.mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
-                last_hb = time.monotonic()
-            m = gcs.recv_match(type="HIGHRES_IMU", blocking=True, timeout=0.05)
-            if m is not None:
-                vehicle_t = m.time_usec * 1e-6
-            if plan and vehicle_t >= plan[0][0]:
-                _, unit, kind = plan.pop(0)
-                gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_INJECT_FAILURE, 0, unit, kind, 0, 0, 0, 0, 0)
-            while (msg := listener.recv_match(type="STATUSTEXT", blocking=False)) is not None:
-                if msg.get_srcComponent() == 191:
-                    texts.append((msg.text, msg.severity))
+        _fly(sitl, gcs, listener, plan, keep)
         _stop(sitl, within_s=10.0)
         time.sleep(0.3)
-        while (msg := listener.recv_match(type="STATUSTEXT", blocking=False)) is not None:
-            if msg.get_srcComponent() == 191:
-                texts.append((msg.text, msg.severity))
+        while (msg := listener.recv_match(blocking=False)) is not None:
+            keep(msg)
         mon_out, mon_err, _ = _stop(monitor)
     finally:
         kill_leftovers(sitl, monitor)
