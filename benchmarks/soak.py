@@ -837,6 +837,8 @@ def report(res: SoakResult, command: str) -> str:
         ("  mode changes while declared (cleared + re-declared at one instant)", _mode_changes(s.outcomes), ""),
         ("false declarations between faults", f"{len(s.false_between)}", "0"),
         ("declarations on another target during a fault", f"{len(s.false_other_target)}", "0"),
+        ("held events (decision.held_events: seen, not declared)",
+         f"{sum(e.action == 'held' for e in r.events)}", ""),
         ("declared at the end of the flight", f"{len(r.active_at_end)}", "0"),
         ("RSS of the monitor process at warm-up / end", f"{_fmt(rss_warm, 'MB', 1)} / {_fmt(rss_end, 'MB', 1)} "
          f"(warm-up = {o.warmup_s:g} s vehicle time)", ""),
