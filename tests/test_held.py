@@ -95,12 +95,12 @@ def test_the_text_and_the_severity() -> None:
 _ONSET_S = 4.0
 
 
-def _pair(model: VehicleModel, config: MonitorConfig, held: str) -> list[Event]:
+def _pair(model: VehicleModel, config: MonitorConfig, held: str, first: str = "sensor:ahrs stuck") -> list[Event]:
     cases = {c.name: c for c in failure_cases(model)}
     scenario = Scenario(
-        name="ahrs stuck + air_data bias:h", duration_s=12.0, seed=70_000,
+        name=f"{first} + air_data bias:h", duration_s=12.0, seed=70_000,
         manoeuvre=Manoeuvre(climb_start_s=2.0, climb_rate_mps=2.5), plant=PlantOptions(derivative_scatter=0.05),
-        faults=(cases["sensor:ahrs stuck"].fault(_ONSET_S), cases["sensor:air_data bias:h"].fault(_ONSET_S + 3.0)),
+        faults=(cases[first].fault(_ONSET_S), cases["sensor:air_data bias:h"].fault(_ONSET_S + 3.0)),
     )
     config = replace(config, decision=replace(config.decision, held_events=held))
     return events(model, config, scenario, 1100)
@@ -108,8 +108,8 @@ def _pair(model: VehicleModel, config: MonitorConfig, held: str) -> list[Event]:
 
 def test_a_second_failure_is_held_and_nothing_else_changes(model: VehicleModel) -> None:
     config = load_monitor_config(n_states=model.n_states)
-    assert config.decision.held_events == "failure"  # the bundled choice
-    with_held = _pair(model, config, "failure")
+    assert config.decision.held_events == "sensor"  # the bundled choice
+    with_held = _pair(model, config, "sensor")
     without = _pair(model, config, "off")
     declared = [(e.t_s, e.action, e.target, e.mode) for e in with_held if e.action != "held"]
     assert declared == [(e.t_s, e.action, e.target, e.mode) for e in without]
@@ -120,6 +120,17 @@ def test_a_second_failure_is_held_and_nothing_else_changes(model: VehicleModel) 
     assert held[0].mode == "noisy"   # bias hypotheses do not learn while another failure explains the drifts
     assert _ONSET_S + 3.0 <= held[0].t_s <= _ONSET_S + 4.0
     assert all(e.action != "held" for e in without)
+
+
+@pytest.mark.parametrize("held", ["sensor", "failure"])
+def test_after_an_actuator_failure_only_failure_holds(model: VehicleModel, held: str) -> None:
+    """A floating collective first: its declaration bars the air data's bias too, but an actuator's failure
+    is held against only with "failure" (on a nonlinear plant its model error held the air data in most
+    runs: benchmarks/results/jsbsim.md)."""
+    out = _pair(model, load_monitor_config(n_states=model.n_states), held, first="actuator:coll_L floating")
+    assert ("declared", "actuator:coll_L") in [(e.action, e.target) for e in out]
+    assert all(e.target != "sensor:air_data" or e.action == "held" for e in out), out
+    assert [e.target for e in out if e.action == "held"] == (["sensor:air_data"] if held == "failure" else [])
 
 
 def test_the_bundled_second_failure_scenario(model: VehicleModel) -> None:

@@ -255,8 +255,9 @@ def test_a_declared_actuator_failure_bars_the_sensors_drift_modes(
     events = [e for e in seen if e.action != "held"]
     if bars:
         assert events == [] and pipe.decisions[air].declared is None
-        # ... but reported, once: held (decision.held_events), after the weak confirmation
-        assert [(e.action, e.target, e.mode) for e in seen] == [("held", "sensor:air_data", "noisy")]
+        # ... nor held: an actuator's failure bars it, which the bundled decision.held_events ("sensor") does
+        # not report (tests/test_held.py)
+        assert seen == []
         # the same mass, now with no_signal leading: declared at once (the target has waited long enough)
         _hold_mass(pipe, air, {noisy: 0.15, dead: 0.8})
         pipe.k += 1

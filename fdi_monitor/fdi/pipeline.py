@@ -135,6 +135,7 @@ class FdiPipeline:
         self._refresh_explanations()  # nothing explains anything yet
         # per sensor bank: its held events (decision.held_events), None when off
         self._held_any = config.decision.held_events == "any"
+        self._held_by_actuators = config.decision.held_events in ("failure", "any")
         self._watches = [None if config.decision.held_events == "off" else HeldWatch(d, modes)
                          for d, modes in zip(self.decisions, self._drift_modes, strict=False)] + [None]
         # the actuator bank confidently nominal at the latest sensor sample (on_sample), and since when it
@@ -301,9 +302,12 @@ class FdiPipeline:
 
     def _held(self, watch: HeldWatch, sensor: int, t: float, explanation: int, mu: FloatArray | None) -> list[Event]:
         """Sensor ``sensor``'s held event (:class:`HeldWatch`) at ``t``: only while another target's failure
-        explains its drifts and it is not declared; ``mu``: the decisions' view (:meth:`_decision_view`)."""
+        explains its drifts (with ``"sensor"``, another sensor's) and it is not declared; ``mu``: the
+        decisions' view (:meth:`_decision_view`)."""
         if (self.decisions[sensor].declared is not None or explanation == _UNEXPLAINED
-                or (explanation == _BY_DRIFT and not self._held_any)):
+                or (explanation == _BY_DRIFT and not self._held_any)
+                or (explanation == _BY_FAILURE and not self._held_by_actuators
+                    and t >= self._by_sensor_until[sensor] - _TICK_EPS)):  # only an actuator's failure
             watch.reset()
             return []
         if mu is None or explanation == _BY_DRIFT:  # the bank's own posteriors, less the small biases
@@ -374,6 +378,9 @@ class FdiPipeline:
                                 for s in range(n)]
         self._by_failure_until = [max((failure[o] for o in range(len(failure)) if explains(o, s)), default=-math.inf)
                                   for s in range(n)]
+        # ... of which by another sensor's failure (decision.held_events "sensor")
+        self._by_sensor_until = [max((failure[o] for o in range(n) if explains(o, s)), default=-math.inf)
+                                 for s in range(n)]
 
     def _decision_view(self, bank_index: int, t_s: float | None = None,
                        explanation: int | None = None) -> FloatArray | None:

@@ -110,7 +110,7 @@ class FdiConfig:
 #: :attr:`DecisionConfig.drift_explained_by`'s values
 DRIFT_EXPLANATIONS = ("any-failure", "sensor-drift", "coupled")
 #: :attr:`DecisionConfig.held_events`'s values
-HELD_EVENTS = ("failure", "any", "off")
+HELD_EVENTS = ("sensor", "failure", "any", "off")
 #: :attr:`FdiConfig.noisy_variance_of`'s and :attr:`FdiConfig.bias_sigma_of`'s values
 SIGMA_BASES = ("sensor", "filter")
 
@@ -167,9 +167,10 @@ class DecisionConfig:
     #: thrust step one sample before the actuator bank did. 0: no such bar (the rule before this key)
     drift_bar_unsettled_s: float = 0.2
     #: which sensor failures that ``drift_explained_by`` keeps from being declared are reported as a
-    #: ``held`` event (:class:`fdi_monitor.fdi.decision.HeldWatch`): ``"failure"`` those another target's
-    #: failure bars, ``"any"`` also those another sensor's drift failure folds into the nominal, ``"off"`` none
-    held_events: str = "failure"
+    #: ``held`` event (:class:`fdi_monitor.fdi.decision.HeldWatch`): ``"sensor"`` those another sensor's
+    #: (frozen, silent) failure bars, ``"failure"`` also those an actuator's failure bars, ``"any"`` also those
+    #: another sensor's drift failure folds into the nominal, ``"off"`` none
+    held_events: str = "sensor"
 
 
 @dataclass(frozen=True)
