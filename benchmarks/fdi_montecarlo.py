@@ -836,24 +836,25 @@ def held_table(results: Sequence[RunResult]) -> str:
     """The IMM's held events (decision.held_events) per failure, the rows that have any: a held event names a
     sensor failure that another declared failure keeps from being declared, so in these single-failure runs
     every one on another target is that failure's effect, not a second failure."""
-    groups: dict[str, list[RunResult]] = {}
+    # per failure (or nominal flight): each run's held events on its failed target and on the others
+    groups: dict[str, list[tuple[list[Declaration], list[Declaration]]]] = {}
     for r in results:
-        groups.setdefault("(nominal)" if r.spec.case is None else r.spec.case.name, []).append(r)
+        target = None if r.spec.case is None else r.spec.case.target
+        held = r.outcomes["imm"].held
+        groups.setdefault("(nominal)" if r.spec.case is None else r.spec.case.name, []).append(
+            ([d for d in held if d.target == target], [d for d in held if d.target != target]))
     rows = []
     total = 0
     for name, group in groups.items():
-        held = [(r, d) for r in group for d in r.outcomes["imm"].held]
-        total += len(held)
-        if not held:
+        n = len(group)
+        other = [d for _, others in group for d in others]
+        total += len(other) + sum(len(own) for own, _ in group)
+        if not other and not any(own for own, _ in group):
             continue
-        own = sum(any(r.spec.case is not None and d.target == r.spec.case.target for d in r.outcomes["imm"].held)
-                  for r in group)
-        other = [d for r, d in held if r.spec.case is None or d.target != r.spec.case.target]
         modes = Counter(f"{d.target.removeprefix('sensor:')} {d.mode}" for d in other)
-        rows.append([name, len(group), _rate(own, len(group)),
-                     _rate(sum(any(r.spec.case is None or d.target != r.spec.case.target
-                                   for d in r.outcomes["imm"].held) for r in group), len(group)),
-                     f"{len(other) / len(group):.2f}", ", ".join(f"{m} x{k}" for m, k in modes.most_common(3))])
+        rows.append([name, n, _rate(sum(bool(own) for own, _ in group), n),
+                     _rate(sum(bool(others) for _, others in group), n), f"{len(other) / n:.2f}",
+                     ", ".join(f"{m} x{k}" for m, k in modes.most_common(3))])
     hours = sum(r.spec.duration_s for r in results) / 3600.0
     if not rows:
         return f"No held events in {hours:.2f} h of flight."

@@ -132,11 +132,11 @@ def fly(case: Case | None, turbulence: str, seed: int, onset_s: float | None, du
         command = ActuatorCommand(out.t_s, out.command_rad)
         drive.feed(command)
         base.on_command(command)
-    def declared(events, action="declared"):  # type: ignore[no-untyped-def]
+    def of(events, action="declared"):  # type: ignore[no-untyped-def]
         return tuple((e.t_s, e.target, e.mode) for e in events if e.action == action and e.mode != "stale")
-    return Outcome(case, turbulence, seed, onset_s, duration_s, declared(pipe.events), declared(base_events),
+    return Outcome(case, turbulence, seed, onset_s, duration_s, of(pipe.events), of(base_events),
                    time.perf_counter() - started, (float(err_sq[0]), float(err_sq[1]), float(err_sq[2]),
-                                                   float(err_sq[3])), err_ticks, declared(pipe.events, "held"))
+                                                   float(err_sq[3])), err_ticks, of(pipe.events, "held"))
 
 
 def _job(args: tuple) -> Outcome:  # type: ignore[type-arg]

@@ -135,15 +135,15 @@ def fly(run: PairRun) -> PairOutcome:
                 and pipe.imm.probabilities(bank)[0] <= 1.0 - config.decision.declare_probability):
             seen = out.t_s
 
-    def declared(events: Sequence[Event], action: str = "declared") -> tuple[tuple[float, str, str], ...]:
+    def of(events: Sequence[Event], action: str = "declared") -> tuple[tuple[float, str, str], ...]:
         return tuple((float(e.t_s), e.target, e.mode) for e in events if e.action == action)
 
     standing: dict[str, bool] = {}
     for e in base.events:
         if e.t_s < run.second_onset_s - _T_EPS:
             standing[e.target] = e.action == "declared"
-    return PairOutcome(run, declared(pipe.events), declared(base.events),
-                       tuple(sorted(t for t, on in standing.items() if on)), seen, declared(pipe.events, "held"))
+    return PairOutcome(run, of(pipe.events), of(base.events),
+                       tuple(sorted(t for t, on in standing.items() if on)), seen, of(pipe.events, "held"))
 
 
 def make_runs(model: VehicleModel, seeds: int, gap_s: float, after_s: float,

@@ -26,6 +26,7 @@ import sys
 import tempfile
 import time
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -96,10 +97,13 @@ def _held_summary(held: list[Ev], faults: list[PlannedFault]) -> str:
     """Held events counted by target and mode and by the fault they fell during or after."""
     if not held:
         return "none"
-    kinds = Counter(f"{e.target} {e.mode}" for e in held)
-    near = Counter(_near(e, faults) for e in held)
-    return ("; ".join(f"{k} {v}" for k, v in kinds.most_common()) + "; during or after: "
-            + ", ".join(f"{k} {v}" for k, v in near.most_common()))
+    return (_counts((f"{e.target} {e.mode}" for e in held), "; ") + "; during or after: "
+            + _counts(_near(e, faults) for e in held))
+
+
+def _counts(items: Iterable[str], sep: str = ", ") -> str:
+    """``a 2, b 1``: each distinct item with its count, the most frequent first."""
+    return sep.join(f"{k} {v}" for k, v in Counter(items).most_common())
 
 
 def report(opts: SoakOptions, faults: list[PlannedFault], flights: list[VehicleFlight], wall_s: float,
@@ -143,11 +147,9 @@ def report(opts: SoakOptions, faults: list[PlannedFault], flights: list[VehicleF
                    f"{len(f.score.false_other_target)} |")
     out.append("")
     out += outcome_lines([(f"seed {s}", x) for s, x in outcomes])
-    by_kind: Counter[str] = Counter(f"{e.target} {e.mode}" for _, e in false)
-    by_fault: Counter[str] = Counter(_near(e, faults) for _, e in false)
     if false:
-        kinds = ", ".join(f"{k} {v}" for k, v in by_kind.most_common())
-        near = ", ".join(f"{k} {v}" for k, v in by_fault.most_common())
+        kinds = _counts(f"{e.target} {e.mode}" for _, e in false)
+        near = _counts(_near(e, faults) for _, e in false)
         out += [f"False declarations by target and mode: {kinds}.", "",
                 f"By the fault they fell during or after: {near}.", "",
                 "Each (seed: time, target, mode, where it fell):", ""]

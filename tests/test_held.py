@@ -14,6 +14,7 @@ from benchmarks.fdi_montecarlo import failure_cases
 from fdi_monitor.config import load_monitor_config, load_scenario
 from fdi_monitor.fdi.decision import BankDecision, Event, HeldWatch
 from fdi_monitor.fdi.hypotheses import Bank, build_banks
+from fdi_monitor.fdi.pipeline import _drifts
 from fdi_monitor.live.outputs import MonitorOutputs
 from fdi_monitor.model.monitor_config import DecisionConfig, FdiConfig, MonitorConfig
 from fdi_monitor.model.scenario import Manoeuvre, PlantOptions, Scenario
@@ -39,8 +40,7 @@ def _mu(bank: Bank, label: str, p: float) -> NDArray[np.float64]:
 
 
 def _watch(bank: Bank) -> HeldWatch:
-    drift = [h.label.startswith(("bias", "channel:")) or h.label == "noisy" for h in bank.hypotheses]
-    return HeldWatch(BankDecision(bank, CONFIG), np.array(drift))
+    return HeldWatch(BankDecision(bank, CONFIG), np.array([_drifts(h.label) for h in bank.hypotheses]))
 
 
 def _feed(watch: HeldWatch, start_s: float, mus: list[NDArray[np.float64]]) -> list[Event]:

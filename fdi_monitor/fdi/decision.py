@@ -98,6 +98,14 @@ def stuck_fold_rad(model: VehicleModel, fdi: FdiConfig, config: DecisionConfig) 
     return out
 
 
+def confirmation_s(config: DecisionConfig, mass: float, base_s: float) -> float:
+    """How long a target's mass must have held ``declare_probability``: ``base_s`` when it is now at
+    ``declare_strong_probability``, else at least ``declare_weak_confirm_s``."""
+    if mass < config.declare_strong_probability - _EPS:
+        return max(base_s, config.declare_weak_confirm_s)
+    return base_s
+
+
 def settled_odds(config: DecisionConfig) -> float:
     """``ln(mode_share / (1 - mode_share))``: the log-odds at which a mode is settled (0 when a mode
     never needs to lead, ``inf`` when it must hold all the mass)."""
@@ -240,10 +248,8 @@ class BankDecision:
                 waited = t_s - self._candidate_since
                 mode, mode_mass, member = self.leading_mode(mu, best)
                 settled = mode_mass >= cfg.mode_share * mass - eps or waited >= cfg.mode_wait_s - eps
-                confirm_s = (self._frozen_confirm_s if mode == "stuck" or mode.startswith("stuck:")
-                             else cfg.declare_confirm_s)
-                if mass < cfg.declare_strong_probability - eps:
-                    confirm_s = max(confirm_s, cfg.declare_weak_confirm_s)
+                confirm_s = confirmation_s(cfg, mass, self._frozen_confirm_s if mode == "stuck"
+                                           or mode.startswith("stuck:") else cfg.declare_confirm_s)
                 if waited >= confirm_s - eps and settled and (barred is None or not barred[member]):
                     if declared is not None:
                         events.append(self._event(t_s, "cleared", declared, self.group_mass(mu, declared), mu))
@@ -343,10 +349,10 @@ class HeldWatch:
             return []
         if self._since is None:
             self._since = t_s
-        confirm_s = (cfg.declare_confirm_s if mass >= cfg.declare_strong_probability - _EPS
-                     else max(cfg.declare_confirm_s, cfg.declare_weak_confirm_s))
+        if t_s - self._since < confirmation_s(cfg, mass, cfg.declare_confirm_s) - _EPS:
+            return []
         mode, _, member = self._decision.leading_mode(mu, 1)
-        if t_s - self._since < confirm_s - _EPS or not self._drift[member]:
+        if not self._drift[member]:
             return []
         self.held, self._since = True, None
         return [Event(t_s, "held", self._decision.bank.hypotheses[member].target, mode, mass)]

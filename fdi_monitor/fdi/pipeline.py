@@ -310,12 +310,11 @@ class FdiPipeline:
                     and t >= self._by_sensor_until[sensor] - _TICK_EPS)):  # only an actuator's failure
             watch.reset()
             return []
-        if mu is None or explanation == _BY_DRIFT:  # the bank's own posteriors, less the small biases
-            mu = np.exp(self.imm.log_mu[sensor])
-            small = self.imm.small_biases(sensor, self.config.decision.bias_min_sigma)
-            mu[0] += mu[small].sum()
-            mu[small] = 0.0
-        return watch.watch(t, mu)
+        # the bank's own posteriors less the small biases: the decisions' view, but for the drift modes a
+        # drift failure folds (None: nothing to fold)
+        if explanation == _BY_DRIFT:
+            mu = self._folded(sensor, self.imm.small_biases(sensor, self.config.decision.bias_min_sigma))
+        return watch.watch(t, np.exp(self.imm.log_mu[sensor]) if mu is None else mu)
 
     def _explained(self, sensor: int, t_s: float | None = None) -> bool:
         """Whether another target's declared failure explains drifts in ``sensor``'s readings
@@ -420,8 +419,10 @@ class FdiPipeline:
             # another sensor's declared bias explains this sensor's drift (a frozen or silent sensor
             # still shows: no drift explains those)
             tolerated = tolerated | self._drift_modes[bank_index]
-        if not tolerated.any():
-            return None
+        return self._folded(bank_index, tolerated) if tolerated.any() else None
+
+    def _folded(self, bank_index: int, tolerated: NDArray[np.bool_]) -> FloatArray:
+        """The bank's posteriors with the ``tolerated`` hypotheses' mass moved to its nominal."""
         mu = np.exp(self.imm.log_mu[bank_index])
         mu[0] += mu[tolerated].sum()
         mu[tolerated] = 0.0
